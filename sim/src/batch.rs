@@ -1,0 +1,210 @@
+//! A batch of arenas stepped together: EnvPool's `send`/`recv` folded into one `step`.
+
+use rayon::prelude::*;
+
+use crate::arena::{Arena, DecisionResult, StepContext};
+use crate::config::{BatchConfig, LayoutMode};
+use crate::error::{BatchError, StepError};
+use crate::outputs::StepOutputs;
+use crate::physics::StaticWorld;
+use crate::scene::SceneLayout;
+
+/// N arenas of the foraging task, stepped in parallel, auto-resetting.
+///
+/// ```
+/// use forage_sim::{ArenaBatch, BatchConfig, StepBuffers};
+/// let mut batch = ArenaBatch::new(BatchConfig { num_arenas: 4, ..BatchConfig::default() })?;
+/// let mut out = StepBuffers::new(4);
+/// batch.step(&[[0.0, 1.0, 0.0]; 4], &mut out.as_outputs())?;
+/// assert_eq!(out.rewards, vec![-1.0; 4]);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+pub struct ArenaBatch {
+    config: BatchConfig,
+    layouts: Vec<SceneLayout>,
+    worlds: Vec<StaticWorld>,
+    arenas: Vec<Arena>,
+    /// `None` with one thread: stepping then runs on the caller's thread, with no hand-off.
+    pool: Option<rayon::ThreadPool>,
+}
+
+impl ArenaBatch {
+    /// Builds the maps, their collision worlds, the arenas and the stepping threads.
+    pub fn new(config: BatchConfig) -> Result<ArenaBatch, BatchError> {
+        config.validate()?;
+        let map_count = match config.layout {
+            LayoutMode::Shared => 1,
+            LayoutMode::PerArena => config.num_arenas,
+        };
+        let layouts: Vec<SceneLayout> = (0..map_count)
+            .map(|i| SceneLayout::generate(&config.scene, i as u64))
+            .collect();
+        let worlds = layouts
+            .iter()
+            .map(|layout| StaticWorld::new(layout, &config.task.body))
+            .collect();
+        let pool = if config.threads > 1 {
+            Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(config.threads)
+                    .thread_name(|i| format!("forage-sim-step-{i}"))
+                    .build()
+                    .map_err(|e| BatchError::ThreadPool {
+                        threads: config.threads,
+                        reason: e.to_string(),
+                    })?,
+            )
+        } else {
+            None
+        };
+        let mut batch = ArenaBatch {
+            config,
+            layouts,
+            worlds,
+            arenas: Vec::new(),
+            pool,
+        };
+        batch.reset();
+        Ok(batch)
+    }
+
+    /// Returns every arena to its first trial: seeds, curricula and clocks as at construction.
+    pub fn reset(&mut self) {
+        let ctx = context(&self.config, &self.layouts, &self.worlds);
+        let seed = self.config.seed;
+        let layout_of = |i: usize| match self.config.layout {
+            LayoutMode::Shared => 0,
+            LayoutMode::PerArena => i,
+        };
+        self.arenas = (0..self.config.num_arenas)
+            .map(|i| Arena::new(i, seed.wrapping_add(i as u64), layout_of(i), &ctx))
+            .collect();
+    }
+
+    /// Number of arenas.
+    pub fn len(&self) -> usize {
+        self.arenas.len()
+    }
+
+    /// Always false: a batch holds at least one arena.
+    pub fn is_empty(&self) -> bool {
+        self.arenas.is_empty()
+    }
+
+    /// The configuration the batch was built from.
+    pub fn config(&self) -> &BatchConfig {
+        &self.config
+    }
+
+    /// The arenas' states (poses, targets, conditions) for the renderer and evaluation.
+    pub fn arenas(&self) -> &[Arena] {
+        &self.arenas
+    }
+
+    /// The maps: one, or one per arena ([`Arena::layout`] indexes this).
+    pub fn layouts(&self) -> &[SceneLayout] {
+        &self.layouts
+    }
+
+    /// Moves arena `arena`'s agent to (x, z) on the ground, heading `yaw` (radians), without
+    /// touching its trial clock or target: for scripted scenarios and tests.
+    ///
+    /// # Panics
+    /// If `arena` is out of range.
+    pub fn place_agent(&mut self, arena: usize, x: f32, z: f32, yaw: f32) {
+        let ctx = context(&self.config, &self.layouts, &self.worlds);
+        self.arenas[arena].place_agent(&ctx, x, z, yaw);
+    }
+
+    /// Applies one action per arena for one decision and writes the results into `out`.
+    /// Arenas whose trial ends reset themselves.
+    ///
+    /// The inputs are checked before any arena moves: a refused step changes nothing.
+    pub fn step(&mut self, actions: &[[f32; 3]], out: &mut StepOutputs) -> Result<(), StepError> {
+        let n = self.arenas.len();
+        if actions.len() != n {
+            return Err(StepError::ActionCount {
+                got: actions.len(),
+                expected: n,
+            });
+        }
+        out.check_len(n)?;
+        if let Some(arena) = actions
+            .iter()
+            .position(|a| !a.iter().all(|v| v.is_finite()))
+        {
+            return Err(StepError::NonFiniteAction {
+                arena,
+                action: actions[arena],
+            });
+        }
+
+        let ctx = context(&self.config, &self.layouts, &self.worlds);
+        let step_one =
+            |(arena, action, reward, terminated, truncated, success, condition, ret, len): (
+                &mut Arena,
+                &[f32; 3],
+                &mut f32,
+                &mut u8,
+                &mut u8,
+                &mut u8,
+                &mut u8,
+                &mut f32,
+                &mut u32,
+            )| {
+                let r: DecisionResult = arena.decide(&ctx, *action);
+                *reward = r.reward;
+                *terminated = u8::from(r.terminated);
+                *truncated = u8::from(r.truncated);
+                *success = u8::from(r.success);
+                *condition = arena.condition().code();
+                (*ret, *len) = r.finished.unwrap_or((0.0, 0));
+            };
+        match &self.pool {
+            None => self
+                .arenas
+                .iter_mut()
+                .zip(actions)
+                .zip(out.rewards.iter_mut())
+                .zip(out.terminated.iter_mut())
+                .zip(out.truncated.iter_mut())
+                .zip(out.success.iter_mut())
+                .zip(out.condition.iter_mut())
+                .zip(out.episode_return.iter_mut())
+                .zip(out.episode_length.iter_mut())
+                .for_each(|((((((((a, b), c), d), e), f), g), h), i)| {
+                    step_one((a, b, c, d, e, f, g, h, i))
+                }),
+            Some(pool) => pool.install(|| {
+                (
+                    self.arenas.par_iter_mut(),
+                    actions.par_iter(),
+                    out.rewards.par_iter_mut(),
+                    out.terminated.par_iter_mut(),
+                    out.truncated.par_iter_mut(),
+                    out.success.par_iter_mut(),
+                    out.condition.par_iter_mut(),
+                    out.episode_return.par_iter_mut(),
+                    out.episode_length.par_iter_mut(),
+                )
+                    .into_par_iter()
+                    .for_each(step_one)
+            }),
+        }
+        Ok(())
+    }
+}
+
+fn context<'a>(
+    config: &'a BatchConfig,
+    layouts: &'a [SceneLayout],
+    worlds: &'a [StaticWorld],
+) -> StepContext<'a> {
+    StepContext {
+        task: &config.task,
+        curriculum: &config.curriculum,
+        conditions: &config.conditions,
+        layouts,
+        worlds,
+    }
+}

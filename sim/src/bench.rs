@@ -1,0 +1,99 @@
+//! The physics-and-rules throughput benchmark behind `forage-sim bench` and `benches/physics.rs`.
+
+use std::time::{Duration, Instant};
+
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use serde::Serialize;
+
+use crate::{ArenaBatch, BatchConfig, BatchError, StepBuffers};
+
+/// Distinct action sets the benchmark cycles through, drawn before timing starts.
+const ACTION_SETS: usize = 32;
+
+/// One measurement: `envs` arenas on `threads` threads.
+#[derive(Clone, Debug, Serialize)]
+pub struct PhysicsBenchResult {
+    /// Always `"physics"` (`shared/DESIGN.md` §6).
+    pub bench: &'static str,
+    /// Arenas in the batch.
+    pub envs: usize,
+    /// Stepping threads.
+    pub threads: usize,
+    /// Condition code name (physics ignores it; kept for the common line format).
+    pub condition: &'static str,
+    /// Decisions per second, summed over arenas.
+    pub sps: f64,
+    /// Batch steps per second.
+    pub batch_steps_per_s: f64,
+    /// Mean cost of one arena's decision on one thread, microseconds (`threads / sps`).
+    pub us_per_decision_thread: f64,
+    /// Decisions timed.
+    pub decisions: u64,
+    /// Seconds timed.
+    pub seconds: f64,
+    /// Trials that ended during the run.
+    pub trials: u64,
+}
+
+/// Steps a default batch of `envs` arenas with seeded random actions for about `duration`
+/// (after a tenth of it as warm-up) and reports decisions per second.
+pub fn physics(
+    envs: usize,
+    threads: usize,
+    duration: Duration,
+) -> Result<PhysicsBenchResult, BatchError> {
+    let mut batch = ArenaBatch::new(BatchConfig {
+        num_arenas: envs,
+        threads,
+        ..BatchConfig::default()
+    })?;
+    let mut rng = Pcg64Mcg::seed_from_u64(12345);
+    let actions: Vec<[f32; 3]> = (0..envs * ACTION_SETS)
+        .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..=1.0)))
+        .collect();
+    let mut out = StepBuffers::new(envs);
+    let mut step = |k: usize, out: &mut StepBuffers| {
+        let set = &actions[(k % ACTION_SETS) * envs..][..envs];
+        batch
+            .step(set, &mut out.as_outputs())
+            .expect("benchmark actions are finite and sized to the batch");
+    };
+
+    let warmup = duration / 10;
+    let start = Instant::now();
+    let mut k = 0;
+    while start.elapsed() < warmup {
+        step(k, &mut out);
+        k += 1;
+    }
+    let start = Instant::now();
+    let mut steps = 0u64;
+    let mut trials = 0u64;
+    while start.elapsed() < duration || steps < 3 {
+        step(k, &mut out);
+        k += 1;
+        steps += 1;
+        trials += out
+            .terminated
+            .iter()
+            .zip(&out.truncated)
+            .filter(|(a, b)| **a + **b > 0)
+            .count() as u64;
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let decisions = steps * envs as u64;
+    let sps = decisions as f64 / seconds;
+    Ok(PhysicsBenchResult {
+        bench: "physics",
+        envs,
+        threads,
+        condition: "normal",
+        sps,
+        batch_steps_per_s: steps as f64 / seconds,
+        us_per_decision_thread: threads as f64 * 1e6 / sps,
+        decisions,
+        seconds,
+        trials,
+    })
+}
