@@ -180,7 +180,7 @@ impl Arena {
             let desired =
                 (right(self.yaw) * strafe + forward(self.yaw) * ahead) * (task.move_speed * dt);
             if desired != Vec3::ZERO {
-                let moved = world.move_agent(dt, self.position, desired);
+                let moved = world.move_agent(self.position, desired);
                 self.position = Vec3::new(
                     moved.x,
                     relief.height_at(moved.x, moved.z) + task.camera.eye_height,
@@ -205,8 +205,9 @@ impl Arena {
                 - if seen { task.in_view_slowdown } else { 0.0 })
             .max(0.0);
             self.trial_clock += f64::from(dt) * f64::from(rate);
-            // The clock sums ticks of 0.02 s: compare with a margin far above their rounding.
-            if self.trial_clock >= f64::from(task.trial_timeout_seconds) - 1e-9 {
+            // 0.02 is not exact in f32: 250 ticks sum to 4.9999999 s. A relative margin of 1e-6
+            // absorbs that and stays far below one tick.
+            if self.trial_clock >= f64::from(task.trial_timeout_seconds) * (1.0 - 1e-6) {
                 timed_out = true;
                 break;
             }
