@@ -48,7 +48,7 @@ fn a_wall_stops_the_agent_where_its_capsule_meets_the_face() {
     let mut out = StepBuffers::new(1);
     for _ in 0..100 {
         step(&mut b, &[[0.0, 1.0, 0.0]], &mut out);
-        assert_eq!(out.done(0), false);
+        assert!(!out.done(0));
     }
     let p = b.arenas()[0].position();
     // Face at z = 4, capsule radius 0.25, controller skin 0.01.
@@ -114,7 +114,10 @@ fn a_trunk_stops_an_agent_walking_into_it() {
     }
     // Head-on against a round, frictionless trunk the agent stops at its surface and then,
     // the balance being unstable, slides around it; walking through it would pass the axis.
-    assert!(closest <= contact + 0.01, "never reached the trunk: {closest}");
+    assert!(
+        closest <= contact + 0.01,
+        "never reached the trunk: {closest}"
+    );
 }
 
 #[test]
@@ -135,9 +138,14 @@ fn random_walks_in_a_dense_walled_forest_never_pass_a_trunk_or_a_wall() {
         ..BatchConfig::default()
     });
     let trees = b.layouts()[0].trees.clone();
-    assert!(trees.len() > 30, "dense forest expected, got {}", trees.len());
+    assert!(
+        trees.len() > 30,
+        "dense forest expected, got {}",
+        trees.len()
+    );
     let radius = b.config().task.body.agent_radius;
-    let limit = half - radius + 1e-3;
+    // Never past the contact surface, beyond float rounding.
+    let limit = half - radius + 1e-4;
     let mut rng = Pcg64Mcg::seed_from_u64(99);
     let mut out = StepBuffers::new(n);
     let mut actions = vec![[0.0f32; 3]; n];
@@ -151,13 +159,19 @@ fn random_walks_in_a_dense_walled_forest_never_pass_a_trunk_or_a_wall() {
         step(&mut b, &actions, &mut out);
         for arena in b.arenas() {
             let p: Vec3 = arena.position();
-            assert!(p.x.abs() <= limit && p.z.abs() <= limit, "left the walls: {p}");
+            assert!(
+                p.x.abs() <= limit && p.z.abs() <= limit,
+                "left the walls: {p}"
+            );
             touched_walls += usize::from(p.x.abs() > limit - 0.05 || p.z.abs() > limit - 0.05);
             for t in &trees {
                 let d = Vec2::new(p.x - t.base.x, p.z - t.base.z).length();
-                assert!(d >= t.trunk_radius + radius - 1e-3, "inside a trunk at {p}");
+                assert!(d >= t.trunk_radius + radius - 1e-4, "inside a trunk at {p}");
             }
         }
     }
-    assert!(touched_walls > 0, "the walk never reached a wall: the test proves nothing");
+    assert!(
+        touched_walls > 0,
+        "the walk never reached a wall: the test proves nothing"
+    );
 }

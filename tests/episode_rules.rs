@@ -16,6 +16,7 @@ fn eval_at(distance: f32, num_arenas: usize, task: TaskConfig) -> BatchConfig {
 }
 
 #[test]
+#[allow(clippy::needless_range_loop)] // i indexes five parallel buffers
 fn walking_straight_reaches_a_target_at_one_and_pays_twenty_on_that_decision() {
     let task = TaskConfig::default();
     let n = 16;
@@ -66,7 +67,10 @@ fn walking_straight_reaches_a_target_at_one_and_pays_twenty_on_that_decision() {
             }
         }
     }
-    let finished: Vec<u32> = finished.into_iter().map(|f| f.expect("every arena reached its target")).collect();
+    let finished: Vec<u32> = finished
+        .into_iter()
+        .map(|f| f.expect("every arena reached its target"))
+        .collect();
     assert_eq!(finished, expected);
 }
 
@@ -80,7 +84,12 @@ fn stand_still(task: TaskConfig, limit: u32) -> (u32, bool, bool, f32) {
         assert_eq!(out.success[0], 0);
         if out.done(0) {
             assert_eq!(out.episode_length[0], decision);
-            return (decision, out.terminated[0] == 1, out.truncated[0] == 1, out.episode_return[0]);
+            return (
+                decision,
+                out.terminated[0] == 1,
+                out.truncated[0] == 1,
+                out.episode_return[0],
+            );
         }
     }
     panic!("no end within {limit} decisions");

@@ -9,6 +9,9 @@ use crate::outputs::StepOutputs;
 use crate::physics::StaticWorld;
 use crate::scene::SceneLayout;
 
+/// Fewest arenas one pool task steps: finer splitting costs more in hand-offs than it gains.
+const MIN_ARENAS_PER_TASK: usize = 16;
+
 /// N arenas of the foraging task, stepped in parallel, auto-resetting.
 ///
 /// ```
@@ -24,7 +27,8 @@ pub struct ArenaBatch {
     layouts: Vec<SceneLayout>,
     worlds: Vec<StaticWorld>,
     arenas: Vec<Arena>,
-    /// `None` with one thread: stepping then runs on the caller's thread, with no hand-off.
+    /// `None` with one thread: stepping then runs on the caller's thread, with no hand-off
+    /// and no allocation at all (rayon's job queue allocates a block every 63 hand-offs).
     pool: Option<rayon::ThreadPool>,
 }
 
@@ -160,7 +164,11 @@ impl ArenaBatch {
                 *condition = arena.condition().code();
                 (*ret, *len) = r.finished.unwrap_or((0.0, 0));
             };
-        match &self.pool {
+        // Handing a step to the pool costs ~16 us: below two chunks' worth of arenas it is
+        // faster on the caller's thread (forage-sim bench: N = 16 at 754k decisions/s inline,
+        // 685k pooled).
+        let pool = self.pool.as_ref().filter(|_| n >= 2 * MIN_ARENAS_PER_TASK);
+        match pool {
             None => self
                 .arenas
                 .iter_mut()
@@ -188,6 +196,7 @@ impl ArenaBatch {
                     out.episode_length.par_iter_mut(),
                 )
                     .into_par_iter()
+                    .with_min_len(MIN_ARENAS_PER_TASK)
                     .for_each(step_one)
             }),
         }

@@ -162,7 +162,7 @@ impl BatchConfig {
             CurriculumMode::Training(c) => {
                 positive("curriculum.start_distance", c.start_distance)?;
                 non_negative("curriculum.step", c.step)?;
-                if !(c.max_distance >= c.start_distance) {
+                if c.max_distance.is_nan() || c.max_distance < c.start_distance {
                     return invalid(
                         "curriculum.max_distance",
                         c.max_distance as f64,

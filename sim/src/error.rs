@@ -44,7 +44,7 @@ pub enum BatchError {
 
 /// Why a step was refused ([`ArenaBatch::step`](crate::ArenaBatch::step)). A refused step
 /// changes no arena.
-#[derive(Debug, Error, PartialEq)]
+#[derive(Clone, Debug, Error, PartialEq)]
 pub enum StepError {
     /// The action slice does not hold one action per arena.
     #[error("got {got} actions for {expected} arenas: expected exactly one [strafe, forward, yaw] per arena")]

@@ -11,21 +11,25 @@
 //! Why a slide loop of our own over the query pipeline's `cast_shape` rather than rapier's
 //! `KinematicCharacterController`: pressed head-on against a wall, the controller drifted
 //! sideways (3.7 units in one tick at 10 units a tick) and crept into thin walls, which
-//! `tests/collisions.rs` catches. Here every translation is the exact time of impact of a sweep
-//! minus a skin, so the capsule can never end a tick deeper in an obstacle than it began, at
-//! any speed or time step.
+//! `tests/collisions.rs` catches. Here each tick sweeps the capsule along its motion, stops it
+//! a skin short of the first hit, slides the rest along the surface (at most three sweeps),
+//! and, on ticks that touched something, pushes it back out to the skin with a distance query
+//! (GJK sweeps have a tolerance that otherwise lets a grazing capsule creep in by millimetres).
+//! A whole motion is swept, so no speed or time step tunnels.
 //!
 //! The ground is the [`Relief`](crate::scene::Relief) height field, which the agent follows
 //! exactly: with gentle hills and no jumping, a ground collider would only add shape casts.
 
 use glam::Vec3;
+use rapier3d::parry::bounding_volume::BoundingVolume;
 use rapier3d::parry::query::ShapeCastOptions;
 use rapier3d::prelude::{
     Capsule, ColliderBuilder, EventHandler, PhysicsHooks, PhysicsWorld, Pose, QueryFilter,
+    QueryPipeline, Shape,
 };
 use serde::{Deserialize, Serialize};
 
-use crate::scene::{SceneLayout, Wall};
+use crate::scene::SceneLayout;
 
 /// The agent's body and the target's sensor volume.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -53,10 +57,13 @@ impl Default for BodyConfig {
 
 /// Gap the sweep leaves between the capsule and what it hits, so that the next sweep starts
 /// outside the obstacle.
-const SKIN: f32 = 1.0e-3;
+const SKIN: f32 = 0.01;
 
 /// Sweeps per tick: the first move, then up to two slides along what it hit (a corner).
 const MAX_SWEEPS: usize = 3;
+
+/// Longest wall collider; longer walls are split.
+const WALL_SEGMENT: f32 = 20.0;
 
 /// The fixed colliders of one map and the agent's shape.
 pub struct StaticWorld {
@@ -76,16 +83,28 @@ impl StaticWorld {
                 None,
             );
         }
-        // The walls enclose the map, so their inner faces are all the agent can meet: half
-        // spaces, whose sweeps are exact. A box thousands of units long is not: the GJK sweep
-        // of a capsule against it stopped 0.17 units late (its error scales with the shape).
+        // A box thousands of units long sweeps badly: the GJK sweep of the capsule against it
+        // stopped 0.17 units late (its error scales with the shape). Walls go in as segments
+        // no longer than WALL_SEGMENT, which sweep exactly and which the BVH never visits
+        // unless the agent is near them (half spaces, exact too, have unbounded boxes that
+        // every query visits: 35% slower).
         for wall in &layout.walls {
-            let inward = inward_normal(wall, layout);
-            let face = wall.centre + inward * wall.half_extents.dot(inward.abs());
-            world.insert_collider(
-                ColliderBuilder::halfspace(rapier3d::na::Unit::new_unchecked(inward)).translation(face),
-                None,
-            );
+            let long = if wall.half_extents.x > wall.half_extents.z {
+                Vec3::X
+            } else {
+                Vec3::Z
+            };
+            let length = 2.0 * wall.half_extents.dot(long);
+            let pieces = (length / WALL_SEGMENT).ceil().max(1.0) as usize;
+            let piece = length / pieces as f32;
+            let half = wall.half_extents - long * (wall.half_extents.dot(long) - piece * 0.5);
+            for i in 0..pieces {
+                let centre = wall.centre + long * (-0.5 * length + (i as f32 + 0.5) * piece);
+                world.insert_collider(
+                    ColliderBuilder::cuboid(half.x, half.y, half.z).translation(centre),
+                    None,
+                );
+            }
         }
         // One collision pass builds the broad phase's BVH; nothing moves in this world after.
         world.detect_collisions(&() as &dyn PhysicsHooks, &() as &dyn EventHandler);
@@ -103,6 +122,7 @@ impl StaticWorld {
             .query_pipeline_with_filter(QueryFilter::default().exclude_sensors());
         let mut position = position;
         let mut remaining = desired;
+        let mut touched = false;
         for _ in 0..MAX_SWEEPS {
             let length = remaining.length();
             if length <= 1.0e-7 {
@@ -125,6 +145,7 @@ impl StaticWorld {
                 break;
             };
             let travel = (hit.time_of_impact - SKIN).max(0.0);
+            touched = true;
             position += direction * travel;
             // Slide: keep the part of what is left that does not push into the obstacle.
             let normal = hit.normal1.with_y(0.0).normalize_or_zero();
@@ -134,24 +155,49 @@ impl StaticWorld {
                 remaining -= normal * into;
             }
         }
+        if touched {
+            position = self.keep_skin(&queries, position);
+        }
+        position
+    }
+
+    /// Pushes a capsule that ends a tick closer than [`SKIN`] to an obstacle back out to it.
+    ///
+    /// Sweeps are GJK iterations with a tolerance: sliding along a wall, a capsule grazing it
+    /// crept 3 mm in over 20,000 decisions. A distance query after any tick that touched
+    /// something removes the drift; a tick that touched nothing skips it.
+    fn keep_skin(&self, queries: &QueryPipeline, mut position: Vec3) -> Vec3 {
+        for _ in 0..2 {
+            let pose = Pose::from_translation(position);
+            let reach = self.agent_shape.compute_aabb(&pose).loosened(SKIN);
+            let mut pushed = false;
+            for (_, collider) in queries.intersect_aabb_conservative(reach) {
+                let Ok(Some(contact)) = rapier3d::parry::query::contact(
+                    &pose,
+                    &self.agent_shape,
+                    collider.position(),
+                    collider.shape(),
+                    SKIN,
+                ) else {
+                    continue;
+                };
+                if contact.dist < SKIN {
+                    // normal1 points from the agent into the obstacle.
+                    let out = -contact.normal1.with_y(0.0).normalize_or_zero();
+                    position += out * (SKIN - contact.dist);
+                    pushed = true;
+                }
+            }
+            if !pushed {
+                break;
+            }
+        }
         position
     }
 
     /// Number of colliders (trunks and walls).
     pub fn collider_count(&self) -> usize {
         self.world.colliders.len()
-    }
-}
-
-/// The unit normal of `wall`'s face towards the middle of the map.
-fn inward_normal(wall: &Wall, layout: &SceneLayout) -> Vec3 {
-    let middle: Vec3 = layout.walls.iter().map(|w| w.centre).sum::<Vec3>() / 4.0;
-    let to_middle = (middle - wall.centre).with_y(0.0);
-    // The wall's thin axis is the one it faces along.
-    if wall.half_extents.x < wall.half_extents.z {
-        Vec3::X * to_middle.x.signum()
-    } else {
-        Vec3::Z * to_middle.z.signum()
     }
 }
 
@@ -189,7 +235,7 @@ mod tests {
     fn free_motion_is_exact() {
         let layout = SceneLayout::generate(&SceneConfig::default(), 0);
         let world = StaticWorld::new(&layout, &BodyConfig::default());
-        assert_eq!(world.collider_count(), layout.trees.len() + 4);
+        assert!(world.collider_count() > layout.trees.len() + 4);
         let p = world.move_agent(Vec3::new(0.0, 0.5, 0.0), Vec3::new(0.03, 0.0, 0.0));
         assert!((p - Vec3::new(0.03, 0.5, 0.0)).length() < 1e-6, "{p}");
     }

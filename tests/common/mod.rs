@@ -26,5 +26,7 @@ pub fn walk_away(arena: &Arena) -> [f32; 3] {
 
 /// Steps one decision and returns the outputs.
 pub fn step(batch: &mut ArenaBatch, actions: &[[f32; 3]], out: &mut StepBuffers) {
-    batch.step(actions, &mut out.as_outputs()).expect("valid step");
+    batch
+        .step(actions, &mut out.as_outputs())
+        .expect("valid step");
 }
