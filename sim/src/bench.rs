@@ -97,3 +97,102 @@ pub fn physics(
         trials,
     })
 }
+
+/// Which frames a render measurement draws.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum RenderWork {
+    /// The scene under one condition.
+    Scene(crate::Condition),
+    /// A constant frame: dispatch and readback alone.
+    Empty,
+}
+
+/// One render (or render-empty, or step) measurement.
+#[derive(Clone, Debug, Serialize)]
+pub struct RenderBenchResult {
+    /// `"render"`, `"render-empty"` or `"step"` (`shared/DESIGN.md` §6).
+    pub bench: &'static str,
+    /// Arenas in the batch.
+    pub envs: usize,
+    /// Physics threads (`step` only; 0 otherwise).
+    pub threads: usize,
+    /// Condition name (`"none"` for render-empty).
+    pub condition: &'static str,
+    /// Frames per second (decisions per second for `step`).
+    pub sps: f64,
+    /// Milliseconds per batch.
+    pub ms: f64,
+    /// `Vulkan` or `Gl`.
+    pub backend: String,
+    /// Adapter name.
+    pub adapter: String,
+}
+
+/// Frames per second of rendering `envs` arenas (after random walks of a few decisions, so
+/// the views differ), or decisions per second of the whole step (physics, then render and
+/// readback) when `with_physics` is set.
+pub fn render(
+    envs: usize,
+    threads: usize,
+    work: RenderWork,
+    with_physics: bool,
+    render_config: crate::render::RenderConfig,
+    duration: Duration,
+) -> Result<RenderBenchResult, Box<dyn std::error::Error + Send + Sync>> {
+    let condition = match work {
+        RenderWork::Scene(c) => c,
+        RenderWork::Empty => crate::Condition::Normal,
+    };
+    let mut batch = ArenaBatch::new(BatchConfig {
+        num_arenas: envs,
+        threads,
+        conditions: crate::ConditionSchedule::Fixed(condition),
+        ..BatchConfig::default()
+    })?;
+    let mut renderer = crate::render::Renderer::new(render_config, &batch)?;
+    let mut frames = vec![0u8; envs * renderer.frame_bytes()];
+    let mut out = StepBuffers::new(envs);
+    let mut walker = crate::snapshot::Wanderer::new(envs, 1);
+    for _ in 0..20 {
+        batch.step(walker.next(), &mut out.as_outputs())?;
+    }
+    let mut once = |batch: &mut ArenaBatch, walker: &mut crate::snapshot::Wanderer| -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+        if with_physics {
+            batch.step(walker.next(), &mut out.as_outputs())?;
+        }
+        match work {
+            RenderWork::Scene(_) => renderer.render(batch, &mut frames)?,
+            RenderWork::Empty => renderer.render_empty(&mut frames)?,
+        }
+        Ok(())
+    };
+    let warm = Instant::now();
+    while warm.elapsed() < duration / 10 {
+        once(&mut batch, &mut walker)?;
+    }
+    let start = Instant::now();
+    let mut batches = 0u64;
+    while start.elapsed() < duration || batches < 3 {
+        once(&mut batch, &mut walker)?;
+        batches += 1;
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let info = renderer.adapter().clone();
+    Ok(RenderBenchResult {
+        bench: match (work, with_physics) {
+            (_, true) => "step",
+            (RenderWork::Empty, false) => "render-empty",
+            (RenderWork::Scene(_), false) => "render",
+        },
+        envs,
+        threads: if with_physics { threads } else { 0 },
+        condition: match work {
+            RenderWork::Scene(c) => c.name(),
+            RenderWork::Empty => "none",
+        },
+        sps: (batches * envs as u64) as f64 / seconds,
+        ms: seconds * 1e3 / batches as f64,
+        backend: format!("{:?}", info.backend),
+        adapter: info.name,
+    })
+}

@@ -16,7 +16,9 @@ pub mod curriculum;
 pub mod error;
 pub mod outputs;
 pub mod physics;
+pub mod render;
 pub mod scene;
+pub mod snapshot;
 
 pub use arena::Arena;
 pub use batch::ArenaBatch;

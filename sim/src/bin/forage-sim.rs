@@ -1,17 +1,17 @@
 //! `forage-sim`: the arena simulator's command line.
 
+use std::path::PathBuf;
 use std::time::Duration;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
-use forage_sim::bench;
+use forage_sim::bench::{self, RenderWork};
+use forage_sim::render::{list_adapters, AdapterSummary, BackendChoice, RenderConfig, Renderer};
+use forage_sim::snapshot::{contact_sheet, write_gif, Wanderer};
+use forage_sim::{ArenaBatch, BatchConfig, Condition, ConditionSchedule, StepBuffers};
 
 #[derive(Parser)]
-#[command(
-    name = "forage-sim",
-    version,
-    about = "Batched arenas of the Mouse vs. AI foraging task"
-)]
+#[command(name = "forage-sim", version, about = "Batched arenas of the Mouse vs. AI foraging task")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -19,18 +19,40 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Decisions per second of the physics and rules alone (no rendering).
+    /// Throughput: physics and rules alone, or (--render) the renderer and the whole step.
     Bench(BenchArgs),
+    /// The graphics adapters found, and the one `--backend` picks.
+    Info {
+        /// Adapter choice.
+        #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
+        backend: BackendChoice,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// A PNG contact sheet of every arena's view after some seeded random decisions.
+    Snapshot(SnapshotArgs),
+    /// An animated GIF of one arena walking about.
+    Record(RecordArgs),
 }
 
 #[derive(clap::Args)]
 struct BenchArgs {
-    /// Arena counts to measure, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "1,16,64,256,1024")]
-    envs: Vec<usize>,
-    /// Thread counts to measure, comma-separated.
+    /// Measure the renderer (frames/s per condition, the empty pass, the whole step).
+    #[arg(long)]
+    render: bool,
+    /// Arena counts, comma-separated [default: 1,16,64,256,1024; with --render 1,16,64,256].
+    #[arg(long, value_delimiter = ',')]
+    envs: Option<Vec<usize>>,
+    /// Physics thread counts, comma-separated (with --render: the step's, first value).
     #[arg(long, value_delimiter = ',', default_value = "1,2")]
     threads: Vec<usize>,
+    /// Conditions for --render, comma-separated names.
+    #[arg(long, value_delimiter = ',', default_value = "normal,fog,clutter,contrast,rdk")]
+    conditions: Vec<String>,
+    /// Adapter choice for --render.
+    #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
+    backend: BackendChoice,
     /// Seconds timed per measurement (plus a tenth as warm-up).
     #[arg(long, default_value_t = 1.0)]
     seconds: f64,
@@ -39,34 +61,84 @@ struct BenchArgs {
     json: bool,
 }
 
+#[derive(clap::Args)]
+struct SnapshotArgs {
+    /// Number of arenas (tiles).
+    #[arg(long, default_value_t = 16)]
+    envs: usize,
+    /// normal, fog, clutter, contrast, rdk, or mixed (arena i gets the i-th of all five).
+    #[arg(long, default_value = "normal")]
+    condition: String,
+    /// Batch seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Seeded random decisions before the picture.
+    #[arg(long, default_value_t = 10)]
+    steps: usize,
+    /// Output PNG.
+    #[arg(long)]
+    out: PathBuf,
+    /// Adapter choice.
+    #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
+    backend: BackendChoice,
+}
+
+#[derive(clap::Args)]
+struct RecordArgs {
+    /// Simulated seconds to record (10 decisions a second).
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// normal, fog, clutter, contrast or rdk.
+    #[arg(long, default_value = "normal")]
+    condition: String,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output GIF.
+    #[arg(long)]
+    out: PathBuf,
+    /// Adapter choice.
+    #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
+    backend: BackendChoice,
+}
+
 fn main() -> Result<()> {
     match Cli::parse().command {
-        Command::Bench(args) => run_bench(&args),
+        Command::Bench(args) if args.render => run_render_bench(&args),
+        Command::Bench(args) => run_physics_bench(&args),
+        Command::Info { backend, json } => run_info(backend, json),
+        Command::Snapshot(args) => run_snapshot(&args),
+        Command::Record(args) => run_record(&args),
     }
 }
 
-fn run_bench(args: &BenchArgs) -> Result<()> {
-    if !(args.seconds.is_finite() && args.seconds > 0.0) {
-        anyhow::bail!(
-            "--seconds {} is invalid: expected a number above 0",
-            args.seconds
-        );
+fn duration(seconds: f64) -> Result<Duration> {
+    if !(seconds.is_finite() && seconds > 0.0) {
+        bail!("--seconds {seconds} is invalid: expected a number above 0");
     }
-    let duration = Duration::from_secs_f64(args.seconds);
+    Ok(Duration::from_secs_f64(seconds))
+}
+
+fn schedule(name: &str) -> Result<ConditionSchedule> {
+    if name.eq_ignore_ascii_case("mixed") {
+        return Ok(ConditionSchedule::PerArena(Condition::ALL.to_vec()));
+    }
+    Condition::parse(name).map(ConditionSchedule::Fixed).with_context(|| {
+        format!("--condition {name} is unknown: expected normal, fog, clutter, contrast, rdk or mixed")
+    })
+}
+
+fn run_physics_bench(args: &BenchArgs) -> Result<()> {
+    let duration = duration(args.seconds)?;
+    let envs = args.envs.clone().unwrap_or_else(|| vec![1, 16, 64, 256, 1024]);
     if !args.json {
-        println!(
-            "physics + rules, random actions, default scene, {:.1} s each",
-            args.seconds
-        );
-        println!(
-            "{:>6} {:>8} {:>14} {:>14} {:>16}",
-            "envs", "threads", "decisions/s", "batch steps/s", "us/decision/thr"
-        );
+        println!("physics + rules, random actions, default scene, {:.1} s each", args.seconds);
+        println!("{:>6} {:>8} {:>14} {:>14} {:>16}", "envs", "threads", "decisions/s", "batch steps/s", "us/decision/thr");
     }
-    for &envs in &args.envs {
+    for &n in &envs {
         for &threads in &args.threads {
-            let r = bench::physics(envs, threads, duration)
-                .with_context(|| format!("benchmark of {envs} arenas on {threads} threads"))?;
+            let r = bench::physics(n, threads, duration)
+                .with_context(|| format!("benchmark of {n} arenas on {threads} threads"))?;
             if args.json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
@@ -77,5 +149,117 @@ fn run_bench(args: &BenchArgs) -> Result<()> {
             }
         }
     }
+    Ok(())
+}
+
+fn run_render_bench(args: &BenchArgs) -> Result<()> {
+    let duration = duration(args.seconds)?;
+    let envs = args.envs.clone().unwrap_or_else(|| vec![1, 16, 64, 256]);
+    let conditions = args
+        .conditions
+        .iter()
+        .map(|c| Condition::parse(c).with_context(|| format!("--conditions {c} is unknown: expected normal, fog, clutter, contrast or rdk")))
+        .collect::<Result<Vec<_>>>()?;
+    let threads = *args.threads.first().context("--threads needs a value")?;
+    let config = || RenderConfig { backend: args.backend, ..RenderConfig::default() };
+    let run = |n: usize, work: RenderWork, physics: bool| {
+        bench::render(n, threads, work, physics, config(), duration)
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(|| format!("render benchmark of {n} arenas"))
+    };
+    let mut header_done = false;
+    for &n in &envs {
+        let empty = run(n, RenderWork::Empty, false)?;
+        if args.json {
+            println!("{}", serde_json::to_string(&empty)?);
+        } else if !header_done {
+            println!("renderer on {} ({}), {:.1} s each; ratio = frames/s over the empty pass", empty.adapter, empty.backend, args.seconds);
+            println!("{:>6} {:>10} {:>12} {:>12} {:>7}", "envs", "condition", "frames/s", "empty fps", "ratio");
+            header_done = true;
+        }
+        for &c in &conditions {
+            let r = run(n, RenderWork::Scene(c), false)?;
+            if args.json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!("{:>6} {:>10} {:>12.0} {:>12.0} {:>7.2}", n, c.name(), r.sps, empty.sps, r.sps / empty.sps);
+            }
+        }
+        let step = run(n, RenderWork::Scene(Condition::Normal), true)?;
+        if args.json {
+            println!("{}", serde_json::to_string(&step)?);
+        } else {
+            println!("{:>6} {:>10} {:>12.0}   decisions/s: physics ({threads} thr) + render + readback", n, "step", step.sps);
+        }
+    }
+    Ok(())
+}
+
+fn run_info(backend: BackendChoice, json: bool) -> Result<()> {
+    let adapters: Vec<AdapterSummary> = list_adapters(BackendChoice::Auto).iter().map(AdapterSummary::from).collect();
+    let chosen = list_adapters(backend).first().map(AdapterSummary::from);
+    if json {
+        println!("{}", serde_json::json!({ "adapters": adapters, "chosen": chosen, "backend": backend }));
+    } else {
+        println!("adapters found:");
+        for a in &adapters {
+            println!("  {:<44} {:<7} {:<14} {}", a.name, a.backend, a.device_type, a.driver);
+        }
+        if adapters.is_empty() {
+            println!("  (none)");
+        }
+    }
+    match chosen {
+        Some(a) if !json => println!("--backend {backend:?} renders on: {} ({})", a.name, a.backend),
+        Some(_) => {}
+        None => bail!("{}", forage_sim::render::RenderError::NoAdapter { backend }),
+    }
+    Ok(())
+}
+
+fn run_snapshot(args: &SnapshotArgs) -> Result<()> {
+    let mut batch = ArenaBatch::new(BatchConfig {
+        num_arenas: args.envs,
+        seed: args.seed,
+        conditions: schedule(&args.condition)?,
+        ..BatchConfig::default()
+    })?;
+    let mut renderer = Renderer::new(RenderConfig { backend: args.backend, ..RenderConfig::default() }, &batch)?;
+    let mut out = StepBuffers::new(args.envs);
+    let mut walker = Wanderer::new(args.envs, args.seed);
+    for _ in 0..args.steps {
+        batch.step(walker.next(), &mut out.as_outputs())?;
+    }
+    let mut frames = vec![0u8; args.envs * renderer.frame_bytes()];
+    renderer.render(&batch, &mut frames)?;
+    let camera = &batch.config().task.camera;
+    contact_sheet(&frames, camera.width, camera.height)
+        .save(&args.out)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    eprintln!("wrote {} ({} tiles, {} on {})", args.out.display(), args.envs, args.condition, renderer.adapter().name);
+    Ok(())
+}
+
+fn run_record(args: &RecordArgs) -> Result<()> {
+    let steps = (duration(args.seconds)?.as_secs_f64() * 10.0).round() as usize;
+    let mut batch = ArenaBatch::new(BatchConfig {
+        num_arenas: 1,
+        seed: args.seed,
+        conditions: schedule(&args.condition)?,
+        ..BatchConfig::default()
+    })?;
+    let mut renderer = Renderer::new(RenderConfig { backend: args.backend, ..RenderConfig::default() }, &batch)?;
+    let mut out = StepBuffers::new(1);
+    let mut walker = Wanderer::new(1, args.seed);
+    let mut frames = Vec::with_capacity(steps);
+    for _ in 0..steps {
+        let mut frame = vec![0u8; renderer.frame_bytes()];
+        renderer.render(&batch, &mut frame)?;
+        frames.push(frame);
+        batch.step(walker.next(), &mut out.as_outputs())?;
+    }
+    let camera = &batch.config().task.camera;
+    write_gif(&args.out, &frames, camera.width, camera.height, 3, 100).with_context(|| format!("writing {}", args.out.display()))?;
+    eprintln!("wrote {} ({} frames)", args.out.display(), frames.len());
     Ok(())
 }

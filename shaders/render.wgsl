@@ -1,0 +1,385 @@
+// The batched observation renderer: one compute dispatch ray-casts every pixel of every arena
+// and writes packed u8 grey values straight into the readback buffer, frame-major, row-major,
+// with no atlas and no row padding (frame i starts at byte i * height * width).
+//
+// One invocation writes one u32 word: 4 consecutive bytes of that buffer, which may straddle
+// a row or a frame boundary. The scene is analytic: ground plane, sky, tree trunks (vertical
+// cylinders) and crowns (cones), the target sphere, four far walls. Trees come pre-culled and
+// sorted near to far per arena (CPU side), so a ray stops testing once the next tree cannot be
+// closer than what it already hit.
+
+struct Globals {
+    width: u32,
+    height: u32,
+    arena_count: u32,
+    total_bytes: u32,
+    max_visible: u32,
+    words_per_row_of_groups: u32,
+    _pad0: u32,
+    _pad1: u32,
+    // tan(half horizontal fov), tan(half vertical fov), near, far
+    lens: vec4<f32>,
+    // sun direction (towards the sun, unit), intensity
+    sun: vec4<f32>,
+    // wall planes: min x, max x, min z, max z
+    walls: vec4<f32>,
+    // wall height, ambient light, fog density, clutter strength
+    misc: vec4<f32>,
+    // contrast strength, rdk strength, rdk coherence, rdk dot density
+    knobs: vec4<f32>,
+    // fog box centre (xyz), fog strength
+    fog_centre: vec4<f32>,
+    // fog box half extents (xyz), seconds per decision
+    fog_half: vec4<f32>,
+};
+
+struct Arena {
+    // eye position, yaw
+    eye_yaw: vec4<f32>,
+    // target centre, target radius
+    goal: vec4<f32>,
+    // trial start (xyz), unused
+    start: vec4<f32>,
+    // condition code, decisions so far, seed, visible tree count
+    info: vec4<u32>,
+};
+
+struct Tree {
+    // base (xyz), trunk radius
+    base_r: vec4<f32>,
+    // trunk height, crown radius, crown height, grey tint
+    dims: vec4<f32>,
+};
+
+@group(0) @binding(0) var<uniform> globals: Globals;
+@group(0) @binding(1) var<storage, read> arenas: array<Arena>;
+@group(0) @binding(2) var<storage, read> trees: array<Tree>;
+@group(0) @binding(3) var<storage, read> visible: array<u32>;
+@group(0) @binding(4) var<storage, read_write> frames: array<u32>;
+
+const NORMAL: u32 = 0u;
+const FOG: u32 = 1u;
+const CLUTTER: u32 = 2u;
+const CONTRAST: u32 = 4u;
+const RDK: u32 = 5u;
+const CLUTTER_BLOBS: u32 = 10u;
+const NO_HIT: f32 = 1e30;
+
+// Integer hash (lowbias32): deterministic on every adapter, unlike sin-based hashes.
+fn hash(x: u32) -> u32 {
+    var v = x;
+    v ^= v >> 16u;
+    v *= 0x7feb352du;
+    v ^= v >> 15u;
+    v *= 0x846ca68bu;
+    v ^= v >> 16u;
+    return v;
+}
+
+fn hash3(a: u32, b: u32, c: u32) -> f32 {
+    return f32(hash(a ^ hash(b ^ hash(c))) >> 8u) / 16777216.0;
+}
+
+// Value noise on the integer lattice of p, seeded: smooth, in [0, 1].
+fn value_noise(p: vec2<f32>, seed: u32) -> f32 {
+    let cell = floor(p);
+    let f = p - cell;
+    let u = f * f * (3.0 - 2.0 * f);
+    let ix = u32(i32(cell.x) + 65536);
+    let iy = u32(i32(cell.y) + 65536);
+    let a = hash3(ix, iy, seed);
+    let b = hash3(ix + 1u, iy, seed);
+    let c = hash3(ix, iy + 1u, seed);
+    let d = hash3(ix + 1u, iy + 1u, seed);
+    return mix(mix(a, b, u.x), mix(c, d, u.x), u.y);
+}
+
+fn lambert(n: vec3<f32>) -> f32 {
+    return globals.misc.y + globals.sun.w * max(dot(n, globals.sun.xyz), 0.0);
+}
+
+struct Hit {
+    t: f32,
+    grey: f32,
+};
+
+fn sky(dir: vec3<f32>) -> f32 {
+    let up = dir.y / length(dir);
+    return mix(0.78, 0.95, clamp(up * 3.0, 0.0, 1.0));
+}
+
+fn ground(eye: vec3<f32>, dir: vec3<f32>, t: f32, hidden: bool) -> f32 {
+    if hidden {
+        return 0.5;
+    }
+    let p = eye + dir * t;
+    // Grass: two octaves of noise, faded to their mean with distance so far ground does not
+    // alias into speckle at 155 x 86.
+    let fine = value_noise(p.xz * 4.0, 11u);
+    let coarse = value_noise(p.xz * 0.35, 12u);
+    let fade = clamp(t / 25.0, 0.0, 1.0);
+    let grass = mix(fine, 0.5, fade) * 0.45 + coarse * 0.55;
+    return (0.30 + 0.22 * grass) * lambert(vec3<f32>(0.0, 1.0, 0.0));
+}
+
+fn sphere_t(eye: vec3<f32>, dir: vec3<f32>, centre: vec3<f32>, radius: f32) -> f32 {
+    let oc = eye - centre;
+    let a = dot(dir, dir);
+    let b = dot(oc, dir);
+    let c = dot(oc, oc) - radius * radius;
+    let disc = b * b - a * c;
+    if disc < 0.0 {
+        return NO_HIT;
+    }
+    let t = (-b - sqrt(disc)) / a;
+    if t < globals.lens.z {
+        return NO_HIT;
+    }
+    return t;
+}
+
+// Nearest trunk or crown along the ray, closer than `best`.
+fn trees_hit(eye: vec3<f32>, dir: vec3<f32>, arena: u32, count: u32, best_in: Hit) -> Hit {
+    var best = best_in;
+    let d2 = dir.xz;
+    let a = dot(d2, d2);
+    let inv_len = inverseSqrt(a);
+    let near = globals.lens.z;
+    for (var i = 0u; i < count; i++) {
+        let tree = trees[visible[arena * globals.max_visible + i]];
+        let rel = tree.base_r.xz - eye.xz;
+        let reach = max(tree.dims.y, tree.base_r.w);
+        let centre_dist = length(rel);
+        // Sorted near to far: nothing from here on can beat `best`.
+        if (centre_dist - reach) * inv_len > best.t {
+            break;
+        }
+        let tc = dot(rel, d2) / a;
+        let b2 = dot(rel, rel) - tc * tc * a;
+        if b2 > reach * reach {
+            continue;
+        }
+        let rt = tree.base_r.w;
+        let trunk_top = tree.base_r.y + tree.dims.x;
+        if b2 < rt * rt {
+            let t = tc - sqrt((rt * rt - b2) / a);
+            let y = eye.y + t * dir.y;
+            if t > near && t < best.t && y <= trunk_top {
+                let p = eye.xz + d2 * t - tree.base_r.xz;
+                let n = vec3<f32>(p.x, 0.0, p.y) / rt;
+                best = Hit(t, (0.20 + 0.06 * tree.dims.w) * lambert(n));
+            }
+        }
+        // Crown: the cone |xz - axis| = k (apex - y), from its base up to its apex.
+        let crown_base = tree.base_r.y + 0.6 * tree.dims.x;
+        let k = tree.dims.y / tree.dims.z;
+        let h0 = crown_base + tree.dims.z - eye.y;
+        let f = -rel;
+        let dy = dir.y;
+        let qa = a - k * k * dy * dy;
+        let qb = dot(f, d2) + k * k * h0 * dy;
+        let qc = dot(f, f) - k * k * h0 * h0;
+        let disc = qb * qb - qa * qc;
+        if disc >= 0.0 && abs(qa) > 1e-12 {
+            let s = sqrt(disc);
+            let t0 = (-qb - s) / qa;
+            let t1 = (-qb + s) / qa;
+            let lo = min(t0, t1);
+            let hi = max(t0, t1);
+            var tc_hit = NO_HIT;
+            let y_lo = eye.y + lo * dy;
+            if lo > near && y_lo >= crown_base && y_lo <= crown_base + tree.dims.z {
+                tc_hit = lo;
+            } else {
+                let y_hi = eye.y + hi * dy;
+                if hi > near && y_hi >= crown_base && y_hi <= crown_base + tree.dims.z {
+                    tc_hit = hi;
+                }
+            }
+            if tc_hit < best.t {
+                let p = eye.xz + d2 * tc_hit - tree.base_r.xz;
+                let n = normalize(vec3<f32>(normalize(p).x, k, normalize(p).y));
+                best = Hit(tc_hit, (0.16 + 0.08 * tree.dims.w) * lambert(n));
+            }
+        }
+        // The crown's underside, seen from below.
+        if dy > 0.0 {
+            let t = (crown_base - eye.y) / dy;
+            let p = eye.xz + d2 * t - tree.base_r.xz;
+            if t > near && t < best.t && dot(p, p) <= tree.dims.y * tree.dims.y {
+                best = Hit(t, 0.12 + 0.04 * tree.dims.w);
+            }
+        }
+    }
+    return best;
+}
+
+fn walls_hit(eye: vec3<f32>, dir: vec3<f32>, best_in: Hit) -> Hit {
+    var best = best_in;
+    var t = NO_HIT;
+    var n = vec3<f32>(0.0);
+    if dir.x > 0.0 {
+        t = (globals.walls.y - eye.x) / dir.x;
+        n = vec3<f32>(-1.0, 0.0, 0.0);
+    } else if dir.x < 0.0 {
+        t = (globals.walls.x - eye.x) / dir.x;
+        n = vec3<f32>(1.0, 0.0, 0.0);
+    }
+    var tz = NO_HIT;
+    var nz = vec3<f32>(0.0);
+    if dir.z > 0.0 {
+        tz = (globals.walls.w - eye.z) / dir.z;
+        nz = vec3<f32>(0.0, 0.0, -1.0);
+    } else if dir.z < 0.0 {
+        tz = (globals.walls.z - eye.z) / dir.z;
+        nz = vec3<f32>(0.0, 0.0, 1.0);
+    }
+    if tz < t {
+        t = tz;
+        n = nz;
+    }
+    let y = eye.y + t * dir.y;
+    if t < best.t && y >= 0.0 && y <= globals.misc.x {
+        best = Hit(t, 0.42 * lambert(n));
+    }
+    return best;
+}
+
+// Floating blobs between the trial's start and its target, fixed per trial, bobbing slowly.
+fn clutter_hit(eye: vec3<f32>, dir: vec3<f32>, arena: Arena, seconds: f32, best_in: Hit) -> Hit {
+    var best = best_in;
+    let start = arena.start.xyz;
+    let span = arena.goal.xyz - start;
+    let trial_seed = hash(arena.info.z * 7919u + u32(arena.goal.z * 1000.0 + 100000.0));
+    let count = u32(f32(CLUTTER_BLOBS) * globals.misc.w);
+    for (var i = 0u; i < count; i++) {
+        let u = 0.15 + 0.7 * hash3(trial_seed, i, 1u);
+        let side = (hash3(trial_seed, i, 2u) - 0.5) * 1.6;
+        let lift = 0.15 + 0.8 * hash3(trial_seed, i, 3u);
+        let radius = 0.05 + 0.1 * hash3(trial_seed, i, 4u);
+        let phase = 6.2831853 * hash3(trial_seed, i, 5u);
+        let across = normalize(vec3<f32>(-span.z, 0.0, span.x) + vec3<f32>(1e-6, 0.0, 0.0));
+        let centre = start + span * u + across * side
+            + vec3<f32>(0.0, lift - 0.5 + 0.05 * sin(seconds * 1.3 + phase), 0.0);
+        let t = sphere_t(eye, dir, centre, radius);
+        if t < best.t {
+            let n = normalize(eye + dir * t - centre);
+            best = Hit(t, (0.15 + 0.5 * hash3(trial_seed, i, 6u)) * lambert(n));
+        }
+    }
+    return best;
+}
+
+// Drifting fog in its box: the light the ray's path through the box scatters towards white.
+fn fog(eye: vec3<f32>, dir: vec3<f32>, t_end: f32, grey: f32, seconds: f32) -> f32 {
+    let lo = globals.fog_centre.xyz - globals.fog_half.xyz;
+    let hi = globals.fog_centre.xyz + globals.fog_half.xyz;
+    let inv = 1.0 / dir;
+    let ta = (lo - eye) * inv;
+    let tb = (hi - eye) * inv;
+    let t_near = max(max(min(ta.x, tb.x), min(ta.y, tb.y)), max(min(ta.z, tb.z), 0.0));
+    let t_far = min(min(max(ta.x, tb.x), max(ta.y, tb.y)), min(max(ta.z, tb.z), t_end));
+    if t_far <= t_near {
+        return grey;
+    }
+    let mid = eye + dir * (0.5 * (t_near + t_far));
+    // Puffs 2-3 units across, drifting along +z.
+    let puff = value_noise(mid.xz / 2.5 + vec2<f32>(0.0, seconds * 0.3), 21u);
+    let path = (t_far - t_near) * length(dir);
+    let amount = 1.0 - exp(-globals.misc.z * globals.fog_centre.w * path * (0.5 + puff));
+    return mix(grey, 0.96, amount);
+}
+
+fn pixel(index: u32) -> f32 {
+    let frame_bytes = globals.width * globals.height;
+    let a = index / frame_bytes;
+    let within = index - a * frame_bytes;
+    let row = within / globals.width;
+    let col = within - row * globals.width;
+    let arena = arenas[a];
+    let condition = arena.info.x;
+    let seconds = f32(arena.info.y) * globals.fog_half.w;
+
+    let eye = arena.eye_yaw.xyz;
+    let yaw = arena.eye_yaw.w;
+    let fwd = vec3<f32>(cos(yaw), 0.0, sin(yaw));
+    let right = vec3<f32>(-sin(yaw), 0.0, cos(yaw));
+    let ndc_x = (f32(col) + 0.5) / f32(globals.width) * 2.0 - 1.0;
+    let ndc_y = 1.0 - (f32(row) + 0.5) / f32(globals.height) * 2.0;
+    let dir = fwd + right * (ndc_x * globals.lens.x) + vec3<f32>(0.0, ndc_y * globals.lens.y, 0.0);
+
+    var hit = Hit(globals.lens.w, sky(dir));
+    let hidden_terrain = condition == CONTRAST;
+    if dir.y < 0.0 {
+        let t = -eye.y / dir.y;
+        if t < hit.t {
+            hit = Hit(t, ground(eye, dir, t, hidden_terrain));
+        }
+    }
+    hit = walls_hit(eye, dir, hit);
+    if !hidden_terrain {
+        hit = trees_hit(eye, dir, a, arena.info.w, hit);
+    }
+    let tt = sphere_t(eye, dir, arena.goal.xyz, arena.goal.w);
+    if tt < hit.t {
+        let n = normalize(eye + dir * tt - arena.goal.xyz);
+        hit = Hit(tt, 0.55 * lambert(n));
+    }
+    if condition == CLUTTER {
+        hit = clutter_hit(eye, dir, arena, seconds, hit);
+    }
+
+    var grey = hit.grey;
+    if condition == FOG {
+        grey = fog(eye, dir, hit.t, grey, seconds);
+    } else if condition == CONTRAST {
+        // out = (noise - 0.5) * image + 0.5 with noise in cells of 6 px, re-drawn 5 times a second.
+        let tick = u32(seconds * 5.0);
+        let n = value_noise(vec2<f32>(f32(col), f32(row)) / 6.0, hash(arena.info.z ^ (tick * 0x9e3779b9u)));
+        grey = mix(grey, (n - 0.5) * grey + 0.5, globals.knobs.x);
+    } else if condition == RDK {
+        // Dots on a 3 px lattice; a moves_together share drifts right one cell a decision, the rest
+        // jump at random every decision.
+        let decision = arena.info.y;
+        let cell_x = col / 3u;
+        let cell_y = row / 3u;
+        let moves_together = hash3(cell_x, cell_y, arena.info.z ^ 0x51u) < globals.knobs.z;
+        var key = hash(cell_y * 1031u + ((cell_x + 1024u - (decision % 1024u)) % 1024u) * 7u + arena.info.z);
+        if !moves_together {
+            key = hash(cell_y * 1031u + cell_x * 7u + decision * 92821u + arena.info.z);
+        }
+        let dot_here = f32(key >> 8u) / 16777216.0 < globals.knobs.w * globals.knobs.y;
+        if dot_here {
+            grey = select(0.0, 1.0, (key & 1u) == 1u);
+        }
+    }
+    return clamp(grey, 0.0, 1.0);
+}
+
+@compute @workgroup_size(64)
+fn render(@builtin(global_invocation_id) id: vec3<u32>) {
+    let word = id.x + id.y * globals.words_per_row_of_groups;
+    let first = word * 4u;
+    if first >= globals.total_bytes {
+        return;
+    }
+    var packed = 0u;
+    for (var k = 0u; k < 4u; k++) {
+        let index = first + k;
+        if index < globals.total_bytes {
+            let v = u32(pixel(index) * 255.0 + 0.5);
+            packed |= v << (8u * k);
+        }
+    }
+    frames[word] = packed;
+}
+
+// The floor cost: the same dispatch and readback, one constant byte per pixel.
+@compute @workgroup_size(64)
+fn render_empty(@builtin(global_invocation_id) id: vec3<u32>) {
+    let word = id.x + id.y * globals.words_per_row_of_groups;
+    if word * 4u >= globals.total_bytes {
+        return;
+    }
+    frames[word] = 0x80808080u;
+}

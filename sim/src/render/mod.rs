@@ -1,0 +1,547 @@
+//! The batched observation renderer: every arena's frame in one wgpu compute dispatch.
+//!
+//! Why a compute ray-caster and not a raster pass: the scene is analytic (ground plane, sky,
+//! vertical cylinders and cones, one sphere, four planes), so one dispatch can write packed u8
+//! pixels of all N arenas straight into the buffer that is read back, frame-major and
+//! unpadded, as the IPC layer wants them: no atlas, no un-tiling, no per-tile viewports, and
+//! no vertex work. Trees are culled and sorted per arena on the CPU (a few microseconds for
+//! 64 arenas), so a ray tests only what its camera can see, nearest first.
+//!
+//! The shader is `shaders/render.wgsl`; its layouts are mirrored here in `#[repr(C)]` structs.
+
+mod context;
+
+use bytemuck::{Pod, Zeroable};
+use glam::Vec3;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::camera::{forward, right};
+use crate::ArenaBatch;
+
+pub use context::{list_adapters, AdapterSummary, BackendChoice, GpuContext};
+
+const SHADER: &str = include_str!("../../../shaders/render.wgsl");
+const WORKGROUP: u32 = 64;
+const MAX_GROUPS_X: u32 = 65_535;
+
+/// Why rendering could not start or a frame could not be made.
+#[derive(Debug, Error)]
+pub enum RenderError {
+    /// No adapter offers the asked-for backend.
+    #[error(
+        "no graphics adapter found for backend {backend:?}: install a Vulkan driver \
+         (`apt-get install -y mesa-vulkan-drivers libvulkan1`, lavapipe runs on any CPU) or \
+         the GL one (`apt-get install -y libegl1 libegl-mesa0 libgl1-mesa-dri`), or pick \
+         another `--backend`"
+    )]
+    NoAdapter {
+        /// The backend choice that found nothing.
+        backend: BackendChoice,
+    },
+    /// The adapter refused to open a device.
+    #[error("adapter {adapter} refused a device: {reason}")]
+    Device {
+        /// Adapter name.
+        adapter: String,
+        /// wgpu's message.
+        reason: String,
+    },
+    /// The frame buffer handed in does not fit the batch.
+    #[error("frame buffer holds {got} bytes, expected {expected} (arenas x height x width)")]
+    FrameBuffer {
+        /// Its length.
+        got: usize,
+        /// Arenas times frame bytes.
+        expected: usize,
+    },
+    /// The batch has another arena count than the renderer was built for.
+    #[error("batch has {got} arenas, the renderer was built for {expected}")]
+    ArenaCount {
+        /// Arenas in the batch.
+        got: usize,
+        /// Arenas the renderer holds buffers for.
+        expected: usize,
+    },
+    /// Reading the frames back failed.
+    #[error("reading frames back failed: {0}")]
+    Readback(String),
+}
+
+/// The fog perturbation (condition 1).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FogConfig {
+    /// Centre of the fog box. Default (4, 1.5, 0).
+    pub centre: Vec3,
+    /// Half extents of the box. Default (7.5, 2, 15): 15 x 4 x 30 units.
+    pub half_extents: Vec3,
+    /// Extinction per unit of path at strength 1. Default 0.35.
+    pub density: f32,
+}
+
+impl Default for FogConfig {
+    fn default() -> Self {
+        Self {
+            centre: Vec3::new(4.0, 1.5, 0.0),
+            half_extents: Vec3::new(7.5, 2.0, 15.0),
+            density: 0.35,
+        }
+    }
+}
+
+/// How strong each perturbation is: 1 is the evaluation's look, 0 removes it (training-time
+/// domain randomisation varies these).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PerturbationStrength {
+    /// Scales the fog's density. Default 1.
+    pub fog: f32,
+    /// Share of the 10 blobs drawn. Default 1.
+    pub clutter: f32,
+    /// Blend towards the noise-modulated frame. Default 1.
+    pub contrast: f32,
+    /// Scales the dot density. Default 1.
+    pub rdk: f32,
+}
+
+impl Default for PerturbationStrength {
+    fn default() -> Self {
+        Self {
+            fog: 1.0,
+            clutter: 1.0,
+            contrast: 1.0,
+            rdk: 1.0,
+        }
+    }
+}
+
+/// Renderer settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RenderConfig {
+    /// Adapter choice. Default `Auto`.
+    #[serde(skip)]
+    pub backend: BackendChoice,
+    /// Most trees one arena's rays test, nearest first. Default 48.
+    pub max_visible_trees: usize,
+    /// Trees farther than this are not drawn. Default 250.
+    pub tree_view_distance: f32,
+    /// Direction towards the sun. Default (-0.4, 0.8, 0.3), normalised.
+    pub sun_direction: Vec3,
+    /// Sun intensity. Default 0.8.
+    pub sun_intensity: f32,
+    /// Ambient light. Default 0.45.
+    pub ambient: f32,
+    /// The fog box. Default [`FogConfig::default`].
+    pub fog: FogConfig,
+    /// Perturbation strengths. Default all 1.
+    pub strength: PerturbationStrength,
+    /// Share of RDK dots that move coherently. Default 0.5.
+    pub rdk_coherence: f32,
+    /// Share of RDK lattice cells holding a dot at strength 1. Default 0.15.
+    pub rdk_density: f32,
+}
+
+impl Default for RenderConfig {
+    fn default() -> Self {
+        Self {
+            backend: BackendChoice::Auto,
+            max_visible_trees: 48,
+            tree_view_distance: 250.0,
+            sun_direction: Vec3::new(-0.4, 0.8, 0.3).normalize(),
+            sun_intensity: 0.8,
+            ambient: 0.45,
+            fog: FogConfig::default(),
+            strength: PerturbationStrength::default(),
+            rdk_coherence: 0.5,
+            rdk_density: 0.15,
+        }
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct GlobalsGpu {
+    width: u32,
+    height: u32,
+    arena_count: u32,
+    total_bytes: u32,
+    max_visible: u32,
+    words_per_row_of_groups: u32,
+    _pad: [u32; 2],
+    lens: [f32; 4],
+    sun: [f32; 4],
+    walls: [f32; 4],
+    misc: [f32; 4],
+    knobs: [f32; 4],
+    fog_centre: [f32; 4],
+    fog_half: [f32; 4],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct ArenaGpu {
+    eye_yaw: [f32; 4],
+    target: [f32; 4],
+    start: [f32; 4],
+    info: [u32; 4],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct TreeGpu {
+    base_r: [f32; 4],
+    dims: [f32; 4],
+}
+
+/// A tree as the culling pass sees it.
+#[derive(Clone, Copy)]
+struct CullTree {
+    x: f32,
+    z: f32,
+    reach: f32,
+}
+
+/// Renders the observation of every arena of a batch.
+pub struct Renderer {
+    ctx: GpuContext,
+    config: RenderConfig,
+    pipeline: wgpu::ComputePipeline,
+    empty_pipeline: wgpu::ComputePipeline,
+    bind_group: wgpu::BindGroup,
+    arena_buffer: wgpu::Buffer,
+    visible_buffer: wgpu::Buffer,
+    frame_buffer: wgpu::Buffer,
+    /// A separate mappable copy target where storage buffers cannot be mapped.
+    readback: Option<wgpu::Buffer>,
+    arena_count: usize,
+    frame_bytes: usize,
+    padded_bytes: u64,
+    groups: (u32, u32),
+    /// Per layout: where its trees start in the tree buffer, and their culling data.
+    layout_trees: Vec<(u32, Vec<CullTree>)>,
+    // Scratch, reused every frame.
+    arena_data: Vec<ArenaGpu>,
+    visible_data: Vec<u32>,
+    candidates: Vec<(f32, u32)>,
+}
+
+impl Renderer {
+    /// Opens the adapter, uploads the maps of `batch` and makes every buffer frames need.
+    pub fn new(config: RenderConfig, batch: &ArenaBatch) -> Result<Renderer, RenderError> {
+        let ctx = GpuContext::new(config.backend)?;
+        let device = &ctx.device;
+        let task = &batch.config().task;
+        let camera = &task.camera;
+        let (width, height) = (camera.width as usize, camera.height as usize);
+        let arena_count = batch.len();
+        let frame_bytes = width * height;
+        let total_bytes = arena_count * frame_bytes;
+        let padded_bytes = (total_bytes as u64).div_ceil(4) * 4;
+        let words = (padded_bytes / 4) as u32;
+        let groups_total = words.div_ceil(WORKGROUP);
+        let groups_x = groups_total.clamp(1, MAX_GROUPS_X);
+        let groups_y = groups_total.div_ceil(groups_x);
+
+        let mut trees = Vec::new();
+        let mut layout_trees = Vec::new();
+        for layout in batch.layouts() {
+            let offset = trees.len() as u32;
+            let mut cull = Vec::with_capacity(layout.trees.len());
+            for (i, t) in layout.trees.iter().enumerate() {
+                // A tint per tree so that neighbours do not merge into one silhouette.
+                let tint = ((i as u32).wrapping_mul(2_654_435_761) >> 8) as f32 / 16_777_216.0;
+                trees.push(TreeGpu {
+                    base_r: [t.base.x, t.base.y, t.base.z, t.trunk_radius],
+                    dims: [t.trunk_height, t.crown_radius, t.crown_height, tint],
+                });
+                cull.push(CullTree {
+                    x: t.base.x,
+                    z: t.base.z,
+                    reach: t.crown_radius.max(t.trunk_radius),
+                });
+            }
+            layout_trees.push((offset, cull));
+        }
+        if trees.is_empty() {
+            // wgpu refuses empty storage buffers; the shader never reads this one.
+            trees.push(TreeGpu::zeroed());
+        }
+
+        let walls = &batch.config().scene;
+        let fog = &config.fog;
+        let globals = GlobalsGpu {
+            width: width as u32,
+            height: height as u32,
+            arena_count: arena_count as u32,
+            total_bytes: total_bytes as u32,
+            max_visible: config.max_visible_trees as u32,
+            words_per_row_of_groups: groups_x * WORKGROUP,
+            _pad: [0; 2],
+            lens: [
+                camera.half_horizontal_fov().tan(),
+                (camera.vertical_fov_deg.to_radians() * 0.5).tan(),
+                camera.near,
+                camera.far,
+            ],
+            sun: [
+                config.sun_direction.x,
+                config.sun_direction.y,
+                config.sun_direction.z,
+                config.sun_intensity,
+            ],
+            walls: [walls.wall_x.x, walls.wall_x.y, walls.wall_z.x, walls.wall_z.y],
+            misc: [walls.wall_height, config.ambient, fog.density, config.strength.clutter],
+            knobs: [
+                config.strength.contrast,
+                config.strength.rdk,
+                config.rdk_coherence,
+                config.rdk_density,
+            ],
+            fog_centre: [fog.centre.x, fog.centre.y, fog.centre.z, config.strength.fog],
+            fog_half: [
+                fog.half_extents.x,
+                fog.half_extents.y,
+                fog.half_extents.z,
+                task.tick_seconds * task.decision_period as f32,
+            ],
+        };
+
+        use wgpu::util::DeviceExt;
+        let globals_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("globals"),
+            contents: bytemuck::bytes_of(&globals),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let tree_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("trees"),
+            contents: bytemuck::cast_slice(&trees),
+            usage: wgpu::BufferUsages::STORAGE,
+        });
+        let arena_buffer = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("arenas"),
+            size: (arena_count * std::mem::size_of::<ArenaGpu>()) as u64,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let visible_buffer = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("visible trees"),
+            size: (arena_count * config.max_visible_trees.max(1) * 4) as u64,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let frame_usage = if ctx.mappable_storage {
+            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::MAP_READ
+        } else {
+            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC
+        };
+        let frame_buffer = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("frames"),
+            size: padded_bytes,
+            usage: frame_usage,
+            mapped_at_creation: false,
+        });
+        let readback = (!ctx.mappable_storage).then(|| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("frames readback"),
+                size: padded_bytes,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        });
+
+        let storage = |binding, read_only| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Storage { read_only },
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        };
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("render"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                },
+                storage(1, true),
+                storage(2, true),
+                storage(3, true),
+                storage(4, false),
+            ],
+        });
+        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("render"),
+            layout: &layout,
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: globals_buffer.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 1, resource: arena_buffer.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 2, resource: tree_buffer.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 3, resource: visible_buffer.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 4, resource: frame_buffer.as_entire_binding() },
+            ],
+        });
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("render"),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("render.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(SHADER.into()),
+        });
+        let make = |entry: &str| {
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout: Some(&pipeline_layout),
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: Default::default(),
+                cache: None,
+            })
+        };
+        let pipeline = make("render");
+        let empty_pipeline = make("render_empty");
+
+        Ok(Renderer {
+            arena_data: vec![ArenaGpu::zeroed(); arena_count],
+            visible_data: vec![0; arena_count * config.max_visible_trees.max(1)],
+            candidates: Vec::with_capacity(layout_trees.iter().map(|(_, t)| t.len()).max().unwrap_or(0)),
+            ctx,
+            config,
+            pipeline,
+            empty_pipeline,
+            bind_group,
+            arena_buffer,
+            visible_buffer,
+            frame_buffer,
+            readback,
+            arena_count,
+            frame_bytes,
+            padded_bytes,
+            groups: (groups_x, groups_y),
+            layout_trees,
+        })
+    }
+
+    /// The adapter frames are rendered on.
+    pub fn adapter(&self) -> &wgpu::AdapterInfo {
+        &self.ctx.info
+    }
+
+    /// Bytes of one frame (height x width).
+    pub fn frame_bytes(&self) -> usize {
+        self.frame_bytes
+    }
+
+    /// Renders every arena's current view into `frames` (arena-major, row-major, one byte a
+    /// pixel, `arenas x height x width` bytes).
+    pub fn render(&mut self, batch: &ArenaBatch, frames: &mut [u8]) -> Result<(), RenderError> {
+        self.check(batch.len(), frames.len())?;
+        self.prepare(batch);
+        let queue = &self.ctx.queue;
+        queue.write_buffer(&self.arena_buffer, 0, bytemuck::cast_slice(&self.arena_data));
+        queue.write_buffer(&self.visible_buffer, 0, bytemuck::cast_slice(&self.visible_data));
+        self.dispatch(false, frames)
+    }
+
+    /// The floor cost of this machine: the same dispatch and readback, a constant frame.
+    pub fn render_empty(&mut self, frames: &mut [u8]) -> Result<(), RenderError> {
+        self.check(self.arena_count, frames.len())?;
+        self.dispatch(true, frames)
+    }
+
+    fn check(&self, arenas: usize, bytes: usize) -> Result<(), RenderError> {
+        if arenas != self.arena_count {
+            return Err(RenderError::ArenaCount { got: arenas, expected: self.arena_count });
+        }
+        let expected = self.arena_count * self.frame_bytes;
+        if bytes != expected {
+            return Err(RenderError::FrameBuffer { got: bytes, expected });
+        }
+        Ok(())
+    }
+
+    /// Camera and target of every arena, and its trees in view, nearest first.
+    fn prepare(&mut self, batch: &ArenaBatch) {
+        let task = &batch.config().task;
+        let (sin_h, cos_h) = task.camera.half_horizontal_fov().sin_cos();
+        let max_visible = self.config.max_visible_trees;
+        let view = self.config.tree_view_distance;
+        let start = task.start;
+        for (i, arena) in batch.arenas().iter().enumerate() {
+            let eye = arena.position();
+            let yaw = arena.yaw();
+            let target = arena.target();
+            let (offset, cull) = &self.layout_trees[arena.layout()];
+            let (fwd, side) = (forward(yaw), right(yaw));
+            self.candidates.clear();
+            for (j, t) in cull.iter().enumerate() {
+                let (dx, dz) = (t.x - eye.x, t.z - eye.z);
+                let ahead = dx * fwd.x + dz * fwd.z;
+                let aside = (dx * side.x + dz * side.z).abs();
+                let dist = (dx * dx + dz * dz).sqrt();
+                // In the 2D view wedge, widened by the tree's reach.
+                if dist - t.reach < view && ahead > -t.reach && aside * cos_h - ahead * sin_h <= t.reach {
+                    self.candidates.push((dist, offset + j as u32));
+                }
+            }
+            self.candidates.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+            let count = self.candidates.len().min(max_visible);
+            let slots = &mut self.visible_data[i * max_visible..][..max_visible];
+            for (slot, (_, index)) in slots.iter_mut().zip(&self.candidates[..count]) {
+                *slot = *index;
+            }
+            self.arena_data[i] = ArenaGpu {
+                eye_yaw: [eye.x, eye.y, eye.z, yaw],
+                target: [target.x, target.y, target.z, task.body.target_radius],
+                start: [start.x, task.camera.eye_height, start.y, 0.0],
+                info: [
+                    u32::from(arena.condition().code()),
+                    arena.decisions() as u32,
+                    arena.seed() as u32,
+                    count as u32,
+                ],
+            };
+        }
+    }
+
+    fn dispatch(&mut self, empty: bool, frames: &mut [u8]) -> Result<(), RenderError> {
+        let device = &self.ctx.device;
+        let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("render") });
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("render"),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(if empty { &self.empty_pipeline } else { &self.pipeline });
+            pass.set_bind_group(0, &self.bind_group, &[]);
+            pass.dispatch_workgroups(self.groups.0, self.groups.1, 1);
+        }
+        if let Some(readback) = &self.readback {
+            encoder.copy_buffer_to_buffer(&self.frame_buffer, 0, readback, 0, self.padded_bytes);
+        }
+        self.ctx.queue.submit([encoder.finish()]);
+        let source = self.readback.as_ref().unwrap_or(&self.frame_buffer);
+        let slice = source.slice(..);
+        slice.map_async(wgpu::MapMode::Read, |_| {});
+        device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| RenderError::Readback(e.to_string()))?;
+        {
+            let mapped = slice
+                .get_mapped_range()
+                .map_err(|e| RenderError::Readback(e.to_string()))?;
+            frames.copy_from_slice(&mapped[..frames.len()]);
+        }
+        source.unmap();
+        Ok(())
+    }
+}
