@@ -323,7 +323,7 @@ fn pixel(index: u32) -> f32 {
     let tt = sphere_t(eye, dir, arena.goal.xyz, arena.goal.w);
     if tt < hit.t {
         let n = normalize(eye + dir * tt - arena.goal.xyz);
-        hit = Hit(tt, 0.55 * lambert(n));
+        hit = Hit(tt, 0.8 * lambert(n));
     }
     if condition == CLUTTER {
         hit = clutter_hit(eye, dir, arena, seconds, hit);

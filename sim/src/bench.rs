@@ -154,11 +154,13 @@ pub fn render(
     let mut out = StepBuffers::new(envs);
     let mut walker = crate::snapshot::Wanderer::new(envs, 1);
     for _ in 0..20 {
-        batch.step(walker.next(), &mut out.as_outputs())?;
+        batch.step(walker.actions(), &mut out.as_outputs())?;
     }
-    let mut once = |batch: &mut ArenaBatch, walker: &mut crate::snapshot::Wanderer| -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    let mut once = |batch: &mut ArenaBatch,
+                    walker: &mut crate::snapshot::Wanderer|
+     -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         if with_physics {
-            batch.step(walker.next(), &mut out.as_outputs())?;
+            batch.step(walker.actions(), &mut out.as_outputs())?;
         }
         match work {
             RenderWork::Scene(_) => renderer.render(batch, &mut frames)?,

@@ -25,8 +25,8 @@ impl Wanderer {
     }
 
     /// The next decision's actions.
-    pub fn next(&mut self) -> &[[f32; 3]] {
-        if self.decisions % 5 == 0 {
+    pub fn actions(&mut self) -> &[[f32; 3]] {
+        if self.decisions.is_multiple_of(5) {
             for a in &mut self.held {
                 *a = [
                     self.rng.random_range(-0.5..=0.5),
@@ -54,7 +54,10 @@ pub fn contact_sheet(frames: &[u8], width: u32, height: u32) -> GrayImage {
     );
     for (i, frame) in frames.chunks_exact(frame_bytes).enumerate() {
         let (cx, cy) = (i as u32 % cols, i as u32 / cols);
-        let (ox, oy) = (gutter + cx * (width + gutter), gutter + cy * (height + gutter));
+        let (ox, oy) = (
+            gutter + cx * (width + gutter),
+            gutter + cy * (height + gutter),
+        );
         for (y, row) in frame.chunks_exact(width as usize).enumerate() {
             for (x, &v) in row.iter().enumerate() {
                 sheet.put_pixel(ox + x as u32, oy + y as u32, Luma([v]));
@@ -66,7 +69,14 @@ pub fn contact_sheet(frames: &[u8], width: u32, height: u32) -> GrayImage {
 
 /// Writes a sequence of grey frames as an animated GIF, `delay_ms` per frame, scaled up
 /// `scale` times so it can be looked at.
-pub fn write_gif(path: &Path, frames: &[Vec<u8>], width: u32, height: u32, scale: u32, delay_ms: u32) -> image::ImageResult<()> {
+pub fn write_gif(
+    path: &Path,
+    frames: &[Vec<u8>],
+    width: u32,
+    height: u32,
+    scale: u32,
+    delay_ms: u32,
+) -> image::ImageResult<()> {
     use image::codecs::gif::{GifEncoder, Repeat};
     use image::{Delay, Frame, Rgba, RgbaImage};
     let file = std::fs::File::create(path)?;
@@ -77,7 +87,12 @@ pub fn write_gif(path: &Path, frames: &[Vec<u8>], width: u32, height: u32, scale
             let v = frame[((y / scale) * width + x / scale) as usize];
             Rgba([v, v, v, 255])
         });
-        encoder.encode_frame(Frame::from_parts(img, 0, 0, Delay::from_numer_denom_ms(delay_ms, 1)))?;
+        encoder.encode_frame(Frame::from_parts(
+            img,
+            0,
+            0,
+            Delay::from_numer_denom_ms(delay_ms, 1),
+        ))?;
     }
     Ok(())
 }

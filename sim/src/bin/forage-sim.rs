@@ -8,10 +8,16 @@ use clap::{Parser, Subcommand};
 use forage_sim::bench::{self, RenderWork};
 use forage_sim::render::{list_adapters, AdapterSummary, BackendChoice, RenderConfig, Renderer};
 use forage_sim::snapshot::{contact_sheet, write_gif, Wanderer};
-use forage_sim::{ArenaBatch, BatchConfig, Condition, ConditionSchedule, StepBuffers};
+use forage_sim::{
+    ArenaBatch, BatchConfig, Condition, ConditionSchedule, CurriculumMode, StepBuffers,
+};
 
 #[derive(Parser)]
-#[command(name = "forage-sim", version, about = "Batched arenas of the Mouse vs. AI foraging task")]
+#[command(
+    name = "forage-sim",
+    version,
+    about = "Batched arenas of the Mouse vs. AI foraging task"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -48,7 +54,11 @@ struct BenchArgs {
     #[arg(long, value_delimiter = ',', default_value = "1,2")]
     threads: Vec<usize>,
     /// Conditions for --render, comma-separated names.
-    #[arg(long, value_delimiter = ',', default_value = "normal,fog,clutter,contrast,rdk")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "normal,fog,clutter,contrast,rdk"
+    )]
     conditions: Vec<String>,
     /// Adapter choice for --render.
     #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
@@ -75,6 +85,9 @@ struct SnapshotArgs {
     /// Seeded random decisions before the picture.
     #[arg(long, default_value_t = 10)]
     steps: usize,
+    /// Fix the target distance (evaluation mode) instead of the training curriculum's d = 1.
+    #[arg(long)]
+    distance: Option<f32>,
     /// Output PNG.
     #[arg(long)]
     out: PathBuf,
@@ -103,6 +116,14 @@ struct RecordArgs {
 }
 
 fn main() -> Result<()> {
+    // Mesa's Vulkan loader probes for a Wayland display and, finding no XDG_RUNTIME_DIR on a
+    // headless box, prints an error per adapter it opens. Give it a private one.
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        let dir = std::env::temp_dir().join("forage-xdg");
+        if std::fs::create_dir_all(&dir).is_ok() {
+            std::env::set_var("XDG_RUNTIME_DIR", &dir);
+        }
+    }
     match Cli::parse().command {
         Command::Bench(args) if args.render => run_render_bench(&args),
         Command::Bench(args) => run_physics_bench(&args),
@@ -130,10 +151,19 @@ fn schedule(name: &str) -> Result<ConditionSchedule> {
 
 fn run_physics_bench(args: &BenchArgs) -> Result<()> {
     let duration = duration(args.seconds)?;
-    let envs = args.envs.clone().unwrap_or_else(|| vec![1, 16, 64, 256, 1024]);
+    let envs = args
+        .envs
+        .clone()
+        .unwrap_or_else(|| vec![1, 16, 64, 256, 1024]);
     if !args.json {
-        println!("physics + rules, random actions, default scene, {:.1} s each", args.seconds);
-        println!("{:>6} {:>8} {:>14} {:>14} {:>16}", "envs", "threads", "decisions/s", "batch steps/s", "us/decision/thr");
+        println!(
+            "physics + rules, random actions, default scene, {:.1} s each",
+            args.seconds
+        );
+        println!(
+            "{:>6} {:>8} {:>14} {:>14} {:>16}",
+            "envs", "threads", "decisions/s", "batch steps/s", "us/decision/thr"
+        );
     }
     for &n in &envs {
         for &threads in &args.threads {
@@ -158,10 +188,19 @@ fn run_render_bench(args: &BenchArgs) -> Result<()> {
     let conditions = args
         .conditions
         .iter()
-        .map(|c| Condition::parse(c).with_context(|| format!("--conditions {c} is unknown: expected normal, fog, clutter, contrast or rdk")))
+        .map(|c| {
+            Condition::parse(c).with_context(|| {
+                format!(
+                    "--conditions {c} is unknown: expected normal, fog, clutter, contrast or rdk"
+                )
+            })
+        })
         .collect::<Result<Vec<_>>>()?;
     let threads = *args.threads.first().context("--threads needs a value")?;
-    let config = || RenderConfig { backend: args.backend, ..RenderConfig::default() };
+    let config = || RenderConfig {
+        backend: args.backend,
+        ..RenderConfig::default()
+    };
     let run = |n: usize, work: RenderWork, physics: bool| {
         bench::render(n, threads, work, physics, config(), duration)
             .map_err(|e| anyhow::anyhow!("{e}"))
@@ -173,8 +212,14 @@ fn run_render_bench(args: &BenchArgs) -> Result<()> {
         if args.json {
             println!("{}", serde_json::to_string(&empty)?);
         } else if !header_done {
-            println!("renderer on {} ({}), {:.1} s each; ratio = frames/s over the empty pass", empty.adapter, empty.backend, args.seconds);
-            println!("{:>6} {:>10} {:>12} {:>12} {:>7}", "envs", "condition", "frames/s", "empty fps", "ratio");
+            println!(
+                "renderer on {} ({}), {:.1} s each; ratio = frames/s over the empty pass",
+                empty.adapter, empty.backend, args.seconds
+            );
+            println!(
+                "{:>6} {:>10} {:>12} {:>12} {:>7}",
+                "envs", "condition", "frames/s", "empty fps", "ratio"
+            );
             header_done = true;
         }
         for &c in &conditions {
@@ -182,35 +227,57 @@ fn run_render_bench(args: &BenchArgs) -> Result<()> {
             if args.json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
-                println!("{:>6} {:>10} {:>12.0} {:>12.0} {:>7.2}", n, c.name(), r.sps, empty.sps, r.sps / empty.sps);
+                println!(
+                    "{:>6} {:>10} {:>12.0} {:>12.0} {:>7.2}",
+                    n,
+                    c.name(),
+                    r.sps,
+                    empty.sps,
+                    r.sps / empty.sps
+                );
             }
         }
         let step = run(n, RenderWork::Scene(Condition::Normal), true)?;
         if args.json {
             println!("{}", serde_json::to_string(&step)?);
         } else {
-            println!("{:>6} {:>10} {:>12.0}   decisions/s: physics ({threads} thr) + render + readback", n, "step", step.sps);
+            println!(
+                "{:>6} {:>10} {:>12.0}   decisions/s: physics ({threads} thr) + render + readback",
+                n, "step", step.sps
+            );
         }
     }
     Ok(())
 }
 
 fn run_info(backend: BackendChoice, json: bool) -> Result<()> {
-    let adapters: Vec<AdapterSummary> = list_adapters(BackendChoice::Auto).iter().map(AdapterSummary::from).collect();
+    let adapters: Vec<AdapterSummary> = list_adapters(BackendChoice::Auto)
+        .iter()
+        .map(AdapterSummary::from)
+        .collect();
     let chosen = list_adapters(backend).first().map(AdapterSummary::from);
     if json {
-        println!("{}", serde_json::json!({ "adapters": adapters, "chosen": chosen, "backend": backend }));
+        println!(
+            "{}",
+            serde_json::json!({ "adapters": adapters, "chosen": chosen, "backend": backend })
+        );
     } else {
         println!("adapters found:");
         for a in &adapters {
-            println!("  {:<44} {:<7} {:<14} {}", a.name, a.backend, a.device_type, a.driver);
+            println!(
+                "  {:<44} {:<7} {:<14} {}",
+                a.name, a.backend, a.device_type, a.driver
+            );
         }
         if adapters.is_empty() {
             println!("  (none)");
         }
     }
     match chosen {
-        Some(a) if !json => println!("--backend {backend:?} renders on: {} ({})", a.name, a.backend),
+        Some(a) if !json => println!(
+            "--backend {backend:?} renders on: {} ({})",
+            a.name, a.backend
+        ),
         Some(_) => {}
         None => bail!("{}", forage_sim::render::RenderError::NoAdapter { backend }),
     }
@@ -222,13 +289,23 @@ fn run_snapshot(args: &SnapshotArgs) -> Result<()> {
         num_arenas: args.envs,
         seed: args.seed,
         conditions: schedule(&args.condition)?,
+        curriculum: match args.distance {
+            Some(distance) => CurriculumMode::Evaluation { distance },
+            None => CurriculumMode::default(),
+        },
         ..BatchConfig::default()
     })?;
-    let mut renderer = Renderer::new(RenderConfig { backend: args.backend, ..RenderConfig::default() }, &batch)?;
+    let mut renderer = Renderer::new(
+        RenderConfig {
+            backend: args.backend,
+            ..RenderConfig::default()
+        },
+        &batch,
+    )?;
     let mut out = StepBuffers::new(args.envs);
     let mut walker = Wanderer::new(args.envs, args.seed);
     for _ in 0..args.steps {
-        batch.step(walker.next(), &mut out.as_outputs())?;
+        batch.step(walker.actions(), &mut out.as_outputs())?;
     }
     let mut frames = vec![0u8; args.envs * renderer.frame_bytes()];
     renderer.render(&batch, &mut frames)?;
@@ -236,7 +313,13 @@ fn run_snapshot(args: &SnapshotArgs) -> Result<()> {
     contact_sheet(&frames, camera.width, camera.height)
         .save(&args.out)
         .with_context(|| format!("writing {}", args.out.display()))?;
-    eprintln!("wrote {} ({} tiles, {} on {})", args.out.display(), args.envs, args.condition, renderer.adapter().name);
+    eprintln!(
+        "wrote {} ({} tiles, {} on {})",
+        args.out.display(),
+        args.envs,
+        args.condition,
+        renderer.adapter().name
+    );
     Ok(())
 }
 
@@ -248,7 +331,13 @@ fn run_record(args: &RecordArgs) -> Result<()> {
         conditions: schedule(&args.condition)?,
         ..BatchConfig::default()
     })?;
-    let mut renderer = Renderer::new(RenderConfig { backend: args.backend, ..RenderConfig::default() }, &batch)?;
+    let mut renderer = Renderer::new(
+        RenderConfig {
+            backend: args.backend,
+            ..RenderConfig::default()
+        },
+        &batch,
+    )?;
     let mut out = StepBuffers::new(1);
     let mut walker = Wanderer::new(1, args.seed);
     let mut frames = Vec::with_capacity(steps);
@@ -256,10 +345,11 @@ fn run_record(args: &RecordArgs) -> Result<()> {
         let mut frame = vec![0u8; renderer.frame_bytes()];
         renderer.render(&batch, &mut frame)?;
         frames.push(frame);
-        batch.step(walker.next(), &mut out.as_outputs())?;
+        batch.step(walker.actions(), &mut out.as_outputs())?;
     }
     let camera = &batch.config().task.camera;
-    write_gif(&args.out, &frames, camera.width, camera.height, 3, 100).with_context(|| format!("writing {}", args.out.display()))?;
+    write_gif(&args.out, &frames, camera.width, camera.height, 3, 100)
+        .with_context(|| format!("writing {}", args.out.display()))?;
     eprintln!("wrote {} ({} frames)", args.out.display(), frames.len());
     Ok(())
 }

@@ -46,7 +46,9 @@ impl From<&AdapterInfo> for AdapterSummary {
             name: info.name.clone(),
             backend: format!("{:?}", info.backend),
             device_type: format!("{:?}", info.device_type),
-            driver: format!("{} {}", info.driver, info.driver_info).trim().to_string(),
+            driver: format!("{} {}", info.driver, info.driver_info)
+                .trim()
+                .to_string(),
         }
     }
 }
@@ -73,10 +75,11 @@ fn instance(choice: BackendChoice) -> wgpu::Instance {
 /// Every adapter the backends of `choice` offer, best first.
 pub fn list_adapters(choice: BackendChoice) -> Vec<AdapterInfo> {
     let instance = instance(choice);
-    let mut infos: Vec<AdapterInfo> = pollster::block_on(instance.enumerate_adapters(choice.backends()))
-        .iter()
-        .map(Adapter::get_info)
-        .collect();
+    let mut infos: Vec<AdapterInfo> =
+        pollster::block_on(instance.enumerate_adapters(choice.backends()))
+            .iter()
+            .map(Adapter::get_info)
+            .collect();
     infos.sort_by_key(rank);
     infos
 }
@@ -100,11 +103,16 @@ impl GpuContext {
         let instance = instance(choice);
         let mut adapters = pollster::block_on(instance.enumerate_adapters(choice.backends()));
         adapters.sort_by_key(|a| rank(&a.get_info()));
-        let adapter = adapters.into_iter().next().ok_or(RenderError::NoAdapter { backend: choice })?;
+        let adapter = adapters
+            .into_iter()
+            .next()
+            .ok_or(RenderError::NoAdapter { backend: choice })?;
         let info = adapter.get_info();
         // Mapping the storage buffer itself only pays where "GPU" memory is host memory.
         let mappable_storage = info.device_type == DeviceType::Cpu
-            && adapter.features().contains(wgpu::Features::MAPPABLE_PRIMARY_BUFFERS);
+            && adapter
+                .features()
+                .contains(wgpu::Features::MAPPABLE_PRIMARY_BUFFERS);
         let required_features = if mappable_storage {
             wgpu::Features::MAPPABLE_PRIMARY_BUFFERS
         } else {

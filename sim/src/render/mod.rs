@@ -288,15 +288,30 @@ impl Renderer {
                 config.sun_direction.z,
                 config.sun_intensity,
             ],
-            walls: [walls.wall_x.x, walls.wall_x.y, walls.wall_z.x, walls.wall_z.y],
-            misc: [walls.wall_height, config.ambient, fog.density, config.strength.clutter],
+            walls: [
+                walls.wall_x.x,
+                walls.wall_x.y,
+                walls.wall_z.x,
+                walls.wall_z.y,
+            ],
+            misc: [
+                walls.wall_height,
+                config.ambient,
+                fog.density,
+                config.strength.clutter,
+            ],
             knobs: [
                 config.strength.contrast,
                 config.strength.rdk,
                 config.rdk_coherence,
                 config.rdk_density,
             ],
-            fog_centre: [fog.centre.x, fog.centre.y, fog.centre.z, config.strength.fog],
+            fog_centre: [
+                fog.centre.x,
+                fog.centre.y,
+                fog.centre.z,
+                config.strength.fog,
+            ],
             fog_half: [
                 fog.half_extents.x,
                 fog.half_extents.y,
@@ -381,11 +396,26 @@ impl Renderer {
             label: Some("render"),
             layout: &layout,
             entries: &[
-                wgpu::BindGroupEntry { binding: 0, resource: globals_buffer.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 1, resource: arena_buffer.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 2, resource: tree_buffer.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 3, resource: visible_buffer.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 4, resource: frame_buffer.as_entire_binding() },
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: globals_buffer.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: arena_buffer.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: tree_buffer.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 3,
+                    resource: visible_buffer.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 4,
+                    resource: frame_buffer.as_entire_binding(),
+                },
             ],
         });
         let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
@@ -413,7 +443,9 @@ impl Renderer {
         Ok(Renderer {
             arena_data: vec![ArenaGpu::zeroed(); arena_count],
             visible_data: vec![0; arena_count * config.max_visible_trees.max(1)],
-            candidates: Vec::with_capacity(layout_trees.iter().map(|(_, t)| t.len()).max().unwrap_or(0)),
+            candidates: Vec::with_capacity(
+                layout_trees.iter().map(|(_, t)| t.len()).max().unwrap_or(0),
+            ),
             ctx,
             config,
             pipeline,
@@ -447,8 +479,16 @@ impl Renderer {
         self.check(batch.len(), frames.len())?;
         self.prepare(batch);
         let queue = &self.ctx.queue;
-        queue.write_buffer(&self.arena_buffer, 0, bytemuck::cast_slice(&self.arena_data));
-        queue.write_buffer(&self.visible_buffer, 0, bytemuck::cast_slice(&self.visible_data));
+        queue.write_buffer(
+            &self.arena_buffer,
+            0,
+            bytemuck::cast_slice(&self.arena_data),
+        );
+        queue.write_buffer(
+            &self.visible_buffer,
+            0,
+            bytemuck::cast_slice(&self.visible_data),
+        );
         self.dispatch(false, frames)
     }
 
@@ -460,11 +500,17 @@ impl Renderer {
 
     fn check(&self, arenas: usize, bytes: usize) -> Result<(), RenderError> {
         if arenas != self.arena_count {
-            return Err(RenderError::ArenaCount { got: arenas, expected: self.arena_count });
+            return Err(RenderError::ArenaCount {
+                got: arenas,
+                expected: self.arena_count,
+            });
         }
         let expected = self.arena_count * self.frame_bytes;
         if bytes != expected {
-            return Err(RenderError::FrameBuffer { got: bytes, expected });
+            return Err(RenderError::FrameBuffer {
+                got: bytes,
+                expected,
+            });
         }
         Ok(())
     }
@@ -489,7 +535,10 @@ impl Renderer {
                 let aside = (dx * side.x + dz * side.z).abs();
                 let dist = (dx * dx + dz * dz).sqrt();
                 // In the 2D view wedge, widened by the tree's reach.
-                if dist - t.reach < view && ahead > -t.reach && aside * cos_h - ahead * sin_h <= t.reach {
+                if dist - t.reach < view
+                    && ahead > -t.reach
+                    && aside * cos_h - ahead * sin_h <= t.reach
+                {
                     self.candidates.push((dist, offset + j as u32));
                 }
             }
@@ -515,13 +564,19 @@ impl Renderer {
 
     fn dispatch(&mut self, empty: bool, frames: &mut [u8]) -> Result<(), RenderError> {
         let device = &self.ctx.device;
-        let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("render") });
+        let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("render"),
+        });
         {
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some("render"),
                 timestamp_writes: None,
             });
-            pass.set_pipeline(if empty { &self.empty_pipeline } else { &self.pipeline });
+            pass.set_pipeline(if empty {
+                &self.empty_pipeline
+            } else {
+                &self.pipeline
+            });
             pass.set_bind_group(0, &self.bind_group, &[]);
             pass.dispatch_workgroups(self.groups.0, self.groups.1, 1);
         }

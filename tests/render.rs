@@ -1,0 +1,271 @@
+//! The renderer, judged on its pixels. Needs a graphics adapter (lavapipe on CI).
+
+mod common;
+
+use common::batch;
+use forage_sim::render::{PerturbationStrength, RenderConfig, RenderError, Renderer};
+use forage_sim::{
+    ArenaBatch, BatchConfig, Condition, ConditionSchedule, CurriculumMode, StepBuffers,
+};
+
+const W: usize = 155;
+const H: usize = 86;
+
+fn eval_batch(n: usize, seed: u64, distance: f32, conditions: ConditionSchedule) -> ArenaBatch {
+    batch(BatchConfig {
+        num_arenas: n,
+        seed,
+        curriculum: CurriculumMode::Evaluation { distance },
+        conditions,
+        ..BatchConfig::default()
+    })
+}
+
+fn render(b: &ArenaBatch, config: RenderConfig) -> Vec<u8> {
+    let mut r = Renderer::new(config, b)
+        .expect("a graphics adapter (apt-get install mesa-vulkan-drivers libvulkan1)");
+    let mut frames = vec![0u8; b.len() * W * H];
+    r.render(b, &mut frames).unwrap();
+    frames
+}
+
+fn frame(frames: &[u8], i: usize) -> &[u8] {
+    &frames[i * W * H..][..W * H]
+}
+
+fn px(frame: &[u8], col: usize, row: usize) -> i32 {
+    i32::from(frame[row * W + col])
+}
+
+/// Turns every arena to face its target from the start.
+fn face_targets(b: &mut ArenaBatch) {
+    for i in 0..b.len() {
+        let a = &b.arenas()[i];
+        let to = a.target() - a.position();
+        let (x, z) = (a.position().x, a.position().z);
+        b.place_agent(i, x, z, to.z.atan2(to.x));
+    }
+}
+
+#[test]
+fn the_target_sits_at_the_centre_when_faced_and_is_gone_when_not() {
+    let n = 16;
+    let mut b = eval_batch(n, 21, 3.0, ConditionSchedule::Fixed(Condition::Normal));
+    // A pair of arenas whose targets lie far apart (more than the half field of view of 28
+    // degrees): B, posed like A, cannot see its own target, so where their frames differ is
+    // exactly A's target.
+    let bearing = |i: usize| b.arenas()[i].target().z.atan2(b.arenas()[i].target().x);
+    let (a, other) = (0..n)
+        .flat_map(|a| (0..n).map(move |o| (a, o)))
+        .find(|&(a, o)| (bearing(a) - bearing(o)).abs() > 40f32.to_radians())
+        .expect("targets spread widely enough");
+    let yaw = bearing(a);
+    b.place_agent(a, 0.0, 0.0, yaw);
+    b.place_agent(other, 0.0, 0.0, yaw);
+    let frames = render(&b, RenderConfig::default());
+    let (fa, fo) = (frame(&frames, a), frame(&frames, other));
+    let mask: Vec<(usize, usize)> = (0..H)
+        .flat_map(|r| (0..W).map(move |c| (c, r)))
+        .filter(|&(c, r)| fa[r * W + c] != fo[r * W + c])
+        .collect();
+    // A sphere of 0.3 at 3 units: about 14.6 pixels of radius, ~670 pixels.
+    assert!(
+        (400..=900).contains(&mask.len()),
+        "target covers {} pixels",
+        mask.len()
+    );
+    let (cx, cy) = mask
+        .iter()
+        .fold((0.0, 0.0), |(x, y), &(c, r)| (x + c as f64, y + r as f64));
+    let (cx, cy) = (cx / mask.len() as f64, cy / mask.len() as f64);
+    assert!(
+        (cx - 77.0).abs() < 2.0 && (cy - 42.5).abs() < 2.0,
+        "target centred at ({cx}, {cy})"
+    );
+    // Facing away from every target, no frame shows anything of its target: all are equal.
+    for i in 0..n {
+        b.place_agent(i, 0.0, 0.0, std::f32::consts::PI);
+    }
+    let away = render(&b, RenderConfig::default());
+    for i in 1..n {
+        assert!(
+            frame(&away, i) == frame(&away, 0),
+            "arena {i} shows something of its target"
+        );
+    }
+}
+
+#[test]
+fn a_pose_renders_the_same_tile_whatever_the_batch_size_or_slot() {
+    // Arena 3 of seed 7 has seed 10, like arena 0 of seed 10: same target.
+    let mut big = eval_batch(5, 7, 2.0, ConditionSchedule::Fixed(Condition::Normal));
+    let mut one = eval_batch(1, 10, 2.0, ConditionSchedule::Fixed(Condition::Normal));
+    big.place_agent(3, 0.4, -0.3, 0.2);
+    one.place_agent(0, 0.4, -0.3, 0.2);
+    let (fb, fo) = (
+        render(&big, RenderConfig::default()),
+        render(&one, RenderConfig::default()),
+    );
+    assert!(frame(&fb, 3) == frame(&fo, 0), "same pose, different tile");
+    // Different poses differ.
+    big.place_agent(2, 0.4, -0.3, 1.2);
+    let fb = render(&big, RenderConfig::default());
+    assert!(frame(&fb, 2) != frame(&fb, 3));
+}
+
+#[test]
+fn rendering_is_deterministic_byte_for_byte() {
+    let make = || {
+        let mut b = eval_batch(
+            6,
+            3,
+            2.0,
+            ConditionSchedule::PerArena(Condition::ALL.to_vec()),
+        );
+        let mut out = StepBuffers::new(6);
+        let mut walker = forage_sim::snapshot::Wanderer::new(6, 9);
+        for _ in 0..15 {
+            b.step(walker.actions(), &mut out.as_outputs()).unwrap();
+        }
+        b
+    };
+    let (a, b) = (make(), make());
+    let mut r = Renderer::new(RenderConfig::default(), &a).unwrap();
+    let mut f1 = vec![0u8; 6 * W * H];
+    let mut f2 = vec![0u8; 6 * W * H];
+    r.render(&a, &mut f1).unwrap();
+    r.render(&b, &mut f2).unwrap();
+    assert!(f1 == f2);
+    assert!(
+        f1 == render(&a, RenderConfig::default()),
+        "a second renderer disagrees"
+    );
+}
+
+/// |target - background| at the centre row of arena i's frame.
+fn target_contrast(f: &[u8]) -> i32 {
+    (px(f, W / 2, H / 2) - px(f, W / 2 + 30, H / 2)).abs()
+}
+
+#[test]
+fn fog_lowers_the_targets_contrast() {
+    let mut clear = eval_batch(4, 5, 4.0, ConditionSchedule::Fixed(Condition::Normal));
+    let mut foggy = eval_batch(4, 5, 4.0, ConditionSchedule::Fixed(Condition::Fog));
+    face_targets(&mut clear);
+    face_targets(&mut foggy);
+    let (c, f) = (
+        render(&clear, RenderConfig::default()),
+        render(&foggy, RenderConfig::default()),
+    );
+    for i in 0..4 {
+        let (cc, fc) = (target_contrast(frame(&c, i)), target_contrast(frame(&f, i)));
+        assert!(
+            fc * 2 < cc,
+            "arena {i}: contrast {fc} in fog, {cc} in the clear"
+        );
+    }
+}
+
+#[test]
+fn contrast_mode_hides_the_terrain() {
+    let bare = RenderConfig {
+        strength: PerturbationStrength {
+            contrast: 0.0,
+            ..PerturbationStrength::default()
+        },
+        ..RenderConfig::default()
+    };
+    let mut normal = eval_batch(1, 2, 4.0, ConditionSchedule::Fixed(Condition::Normal));
+    let mut hidden = eval_batch(1, 2, 4.0, ConditionSchedule::Fixed(Condition::Contrast));
+    // Facing into the forest, away from the target.
+    normal.place_agent(0, 0.0, 0.0, 2.0);
+    hidden.place_agent(0, 0.0, 0.0, 2.0);
+    let (n, h) = (render(&normal, bare.clone()), render(&hidden, bare));
+    let spread = |f: &[u8], rows: std::ops::Range<usize>| {
+        let v: Vec<i32> = rows
+            .flat_map(|r| (0..W).map(move |c| (r, c)))
+            .map(|(r, c)| px(f, c, r))
+            .collect();
+        v.iter().max().unwrap() - v.iter().min().unwrap()
+    };
+    // Ground (bottom rows) and tree line (middle rows): textured normally, flat when hidden.
+    assert!(
+        spread(&n, 60..86) > 10 && spread(&n, 35..50) > 30,
+        "the normal scene is textured"
+    );
+    assert!(
+        spread(&h, 60..86) <= 1,
+        "ground still visible in contrast mode"
+    );
+    assert!(
+        spread(&h, 44..86) <= 1,
+        "trees still visible in contrast mode"
+    );
+    // At full strength the animated noise modulates the frame.
+    let mut full = eval_batch(1, 2, 4.0, ConditionSchedule::Fixed(Condition::Contrast));
+    full.place_agent(0, 0.0, 0.0, 2.0);
+    let f = render(&full, RenderConfig::default());
+    assert!(spread(&f, 60..86) > 10);
+}
+
+#[test]
+fn rdk_dots_move_from_step_to_step_and_normal_frames_do_not() {
+    for (condition, should_change) in [(Condition::Rdk, true), (Condition::Normal, false)] {
+        let mut b = eval_batch(1, 8, 4.0, ConditionSchedule::Fixed(condition));
+        b.place_agent(0, 0.0, 0.0, 2.0);
+        let mut r = Renderer::new(RenderConfig::default(), &b).unwrap();
+        let mut before = vec![0u8; W * H];
+        let mut after = vec![0u8; W * H];
+        r.render(&b, &mut before).unwrap();
+        // Standing still: only the perturbation can change the frame.
+        b.step(&[[0.0, 0.0, 0.0]], &mut StepBuffers::new(1).as_outputs())
+            .unwrap();
+        r.render(&b, &mut after).unwrap();
+        let changed = before.iter().zip(&after).filter(|(x, y)| x != y).count();
+        if should_change {
+            assert!(changed > 100, "{changed} pixels changed under RDK");
+            // What changed are dots: pure black or white.
+            assert!(before
+                .iter()
+                .zip(&after)
+                .filter(|(x, y)| x != y)
+                .all(|(x, y)| [0, 255].contains(x) || [0, 255].contains(y)));
+        } else {
+            assert_eq!(changed, 0, "a normal frame changed while standing still");
+        }
+    }
+}
+
+#[test]
+fn conditions_never_leak_into_neighbouring_tiles() {
+    let n = Condition::ALL.len();
+    let mut mixed = eval_batch(
+        n,
+        40,
+        3.0,
+        ConditionSchedule::PerArena(Condition::ALL.to_vec()),
+    );
+    face_targets(&mut mixed);
+    let all = render(&mixed, RenderConfig::default());
+    for (i, c) in Condition::ALL.into_iter().enumerate() {
+        let mut alone = eval_batch(1, 40 + i as u64, 3.0, ConditionSchedule::Fixed(c));
+        face_targets(&mut alone);
+        let f = render(&alone, RenderConfig::default());
+        assert!(
+            frame(&all, i) == frame(&f, 0),
+            "{c} tile differs inside a mixed batch"
+        );
+    }
+}
+
+#[test]
+fn a_wrong_frame_buffer_is_refused() {
+    let b = eval_batch(2, 1, 1.0, ConditionSchedule::default());
+    let mut r = Renderer::new(RenderConfig::default(), &b).unwrap();
+    let mut short = vec![0u8; 2 * W * H - 1];
+    let err = r.render(&b, &mut short).unwrap_err();
+    assert!(
+        matches!(err, RenderError::FrameBuffer { got, expected } if got == 2 * W * H - 1 && expected == 2 * W * H)
+    );
+    assert!(err.to_string().contains("26659"), "{err}");
+}
