@@ -2,11 +2,12 @@
 // and writes packed u8 grey values straight into the readback buffer, frame-major, row-major,
 // with no atlas and no row padding (frame i starts at byte i * height * width).
 //
-// One invocation writes one u32 word: 4 consecutive bytes of that buffer, which may straddle
-// a row or a frame boundary. The scene is analytic: ground plane, sky, tree trunks (vertical
-// cylinders) and crowns (cones), the target sphere, four far walls. Trees come pre-culled and
-// sorted near to far per arena (CPU side), so a ray stops testing once the next tree cannot be
-// closer than what it already hit.
+// One invocation per u32 word of the output: 4 consecutive bytes, which may straddle a row or
+// a frame boundary. The camera never pitches or rolls, so all rays of a pixel column lie in one
+// vertical plane and cross the same trees and wall: the CPU lists them per (arena, column)
+// (sim/src/render/columns.rs), nearest first, with the rows each tree can cover. A pixel tests
+// only its column's trees within their rows, the ground plane (grass from a tileable
+// texture), the target sphere and the sky.
 
 struct Globals {
     width: u32,
@@ -34,13 +35,13 @@ struct Globals {
 };
 
 struct Arena {
-    // eye position, yaw
-    eye_yaw: vec4<f32>,
+    // eye position, cos(yaw)
+    eye_cos: vec4<f32>,
     // target centre, target radius
     goal: vec4<f32>,
-    // trial start (xyz), unused
-    start: vec4<f32>,
-    // condition code, decisions so far, seed, visible tree count
+    // trial start (xyz), sin(yaw)
+    start_sin: vec4<f32>,
+    // condition code, decisions so far, seed, unused
     info: vec4<u32>,
 };
 
@@ -54,8 +55,25 @@ struct Tree {
 @group(0) @binding(0) var<uniform> globals: Globals;
 @group(0) @binding(1) var<storage, read> arenas: array<Arena>;
 @group(0) @binding(2) var<storage, read> trees: array<Tree>;
-@group(0) @binding(3) var<storage, read> visible: array<u32>;
+@group(0) @binding(3) var<storage, read> columns: array<Column>;
 @group(0) @binding(4) var<storage, read_write> frames: array<u32>;
+@group(0) @binding(5) var<storage, read> grass: array<u32>;
+
+// Most trees one column remembers, nearest first.
+const COLUMN_HITS: u32 = 8u;
+const GRASS_SIZE: u32 = 256u;
+
+struct Column {
+    wall_t: f32,
+    count: u32,
+    _pad0: u32,
+    _pad1: u32,
+    // per hit, first and last row it can cover: a byte each, two hits a word
+    rows: vec4<u32>,
+    // tree index (bits), closest-approach parameter tc, squared miss distance b2, and a lower
+    // bound of the hit parameter that grows along the list
+    hits: array<vec4<f32>, COLUMN_HITS>,
+};
 
 const NORMAL: u32 = 0u;
 const FOG: u32 = 1u;
@@ -80,18 +98,24 @@ fn hash3(a: u32, b: u32, c: u32) -> f32 {
     return f32(hash(a ^ hash(b ^ hash(c))) >> 8u) / 16777216.0;
 }
 
-// Value noise on the integer lattice of p, seeded: smooth, in [0, 1].
-fn value_noise(p: vec2<f32>, seed: u32) -> f32 {
-    let cell = floor(p);
-    let f = p - cell;
-    let u = f * f * (3.0 - 2.0 * f);
-    let ix = u32(i32(cell.x) + 65536);
-    let iy = u32(i32(cell.y) + 65536);
-    let a = hash3(ix, iy, seed);
-    let b = hash3(ix + 1u, iy, seed);
-    let c = hash3(ix, iy + 1u, seed);
-    let d = hash3(ix + 1u, iy + 1u, seed);
-    return mix(mix(a, b, u.x), mix(c, d, u.x), u.y);
+fn texel(x: i32, y: i32) -> f32 {
+    let i = u32(x & i32(GRASS_SIZE - 1u)) + u32(y & i32(GRASS_SIZE - 1u)) * GRASS_SIZE;
+    return f32((grass[i >> 2u] >> (8u * (i & 3u))) & 255u) / 255.0;
+}
+
+// The tileable grass texture, nearest texel (fine detail).
+fn grass_nearest(p: vec2<f32>) -> f32 {
+    let c = floor(p);
+    return texel(i32(c.x), i32(c.y));
+}
+
+// The tileable grass texture, bilinear (smooth patches, fog puffs, contrast noise).
+fn grass_smooth(p: vec2<f32>) -> f32 {
+    let c = floor(p);
+    let f = p - c;
+    let x = i32(c.x);
+    let y = i32(c.y);
+    return mix(mix(texel(x, y), texel(x + 1, y), f.x), mix(texel(x, y + 1), texel(x + 1, y + 1), f.x), f.y);
 }
 
 fn lambert(n: vec3<f32>) -> f32 {
@@ -115,8 +139,8 @@ fn ground(eye: vec3<f32>, dir: vec3<f32>, t: f32, hidden: bool) -> f32 {
     let p = eye + dir * t;
     // Grass: two octaves of noise, faded to their mean with distance so far ground does not
     // alias into speckle at 155 x 86.
-    let fine = value_noise(p.xz * 4.0, 11u);
-    let coarse = value_noise(p.xz * 0.35, 12u);
+    let fine = grass_nearest(p.xz * 16.0);
+    let coarse = grass_smooth(p.xz * 0.7 + vec2<f32>(97.0, 31.0));
     let fade = clamp(t / 25.0, 0.0, 1.0);
     let grass = mix(fine, 0.5, fade) * 0.45 + coarse * 0.55;
     return (0.30 + 0.22 * grass) * lambert(vec3<f32>(0.0, 1.0, 0.0));
@@ -138,27 +162,27 @@ fn sphere_t(eye: vec3<f32>, dir: vec3<f32>, centre: vec3<f32>, radius: f32) -> f
     return t;
 }
 
-// Nearest trunk or crown along the ray, closer than `best`.
-fn trees_hit(eye: vec3<f32>, dir: vec3<f32>, arena: u32, count: u32, best_in: Hit) -> Hit {
+// Nearest trunk or crown of the column's trees along the ray, closer than `best`.
+fn trees_hit(eye: vec3<f32>, dir: vec3<f32>, column: u32, row: u32, best_in: Hit) -> Hit {
     var best = best_in;
     let d2 = dir.xz;
     let a = dot(d2, d2);
-    let inv_len = inverseSqrt(a);
     let near = globals.lens.z;
+    let count = columns[column].count;
+    let rows = columns[column].rows;
     for (var i = 0u; i < count; i++) {
-        let tree = trees[visible[arena * globals.max_visible + i]];
-        let rel = tree.base_r.xz - eye.xz;
-        let reach = max(tree.dims.y, tree.base_r.w);
-        let centre_dist = length(rel);
-        // Sorted near to far: nothing from here on can beat `best`.
-        if (centre_dist - reach) * inv_len > best.t {
+        let h = columns[column].hits[i];
+        // Nearest first: nothing from here on can beat `best`.
+        if h.w > best.t {
             break;
         }
-        let tc = dot(rel, d2) / a;
-        let b2 = dot(rel, rel) - tc * tc * a;
-        if b2 > reach * reach {
+        let span = (rows[i / 2u] >> (16u * (i % 2u))) & 0xffffu;
+        if row < (span & 0xffu) || row > (span >> 8u) {
             continue;
         }
+        let tree = trees[bitcast<u32>(h.x)];
+        let tc = h.y;
+        let b2 = h.z;
         let rt = tree.base_r.w;
         let trunk_top = tree.base_r.y + tree.dims.x;
         if b2 < rt * rt {
@@ -174,7 +198,7 @@ fn trees_hit(eye: vec3<f32>, dir: vec3<f32>, arena: u32, count: u32, best_in: Hi
         let crown_base = tree.base_r.y + 0.6 * tree.dims.x;
         let k = tree.dims.y / tree.dims.z;
         let h0 = crown_base + tree.dims.z - eye.y;
-        let f = -rel;
+        let f = eye.xz - tree.base_r.xz;
         let dy = dir.y;
         let qa = a - k * k * dy * dy;
         let qb = dot(f, d2) + k * k * h0 * dy;
@@ -197,8 +221,8 @@ fn trees_hit(eye: vec3<f32>, dir: vec3<f32>, arena: u32, count: u32, best_in: Hi
                 }
             }
             if tc_hit < best.t {
-                let p = eye.xz + d2 * tc_hit - tree.base_r.xz;
-                let n = normalize(vec3<f32>(normalize(p).x, k, normalize(p).y));
+                let p = normalize(eye.xz + d2 * tc_hit - tree.base_r.xz);
+                let n = normalize(vec3<f32>(p.x, k, p.y));
                 best = Hit(tc_hit, (0.16 + 0.08 * tree.dims.w) * lambert(n));
             }
         }
@@ -214,32 +238,26 @@ fn trees_hit(eye: vec3<f32>, dir: vec3<f32>, arena: u32, count: u32, best_in: Hi
     return best;
 }
 
-fn walls_hit(eye: vec3<f32>, dir: vec3<f32>, best_in: Hit) -> Hit {
+// The horizontal direction of a column's rays (unnormalised: its forward component is 1).
+fn column_dir(arena: Arena, col: u32) -> vec2<f32> {
+    let fwd = vec2<f32>(arena.eye_cos.w, arena.start_sin.w);
+    let right = vec2<f32>(-arena.start_sin.w, arena.eye_cos.w);
+    let ndc_x = (f32(col) + 0.5) / f32(globals.width) * 2.0 - 1.0;
+    return fwd + right * (ndc_x * globals.lens.x);
+}
+
+fn walls_hit(eye: vec3<f32>, dir: vec3<f32>, t: f32, best_in: Hit) -> Hit {
     var best = best_in;
-    var t = NO_HIT;
-    var n = vec3<f32>(0.0);
-    if dir.x > 0.0 {
-        t = (globals.walls.y - eye.x) / dir.x;
-        n = vec3<f32>(-1.0, 0.0, 0.0);
-    } else if dir.x < 0.0 {
-        t = (globals.walls.x - eye.x) / dir.x;
-        n = vec3<f32>(1.0, 0.0, 0.0);
-    }
-    var tz = NO_HIT;
-    var nz = vec3<f32>(0.0);
-    if dir.z > 0.0 {
-        tz = (globals.walls.w - eye.z) / dir.z;
-        nz = vec3<f32>(0.0, 0.0, -1.0);
-    } else if dir.z < 0.0 {
-        tz = (globals.walls.z - eye.z) / dir.z;
-        nz = vec3<f32>(0.0, 0.0, 1.0);
-    }
-    if tz < t {
-        t = tz;
-        n = nz;
-    }
     let y = eye.y + t * dir.y;
     if t < best.t && y >= 0.0 && y <= globals.misc.x {
+        let p = eye + dir * t;
+        // Which wall: the face whose plane the hit point lies on.
+        let on_x = min(abs(p.x - globals.walls.x), abs(p.x - globals.walls.y));
+        let on_z = min(abs(p.z - globals.walls.z), abs(p.z - globals.walls.w));
+        var n = vec3<f32>(0.0, 0.0, -sign(dir.z));
+        if on_x < on_z {
+            n = vec3<f32>(-sign(dir.x), 0.0, 0.0);
+        }
         best = Hit(t, 0.42 * lambert(n));
     }
     return best;
@@ -248,7 +266,7 @@ fn walls_hit(eye: vec3<f32>, dir: vec3<f32>, best_in: Hit) -> Hit {
 // Floating blobs between the trial's start and its target, fixed per trial, bobbing slowly.
 fn clutter_hit(eye: vec3<f32>, dir: vec3<f32>, arena: Arena, seconds: f32, best_in: Hit) -> Hit {
     var best = best_in;
-    let start = arena.start.xyz;
+    let start = arena.start_sin.xyz;
     let span = arena.goal.xyz - start;
     let trial_seed = hash(arena.info.z * 7919u + u32(arena.goal.z * 1000.0 + 100000.0));
     let count = u32(f32(CLUTTER_BLOBS) * globals.misc.w);
@@ -284,7 +302,7 @@ fn fog(eye: vec3<f32>, dir: vec3<f32>, t_end: f32, grey: f32, seconds: f32) -> f
     }
     let mid = eye + dir * (0.5 * (t_near + t_far));
     // Puffs 2-3 units across, drifting along +z.
-    let puff = value_noise(mid.xz / 2.5 + vec2<f32>(0.0, seconds * 0.3), 21u);
+    let puff = grass_smooth(mid.xz * 1.6 + vec2<f32>(0.0, seconds * 0.5));
     let path = (t_far - t_near) * length(dir);
     let amount = 1.0 - exp(-globals.misc.z * globals.fog_centre.w * path * (0.5 + puff));
     return mix(grey, 0.96, amount);
@@ -300,13 +318,11 @@ fn pixel(index: u32) -> f32 {
     let condition = arena.info.x;
     let seconds = f32(arena.info.y) * globals.fog_half.w;
 
-    let eye = arena.eye_yaw.xyz;
-    let yaw = arena.eye_yaw.w;
-    let fwd = vec3<f32>(cos(yaw), 0.0, sin(yaw));
-    let right = vec3<f32>(-sin(yaw), 0.0, cos(yaw));
-    let ndc_x = (f32(col) + 0.5) / f32(globals.width) * 2.0 - 1.0;
+    let eye = arena.eye_cos.xyz;
+    let d2 = column_dir(arena, col);
     let ndc_y = 1.0 - (f32(row) + 0.5) / f32(globals.height) * 2.0;
-    let dir = fwd + right * (ndc_x * globals.lens.x) + vec3<f32>(0.0, ndc_y * globals.lens.y, 0.0);
+    let dir = vec3<f32>(d2.x, ndc_y * globals.lens.y, d2.y);
+    let column = a * globals.width + col;
 
     var hit = Hit(globals.lens.w, sky(dir));
     let hidden_terrain = condition == CONTRAST;
@@ -316,9 +332,9 @@ fn pixel(index: u32) -> f32 {
             hit = Hit(t, ground(eye, dir, t, hidden_terrain));
         }
     }
-    hit = walls_hit(eye, dir, hit);
+    hit = walls_hit(eye, dir, columns[column].wall_t, hit);
     if !hidden_terrain {
-        hit = trees_hit(eye, dir, a, arena.info.w, hit);
+        hit = trees_hit(eye, dir, column, row, hit);
     }
     let tt = sphere_t(eye, dir, arena.goal.xyz, arena.goal.w);
     if tt < hit.t {
@@ -335,7 +351,8 @@ fn pixel(index: u32) -> f32 {
     } else if condition == CONTRAST {
         // out = (noise - 0.5) * image + 0.5 with noise in cells of 6 px, re-drawn 5 times a second.
         let tick = u32(seconds * 5.0);
-        let n = value_noise(vec2<f32>(f32(col), f32(row)) / 6.0, hash(arena.info.z ^ (tick * 0x9e3779b9u)));
+        let shift = hash(arena.info.z ^ (tick * 0x9e3779b9u));
+        let n = grass_smooth(vec2<f32>(f32(col), f32(row)) / 6.0 + vec2<f32>(f32(shift & 255u), f32((shift >> 8u) & 255u)));
         grey = mix(grey, (n - 0.5) * grey + 0.5, globals.knobs.x);
     } else if condition == RDK {
         // Dots on a 3 px lattice; a moves_together share drifts right one cell a decision, the rest

@@ -9,15 +9,18 @@
 //!
 //! The shader is `shaders/render.wgsl`; its layouts are mirrored here in `#[repr(C)]` structs.
 
+mod columns;
 mod context;
+mod grass;
 
 use bytemuck::{Pod, Zeroable};
-use glam::Vec3;
+use glam::{Vec2, Vec3};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::camera::{forward, right};
 use crate::ArenaBatch;
+use columns::{ColumnGpu, ColumnView, TreeBounds};
 
 pub use context::{list_adapters, AdapterSummary, BackendChoice, GpuContext};
 
@@ -179,9 +182,9 @@ struct GlobalsGpu {
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
 struct ArenaGpu {
-    eye_yaw: [f32; 4],
-    target: [f32; 4],
-    start: [f32; 4],
+    eye_cos: [f32; 4],
+    goal: [f32; 4],
+    start_sin: [f32; 4],
     info: [u32; 4],
 }
 
@@ -192,14 +195,6 @@ struct TreeGpu {
     dims: [f32; 4],
 }
 
-/// A tree as the culling pass sees it.
-#[derive(Clone, Copy)]
-struct CullTree {
-    x: f32,
-    z: f32,
-    reach: f32,
-}
-
 /// Renders the observation of every arena of a batch.
 pub struct Renderer {
     ctx: GpuContext,
@@ -208,7 +203,7 @@ pub struct Renderer {
     empty_pipeline: wgpu::ComputePipeline,
     bind_group: wgpu::BindGroup,
     arena_buffer: wgpu::Buffer,
-    visible_buffer: wgpu::Buffer,
+    column_buffer: wgpu::Buffer,
     frame_buffer: wgpu::Buffer,
     /// A separate mappable copy target where storage buffers cannot be mapped.
     readback: Option<wgpu::Buffer>,
@@ -217,10 +212,12 @@ pub struct Renderer {
     padded_bytes: u64,
     groups: (u32, u32),
     /// Per layout: where its trees start in the tree buffer, and their culling data.
-    layout_trees: Vec<(u32, Vec<CullTree>)>,
+    layout_trees: Vec<(u32, Vec<TreeBounds>)>,
     // Scratch, reused every frame.
     arena_data: Vec<ArenaGpu>,
-    visible_data: Vec<u32>,
+    column_data: Vec<ColumnGpu>,
+    /// Per pixel column: ndc_x times tan of half the horizontal field of view.
+    column_u: Vec<f32>,
     candidates: Vec<(f32, u32)>,
 }
 
@@ -240,6 +237,7 @@ impl Renderer {
         let groups_total = words.div_ceil(WORKGROUP);
         let groups_x = groups_total.clamp(1, MAX_GROUPS_X);
         let groups_y = groups_total.div_ceil(groups_x);
+        let column_count = arena_count * width;
 
         let mut trees = Vec::new();
         let mut layout_trees = Vec::new();
@@ -253,10 +251,10 @@ impl Renderer {
                     base_r: [t.base.x, t.base.y, t.base.z, t.trunk_radius],
                     dims: [t.trunk_height, t.crown_radius, t.crown_height, tint],
                 });
-                cull.push(CullTree {
-                    x: t.base.x,
-                    z: t.base.z,
+                cull.push(TreeBounds {
+                    centre: Vec2::new(t.base.x, t.base.z),
                     reach: t.crown_radius.max(t.trunk_radius),
+                    top: t.base.y + 0.6 * t.trunk_height + t.crown_height,
                 });
             }
             layout_trees.push((offset, cull));
@@ -337,11 +335,16 @@ impl Renderer {
             usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let visible_buffer = device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("visible trees"),
-            size: (arena_count * config.max_visible_trees.max(1) * 4) as u64,
+        let column_buffer = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("columns"),
+            size: (column_count * std::mem::size_of::<ColumnGpu>()) as u64,
             usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
+        });
+        let grass_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("grass"),
+            contents: &grass::texture(),
+            usage: wgpu::BufferUsages::STORAGE,
         });
         let frame_usage = if ctx.mappable_storage {
             wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::MAP_READ
@@ -390,6 +393,7 @@ impl Renderer {
                 storage(2, true),
                 storage(3, true),
                 storage(4, false),
+                storage(5, true),
             ],
         });
         let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -410,11 +414,15 @@ impl Renderer {
                 },
                 wgpu::BindGroupEntry {
                     binding: 3,
-                    resource: visible_buffer.as_entire_binding(),
+                    resource: column_buffer.as_entire_binding(),
                 },
                 wgpu::BindGroupEntry {
                     binding: 4,
                     resource: frame_buffer.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 5,
+                    resource: grass_buffer.as_entire_binding(),
                 },
             ],
         });
@@ -442,7 +450,10 @@ impl Renderer {
 
         Ok(Renderer {
             arena_data: vec![ArenaGpu::zeroed(); arena_count],
-            visible_data: vec![0; arena_count * config.max_visible_trees.max(1)],
+            column_data: vec![ColumnGpu::zeroed(); column_count],
+            column_u: (0..width)
+                .map(|c| ((c as f32 + 0.5) / width as f32 * 2.0 - 1.0) * camera.half_horizontal_fov().tan())
+                .collect(),
             candidates: Vec::with_capacity(
                 layout_trees.iter().map(|(_, t)| t.len()).max().unwrap_or(0),
             ),
@@ -452,7 +463,7 @@ impl Renderer {
             empty_pipeline,
             bind_group,
             arena_buffer,
-            visible_buffer,
+            column_buffer,
             frame_buffer,
             readback,
             arena_count,
@@ -484,11 +495,7 @@ impl Renderer {
             0,
             bytemuck::cast_slice(&self.arena_data),
         );
-        queue.write_buffer(
-            &self.visible_buffer,
-            0,
-            bytemuck::cast_slice(&self.visible_data),
-        );
+        queue.write_buffer(&self.column_buffer, 0, bytemuck::cast_slice(&self.column_data));
         self.dispatch(false, frames)
     }
 
@@ -515,49 +522,54 @@ impl Renderer {
         Ok(())
     }
 
-    /// Camera and target of every arena, and its trees in view, nearest first.
+    /// Camera and target of every arena, and the trees of each of its pixel columns.
     fn prepare(&mut self, batch: &ArenaBatch) {
         let task = &batch.config().task;
-        let (sin_h, cos_h) = task.camera.half_horizontal_fov().sin_cos();
+        let camera = &task.camera;
+        let (sin_h, cos_h) = camera.half_horizontal_fov().sin_cos();
         let max_visible = self.config.max_visible_trees;
-        let view = self.config.tree_view_distance;
+        let view_distance = self.config.tree_view_distance;
+        let scene = &batch.config().scene;
+        let walls = [scene.wall_x.x, scene.wall_x.y, scene.wall_z.x, scene.wall_z.y];
+        let width = camera.width as usize;
         let start = task.start;
         for (i, arena) in batch.arenas().iter().enumerate() {
             let eye = arena.position();
-            let yaw = arena.yaw();
             let target = arena.target();
-            let (offset, cull) = &self.layout_trees[arena.layout()];
-            let (fwd, side) = (forward(yaw), right(yaw));
+            let (offset, bounds) = &self.layout_trees[arena.layout()];
+            let (fwd, side) = (forward(arena.yaw()), right(arena.yaw()));
+            let (fwd2, side2) = (Vec2::new(fwd.x, fwd.z), Vec2::new(side.x, side.z));
             self.candidates.clear();
-            for (j, t) in cull.iter().enumerate() {
-                let (dx, dz) = (t.x - eye.x, t.z - eye.z);
-                let ahead = dx * fwd.x + dz * fwd.z;
-                let aside = (dx * side.x + dz * side.z).abs();
-                let dist = (dx * dx + dz * dz).sqrt();
+            for (j, t) in bounds.iter().enumerate() {
+                let rel = t.centre - Vec2::new(eye.x, eye.z);
+                let (ahead, aside) = (rel.dot(fwd2), rel.dot(side2).abs());
+                let dist = rel.length();
                 // In the 2D view wedge, widened by the tree's reach.
-                if dist - t.reach < view
-                    && ahead > -t.reach
-                    && aside * cos_h - ahead * sin_h <= t.reach
-                {
-                    self.candidates.push((dist, offset + j as u32));
+                if dist - t.reach < view_distance && ahead > -t.reach && aside * cos_h - ahead * sin_h <= t.reach {
+                    // Sorted by the nearest a ray can meet the tree, so that a pixel may stop at
+                    // the first tree that cannot beat what it already hit.
+                    self.candidates.push((dist - t.reach, *offset + j as u32));
                 }
             }
             self.candidates.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
             let count = self.candidates.len().min(max_visible);
-            let slots = &mut self.visible_data[i * max_visible..][..max_visible];
-            for (slot, (_, index)) in slots.iter_mut().zip(&self.candidates[..count]) {
-                *slot = *index;
-            }
+            let view = ColumnView {
+                eye,
+                forward: fwd2,
+                right: side2,
+                tan_h: camera.half_horizontal_fov().tan(),
+                tan_v: (camera.vertical_fov_deg.to_radians() * 0.5).tan(),
+                near: camera.near,
+                height: camera.height,
+                column_u: &self.column_u,
+                walls,
+            };
+            columns::build(&view, &self.candidates[..count], bounds, *offset, &mut self.column_data[i * width..][..width]);
             self.arena_data[i] = ArenaGpu {
-                eye_yaw: [eye.x, eye.y, eye.z, yaw],
-                target: [target.x, target.y, target.z, task.body.target_radius],
-                start: [start.x, task.camera.eye_height, start.y, 0.0],
-                info: [
-                    u32::from(arena.condition().code()),
-                    arena.decisions() as u32,
-                    arena.seed() as u32,
-                    count as u32,
-                ],
+                eye_cos: [eye.x, eye.y, eye.z, fwd.x],
+                goal: [target.x, target.y, target.z, task.body.target_radius],
+                start_sin: [start.x, camera.eye_height, start.y, fwd.z],
+                info: [u32::from(arena.condition().code()), arena.decisions() as u32, arena.seed() as u32, 0],
             };
         }
     }
