@@ -15,7 +15,7 @@ struct Globals {
     arena_count: u32,
     total_bytes: u32,
     max_visible: u32,
-    words_per_row_of_groups: u32,
+    groups_per_row: u32,
     _pad0: u32,
     _pad1: u32,
     // tan(half horizontal fov), tan(half vertical fov), near, far
@@ -56,8 +56,24 @@ struct Tree {
 @group(0) @binding(1) var<storage, read> arenas: array<Arena>;
 @group(0) @binding(2) var<storage, read> trees: array<Tree>;
 @group(0) @binding(3) var<storage, read> columns: array<Column>;
-@group(0) @binding(4) var<storage, read_write> frames: array<u32>;
+@group(0) @binding(4) var<storage, read_write> frames: array<atomic<u32>>;
 @group(0) @binding(5) var<storage, read> grass: array<u32>;
+// Arena indices grouped by condition; each dispatch shades one group.
+@group(0) @binding(6) var<storage, read> order: array<u32>;
+
+// The slice of `order` one dispatch shades.
+struct Part {
+    first: u32,
+    count: u32,
+    _pad0: u32,
+    _pad1: u32,
+};
+@group(1) @binding(0) var<uniform> part: Part;
+
+// The condition this pipeline draws: one pipeline per condition, so that the code of the
+// others is compiled out. (lavapipe runs both sides of a branch under a mask: with every
+// perturbation in one shader, a normal frame paid for all of them, 30% of its time.)
+override CONDITION: u32 = 0u;
 
 // Most trees one column remembers, nearest first.
 const COLUMN_HITS: u32 = 8u;
@@ -308,14 +324,11 @@ fn fog(eye: vec3<f32>, dir: vec3<f32>, t_end: f32, grey: f32, seconds: f32) -> f
     return mix(grey, 0.96, amount);
 }
 
-fn pixel(index: u32) -> f32 {
-    let frame_bytes = globals.width * globals.height;
-    let a = index / frame_bytes;
-    let within = index - a * frame_bytes;
+fn pixel(a: u32, within: u32) -> f32 {
     let row = within / globals.width;
     let col = within - row * globals.width;
     let arena = arenas[a];
-    let condition = arena.info.x;
+    let condition = CONDITION;
     let seconds = f32(arena.info.y) * globals.fog_half.w;
 
     let eye = arena.eye_cos.xyz;
@@ -373,30 +386,51 @@ fn pixel(index: u32) -> f32 {
     return clamp(grey, 0.0, 1.0);
 }
 
-@compute @workgroup_size(64)
-fn render(@builtin(global_invocation_id) id: vec3<u32>) {
-    let word = id.x + id.y * globals.words_per_row_of_groups;
-    let first = word * 4u;
-    if first >= globals.total_bytes {
-        return;
+var<workgroup> shaded: array<u32, 256>;
+
+// One workgroup shades 256 consecutive pixels of one arena's frame, one an invocation, then
+// packs them into the words they fall in. Frames are 13,330 bytes, so a word may hold the end
+// of one frame and the start of the next, or the edge of two workgroups: those words are OR-ed
+// in atomically (the buffer is cleared before the pass), the rest are stored.
+@compute @workgroup_size(256)
+fn render(@builtin(workgroup_id) group: vec3<u32>, @builtin(local_invocation_index) local: u32) {
+    let frame_bytes = globals.width * globals.height;
+    let a = order[part.first + group.y];
+    let within = group.x * 256u + local;
+    var v = 0u;
+    if within < frame_bytes {
+        v = u32(pixel(a, within) * 255.0 + 0.5);
     }
-    var packed = 0u;
-    for (var k = 0u; k < 4u; k++) {
-        let index = first + k;
-        if index < globals.total_bytes {
-            let v = u32(pixel(index) * 255.0 + 0.5);
-            packed |= v << (8u * k);
+    shaded[local] = v;
+    workgroupBarrier();
+    let g0 = a * frame_bytes + group.x * 256u;
+    let g_end = min(g0 + 256u, (a + 1u) * frame_bytes);
+    let word = g0 / 4u + local;
+    if local <= 64u && word * 4u < g_end {
+        var packed = 0u;
+        var whole = true;
+        for (var k = 0u; k < 4u; k++) {
+            let g = word * 4u + k;
+            if g >= g0 && g < g_end {
+                packed |= shaded[g - g0] << (8u * k);
+            } else {
+                whole = false;
+            }
+        }
+        if whole {
+            atomicStore(&frames[word], packed);
+        } else {
+            atomicOr(&frames[word], packed);
         }
     }
-    frames[word] = packed;
 }
 
 // The floor cost: the same dispatch and readback, one constant byte per pixel.
 @compute @workgroup_size(64)
 fn render_empty(@builtin(global_invocation_id) id: vec3<u32>) {
-    let word = id.x + id.y * globals.words_per_row_of_groups;
+    let word = id.x + id.y * globals.groups_per_row * 64u;
     if word * 4u >= globals.total_bytes {
         return;
     }
-    frames[word] = 0x80808080u;
+    atomicStore(&frames[word], 0x80808080u);
 }

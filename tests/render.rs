@@ -47,13 +47,12 @@ fn face_targets(b: &mut ArenaBatch) {
     }
 }
 
-#[test]
-fn the_target_sits_at_the_centre_when_faced_and_is_gone_when_not() {
+/// Two arenas of one batch posed alike, facing the first one's target, whose targets lie far
+/// apart (more than the half field of view of 28 degrees): the second cannot see its own
+/// target, so where the two frames differ is exactly the first one's target.
+fn posed_pair(condition: Condition, distance: f32) -> (ArenaBatch, Vec<u8>, usize, usize) {
     let n = 16;
-    let mut b = eval_batch(n, 21, 3.0, ConditionSchedule::Fixed(Condition::Normal));
-    // A pair of arenas whose targets lie far apart (more than the half field of view of 28
-    // degrees): B, posed like A, cannot see its own target, so where their frames differ is
-    // exactly A's target.
+    let mut b = eval_batch(n, 21, distance, ConditionSchedule::Fixed(condition));
     let bearing = |i: usize| b.arenas()[i].target().z.atan2(b.arenas()[i].target().x);
     let (a, other) = (0..n)
         .flat_map(|a| (0..n).map(move |o| (a, o)))
@@ -63,17 +62,35 @@ fn the_target_sits_at_the_centre_when_faced_and_is_gone_when_not() {
     b.place_agent(a, 0.0, 0.0, yaw);
     b.place_agent(other, 0.0, 0.0, yaw);
     let frames = render(&b, RenderConfig::default());
-    let (fa, fo) = (frame(&frames, a), frame(&frames, other));
+    (b, frames, a, other)
+}
+
+/// The pixels where a posed pair's frames differ, and their mean absolute difference.
+fn target_pixels(frames: &[u8], a: usize, other: usize) -> (Vec<(usize, usize)>, f64) {
+    let (fa, fo) = (frame(frames, a), frame(frames, other));
     let mask: Vec<(usize, usize)> = (0..H)
         .flat_map(|r| (0..W).map(move |c| (c, r)))
         .filter(|&(c, r)| fa[r * W + c] != fo[r * W + c])
         .collect();
+    let total: i32 = mask
+        .iter()
+        .map(|&(c, r)| (px(fa, c, r) - px(fo, c, r)).abs())
+        .sum();
+    let mean = f64::from(total) / mask.len().max(1) as f64;
+    (mask, mean)
+}
+
+#[test]
+fn the_target_sits_at_the_centre_when_faced_and_is_gone_when_not() {
+    let (mut b, frames, a, other) = posed_pair(Condition::Normal, 3.0);
+    let (mask, contrast) = target_pixels(&frames, a, other);
     // A sphere of 0.3 at 3 units: about 14.6 pixels of radius, ~670 pixels.
     assert!(
         (400..=900).contains(&mask.len()),
         "target covers {} pixels",
         mask.len()
     );
+    assert!(contrast > 20.0, "the target barely stands out: {contrast}");
     let (cx, cy) = mask
         .iter()
         .fold((0.0, 0.0), |(x, y), &(c, r)| (x + c as f64, y + r as f64));
@@ -83,11 +100,11 @@ fn the_target_sits_at_the_centre_when_faced_and_is_gone_when_not() {
         "target centred at ({cx}, {cy})"
     );
     // Facing away from every target, no frame shows anything of its target: all are equal.
-    for i in 0..n {
+    for i in 0..b.len() {
         b.place_agent(i, 0.0, 0.0, std::f32::consts::PI);
     }
     let away = render(&b, RenderConfig::default());
-    for i in 1..n {
+    for i in 1..b.len() {
         assert!(
             frame(&away, i) == frame(&away, 0),
             "arena {i} shows something of its target"
@@ -142,26 +159,17 @@ fn rendering_is_deterministic_byte_for_byte() {
     );
 }
 
-/// |target - background| at the centre row of arena i's frame.
-fn target_contrast(f: &[u8]) -> i32 {
-    (px(f, W / 2, H / 2) - px(f, W / 2 + 30, H / 2)).abs()
-}
-
 #[test]
 fn fog_lowers_the_targets_contrast() {
-    let mut clear = eval_batch(4, 5, 4.0, ConditionSchedule::Fixed(Condition::Normal));
-    let mut foggy = eval_batch(4, 5, 4.0, ConditionSchedule::Fixed(Condition::Fog));
-    face_targets(&mut clear);
-    face_targets(&mut foggy);
-    let (c, f) = (
-        render(&clear, RenderConfig::default()),
-        render(&foggy, RenderConfig::default()),
-    );
-    for i in 0..4 {
-        let (cc, fc) = (target_contrast(frame(&c, i)), target_contrast(frame(&f, i)));
+    for distance in [2.0, 4.0] {
+        let (_, clear, a, other) = posed_pair(Condition::Normal, distance);
+        let (_, foggy, fa, fother) = posed_pair(Condition::Fog, distance);
+        assert_eq!((a, other), (fa, fother), "same seeds pick the same pair");
+        let (_, clear) = target_pixels(&clear, a, other);
+        let (_, foggy) = target_pixels(&foggy, a, other);
         assert!(
-            fc * 2 < cc,
-            "arena {i}: contrast {fc} in fog, {cc} in the clear"
+            foggy < 0.7 * clear,
+            "at {distance}: target contrast {foggy} in fog, {clear} in the clear"
         );
     }
 }

@@ -66,7 +66,13 @@ pub struct ColumnView<'a> {
 
 /// Fills `columns` (one per pixel column) from `trees`, which are `(lower bound of distance,
 /// global index)` pairs sorted by that bound, looked up in `bounds` by `index - offset`.
-pub fn build(view: &ColumnView, trees: &[(f32, u32)], bounds: &[TreeBounds], offset: u32, columns: &mut [ColumnGpu]) {
+pub fn build(
+    view: &ColumnView,
+    trees: &[(f32, u32)],
+    bounds: &[TreeBounds],
+    offset: u32,
+    columns: &mut [ColumnGpu],
+) {
     let width = columns.len() as f32;
     let tan_h = view.tan_h;
     for (column, &u) in columns.iter_mut().zip(view.column_u) {
@@ -79,7 +85,11 @@ pub fn build(view: &ColumnView, trees: &[(f32, u32)], bounds: &[TreeBounds], off
     for &(lower, index) in trees {
         let tree = &bounds[(index - offset) as usize];
         let rel = tree.centre - Vec2::new(view.eye.x, view.eye.z);
-        let (f, s, r2) = (rel.dot(view.forward), rel.dot(view.right), tree.reach * tree.reach);
+        let (f, s, r2) = (
+            rel.dot(view.forward),
+            rel.dot(view.right),
+            tree.reach * tree.reach,
+        );
         // Columns u where the line t (forward + u right) passes within reach of the centre:
         // (f^2 - r^2) u^2 - 2 s f u + (s^2 - r^2) <= 0.
         let a = f * f - r2;
@@ -93,7 +103,10 @@ pub fn build(view: &ColumnView, trees: &[(f32, u32)], bounds: &[TreeBounds], off
             }
             let root = disc.sqrt();
             let to_col = |u: f32| ((u / tan_h + 1.0) * 0.5 * width - 0.5) as f64;
-            (to_col((s * f - root) / a).ceil() as i64, to_col((s * f + root) / a).floor() as i64)
+            (
+                to_col((s * f - root) / a).ceil() as i64,
+                to_col((s * f + root) / a).floor() as i64,
+            )
         } else {
             (0, last)
         };

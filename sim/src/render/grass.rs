@@ -14,7 +14,13 @@ pub fn texture() -> Vec<u8> {
     let mut rng = Pcg64Mcg::seed_from_u64(0x67_7261_7373);
     let mut sum = vec![0.0f32; SIZE * SIZE];
     // Octaves with lattices of 64, 32, 16, 8 and 4 texels, each tiling the texture exactly.
-    for (period, weight) in [(64usize, 1.0f32), (32, 0.6), (16, 0.45), (8, 0.35), (4, 0.3)] {
+    for (period, weight) in [
+        (64usize, 1.0f32),
+        (32, 0.6),
+        (16, 0.45),
+        (8, 0.35),
+        (4, 0.3),
+    ] {
         let cells = SIZE / period;
         let lattice: Vec<f32> = (0..cells * cells).map(|_| rng.random()).collect();
         let at = |x: usize, y: usize| lattice[(y % cells) * cells + (x % cells)];
@@ -31,8 +37,12 @@ pub fn texture() -> Vec<u8> {
         }
     }
     // Stretch to the full byte range so the shader's tints keep their meaning.
-    let (lo, hi) = sum.iter().fold((f32::MAX, f32::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
-    sum.iter().map(|v| (((v - lo) / (hi - lo)) * 255.0).round() as u8).collect()
+    let (lo, hi) = sum
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    sum.iter()
+        .map(|v| (((v - lo) / (hi - lo)) * 255.0).round() as u8)
+        .collect()
 }
 
 #[cfg(test)]
@@ -46,7 +56,10 @@ mod tests {
         assert_eq!(*t.iter().min().unwrap(), 0);
         assert_eq!(*t.iter().max().unwrap(), 255);
         // Neighbours across the wrap differ as little as neighbours inside.
-        let wrap: i32 = (0..SIZE).map(|y| (i32::from(t[y * SIZE]) - i32::from(t[y * SIZE + SIZE - 1])).abs()).max().unwrap();
+        let wrap: i32 = (0..SIZE)
+            .map(|y| (i32::from(t[y * SIZE]) - i32::from(t[y * SIZE + SIZE - 1])).abs())
+            .max()
+            .unwrap();
         assert!(wrap < 40, "seam of {wrap}");
         assert_eq!(t, texture(), "the texture is deterministic");
     }

@@ -19,14 +19,17 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::camera::{forward, right};
-use crate::ArenaBatch;
+use crate::{ArenaBatch, Condition};
 use columns::{ColumnGpu, ColumnView, TreeBounds};
 
 pub use context::{list_adapters, AdapterSummary, BackendChoice, GpuContext};
 
 const SHADER: &str = include_str!("../../../shaders/render.wgsl");
-const WORKGROUP: u32 = 64;
+/// Output words one workgroup writes (256 pixels, one an invocation).
+const WORDS_PER_GROUP: u32 = 64;
 const MAX_GROUPS_X: u32 = 65_535;
+/// Stride of the per-dispatch uniforms: the dynamic-offset alignment every adapter accepts.
+const PART_STRIDE: u64 = 256;
 
 /// Why rendering could not start or a frame could not be made.
 #[derive(Debug, Error)]
@@ -168,7 +171,7 @@ struct GlobalsGpu {
     arena_count: u32,
     total_bytes: u32,
     max_visible: u32,
-    words_per_row_of_groups: u32,
+    groups_per_row: u32,
     _pad: [u32; 2],
     lens: [f32; 4],
     sun: [f32; 4],
@@ -199,8 +202,15 @@ struct TreeGpu {
 pub struct Renderer {
     ctx: GpuContext,
     config: RenderConfig,
-    pipeline: wgpu::ComputePipeline,
+    /// One pipeline per condition, in [`Condition::ALL`] order.
+    pipelines: [wgpu::ComputePipeline; 5],
     empty_pipeline: wgpu::ComputePipeline,
+    part_buffer: wgpu::Buffer,
+    part_group: wgpu::BindGroup,
+    order_buffer: wgpu::Buffer,
+    /// Arena indices grouped by condition, and each group's (first, count) in it.
+    order: Vec<u32>,
+    parts: [(u32, u32); 5],
     bind_group: wgpu::BindGroup,
     arena_buffer: wgpu::Buffer,
     column_buffer: wgpu::Buffer,
@@ -211,6 +221,7 @@ pub struct Renderer {
     frame_bytes: usize,
     padded_bytes: u64,
     groups: (u32, u32),
+    scene_groups: (u32, u32),
     /// Per layout: where its trees start in the tree buffer, and their culling data.
     layout_trees: Vec<(u32, Vec<TreeBounds>)>,
     // Scratch, reused every frame.
@@ -234,9 +245,11 @@ impl Renderer {
         let total_bytes = arena_count * frame_bytes;
         let padded_bytes = (total_bytes as u64).div_ceil(4) * 4;
         let words = (padded_bytes / 4) as u32;
-        let groups_total = words.div_ceil(WORKGROUP);
+        let groups_total = words.div_ceil(WORDS_PER_GROUP);
         let groups_x = groups_total.clamp(1, MAX_GROUPS_X);
         let groups_y = groups_total.div_ceil(groups_x);
+        // The scene pass: one workgroup per 256 pixels of a frame, one row of groups per arena.
+        let scene_groups = ((frame_bytes as u32).div_ceil(256), arena_count as u32);
         let column_count = arena_count * width;
 
         let mut trees = Vec::new();
@@ -272,7 +285,7 @@ impl Renderer {
             arena_count: arena_count as u32,
             total_bytes: total_bytes as u32,
             max_visible: config.max_visible_trees as u32,
-            words_per_row_of_groups: groups_x * WORKGROUP,
+            groups_per_row: groups_x,
             _pad: [0; 2],
             lens: [
                 camera.half_horizontal_fov().tan(),
@@ -347,9 +360,13 @@ impl Renderer {
             usage: wgpu::BufferUsages::STORAGE,
         });
         let frame_usage = if ctx.mappable_storage {
-            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::MAP_READ
+            wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::MAP_READ
+                | wgpu::BufferUsages::COPY_DST
         } else {
-            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC
+            wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST
         };
         let frame_buffer = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("frames"),
@@ -394,7 +411,45 @@ impl Renderer {
                 storage(3, true),
                 storage(4, false),
                 storage(5, true),
+                storage(6, true),
             ],
+        });
+        let part_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("render part"),
+            entries: &[wgpu::BindGroupLayoutEntry {
+                binding: 0,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: true,
+                    min_binding_size: wgpu::BufferSize::new(16),
+                },
+                count: None,
+            }],
+        });
+        let part_buffer = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("render parts"),
+            size: PART_STRIDE * Condition::ALL.len() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let part_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("render parts"),
+            layout: &part_layout,
+            entries: &[wgpu::BindGroupEntry {
+                binding: 0,
+                resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                    buffer: &part_buffer,
+                    offset: 0,
+                    size: wgpu::BufferSize::new(16),
+                }),
+            }],
+        });
+        let order_buffer = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("arena order"),
+            size: (arena_count * 4) as u64,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
         });
         let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("render"),
@@ -424,43 +479,59 @@ impl Renderer {
                     binding: 5,
                     resource: grass_buffer.as_entire_binding(),
                 },
+                wgpu::BindGroupEntry {
+                    binding: 6,
+                    resource: order_buffer.as_entire_binding(),
+                },
             ],
         });
         let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("render"),
-            bind_group_layouts: &[Some(&layout)],
+            bind_group_layouts: &[Some(&layout), Some(&part_layout)],
             immediate_size: 0,
         });
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("render.wgsl"),
             source: wgpu::ShaderSource::Wgsl(SHADER.into()),
         });
-        let make = |entry: &str| {
+        let make = |entry: &str, condition: Condition| {
+            let constants = [("CONDITION", f64::from(condition.code()))];
             device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                 label: Some(entry),
                 layout: Some(&pipeline_layout),
                 module: &module,
                 entry_point: Some(entry),
-                compilation_options: Default::default(),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants: &constants,
+                    ..Default::default()
+                },
                 cache: None,
             })
         };
-        let pipeline = make("render");
-        let empty_pipeline = make("render_empty");
+        let pipelines = Condition::ALL.map(|c| make("render", c));
+        let empty_pipeline = make("render_empty", Condition::Normal);
 
         Ok(Renderer {
             arena_data: vec![ArenaGpu::zeroed(); arena_count],
             column_data: vec![ColumnGpu::zeroed(); column_count],
             column_u: (0..width)
-                .map(|c| ((c as f32 + 0.5) / width as f32 * 2.0 - 1.0) * camera.half_horizontal_fov().tan())
+                .map(|c| {
+                    ((c as f32 + 0.5) / width as f32 * 2.0 - 1.0)
+                        * camera.half_horizontal_fov().tan()
+                })
                 .collect(),
             candidates: Vec::with_capacity(
                 layout_trees.iter().map(|(_, t)| t.len()).max().unwrap_or(0),
             ),
             ctx,
             config,
-            pipeline,
+            pipelines,
             empty_pipeline,
+            part_buffer,
+            part_group,
+            order_buffer,
+            order: Vec::with_capacity(arena_count),
+            parts: [(0, 0); 5],
             bind_group,
             arena_buffer,
             column_buffer,
@@ -470,6 +541,7 @@ impl Renderer {
             frame_bytes,
             padded_bytes,
             groups: (groups_x, groups_y),
+            scene_groups,
             layout_trees,
         })
     }
@@ -495,7 +567,19 @@ impl Renderer {
             0,
             bytemuck::cast_slice(&self.arena_data),
         );
-        queue.write_buffer(&self.column_buffer, 0, bytemuck::cast_slice(&self.column_data));
+        queue.write_buffer(
+            &self.column_buffer,
+            0,
+            bytemuck::cast_slice(&self.column_data),
+        );
+        queue.write_buffer(&self.order_buffer, 0, bytemuck::cast_slice(&self.order));
+        for (k, &(first, count)) in self.parts.iter().enumerate() {
+            queue.write_buffer(
+                &self.part_buffer,
+                k as u64 * PART_STRIDE,
+                bytemuck::cast_slice(&[first, count, 0, 0]),
+            );
+        }
         self.dispatch(false, frames)
     }
 
@@ -530,7 +614,12 @@ impl Renderer {
         let max_visible = self.config.max_visible_trees;
         let view_distance = self.config.tree_view_distance;
         let scene = &batch.config().scene;
-        let walls = [scene.wall_x.x, scene.wall_x.y, scene.wall_z.x, scene.wall_z.y];
+        let walls = [
+            scene.wall_x.x,
+            scene.wall_x.y,
+            scene.wall_z.x,
+            scene.wall_z.y,
+        ];
         let width = camera.width as usize;
         let start = task.start;
         for (i, arena) in batch.arenas().iter().enumerate() {
@@ -545,7 +634,10 @@ impl Renderer {
                 let (ahead, aside) = (rel.dot(fwd2), rel.dot(side2).abs());
                 let dist = rel.length();
                 // In the 2D view wedge, widened by the tree's reach.
-                if dist - t.reach < view_distance && ahead > -t.reach && aside * cos_h - ahead * sin_h <= t.reach {
+                if dist - t.reach < view_distance
+                    && ahead > -t.reach
+                    && aside * cos_h - ahead * sin_h <= t.reach
+                {
                     // Sorted by the nearest a ray can meet the tree, so that a pixel may stop at
                     // the first tree that cannot beat what it already hit.
                     self.candidates.push((dist - t.reach, *offset + j as u32));
@@ -564,33 +656,66 @@ impl Renderer {
                 column_u: &self.column_u,
                 walls,
             };
-            columns::build(&view, &self.candidates[..count], bounds, *offset, &mut self.column_data[i * width..][..width]);
+            columns::build(
+                &view,
+                &self.candidates[..count],
+                bounds,
+                *offset,
+                &mut self.column_data[i * width..][..width],
+            );
             self.arena_data[i] = ArenaGpu {
                 eye_cos: [eye.x, eye.y, eye.z, fwd.x],
                 goal: [target.x, target.y, target.z, task.body.target_radius],
                 start_sin: [start.x, camera.eye_height, start.y, fwd.z],
-                info: [u32::from(arena.condition().code()), arena.decisions() as u32, arena.seed() as u32, 0],
+                info: [
+                    u32::from(arena.condition().code()),
+                    arena.decisions() as u32,
+                    arena.seed() as u32,
+                    0,
+                ],
             };
         }
+        // Group the arenas by condition, one dispatch (and pipeline) per group.
+        self.order.clear();
+        for (k, condition) in Condition::ALL.into_iter().enumerate() {
+            let first = self.order.len() as u32;
+            self.order.extend(
+                batch
+                    .arenas()
+                    .iter()
+                    .filter(|a| a.condition() == condition)
+                    .map(|a| a.index() as u32),
+            );
+            self.parts[k] = (first, self.order.len() as u32 - first);
+        }
     }
-
     fn dispatch(&mut self, empty: bool, frames: &mut [u8]) -> Result<(), RenderError> {
         let device = &self.ctx.device;
         let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
             label: Some("render"),
         });
+        // Words shared by two frames or two workgroups are OR-ed into: start from zero.
+        encoder.clear_buffer(&self.frame_buffer, 0, None);
         {
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some("render"),
                 timestamp_writes: None,
             });
-            pass.set_pipeline(if empty {
-                &self.empty_pipeline
-            } else {
-                &self.pipeline
-            });
             pass.set_bind_group(0, &self.bind_group, &[]);
-            pass.dispatch_workgroups(self.groups.0, self.groups.1, 1);
+            if empty {
+                pass.set_bind_group(1, &self.part_group, &[0]);
+                pass.set_pipeline(&self.empty_pipeline);
+                pass.dispatch_workgroups(self.groups.0, self.groups.1, 1);
+            } else {
+                for (k, &(_, count)) in self.parts.iter().enumerate() {
+                    if count == 0 {
+                        continue;
+                    }
+                    pass.set_bind_group(1, &self.part_group, &[(k as u64 * PART_STRIDE) as u32]);
+                    pass.set_pipeline(&self.pipelines[k]);
+                    pass.dispatch_workgroups(self.scene_groups.0, count, 1);
+                }
+            }
         }
         if let Some(readback) = &self.readback {
             encoder.copy_buffer_to_buffer(&self.frame_buffer, 0, readback, 0, self.padded_bytes);
