@@ -4,9 +4,9 @@
 //
 // One invocation per u32 word of the output: 4 consecutive bytes, which may straddle a row or
 // a frame boundary. The camera never pitches or rolls, so all rays of a pixel column lie in one
-// vertical plane and cross the same trees and wall: the CPU lists them per (arena, column)
-// (sim/src/render/columns.rs), nearest first, with the rows each tree can cover. A pixel tests
-// only its column's trees within their rows, the ground plane (grass from a tileable
+// vertical plane and cross the same trees and wall: the CPU turns each tree a column's plane
+// cuts into spans of rows with a depth and a grey level (sim/src/render/columns.rs). A pixel
+// picks the nearest span covering its row, against the ground plane (grass from a tileable
 // texture), the target sphere and the sky.
 
 struct Globals {
@@ -45,16 +45,9 @@ struct Arena {
     info: vec4<u32>,
 };
 
-struct Tree {
-    // base (xyz), trunk radius
-    base_r: vec4<f32>,
-    // trunk height, crown radius, crown height, grey tint
-    dims: vec4<f32>,
-};
 
 @group(0) @binding(0) var<uniform> globals: Globals;
 @group(0) @binding(1) var<storage, read> arenas: array<Arena>;
-@group(0) @binding(2) var<storage, read> trees: array<Tree>;
 @group(0) @binding(3) var<storage, read> columns: array<Column>;
 @group(0) @binding(4) var<storage, read_write> frames: array<atomic<u32>>;
 @group(0) @binding(5) var<storage, read> grass: array<u32>;
@@ -75,8 +68,8 @@ struct Part {
 // perturbation in one shader, a normal frame paid for all of them, 30% of its time.)
 override CONDITION: u32 = 0u;
 
-// Most trees one column remembers, nearest first.
-const COLUMN_HITS: u32 = 8u;
+// Most spans one column holds (sim/src/render/columns.rs).
+const COLUMN_SPANS: u32 = 16u;
 const GRASS_SIZE: u32 = 256u;
 
 struct Column {
@@ -84,11 +77,9 @@ struct Column {
     count: u32,
     _pad0: u32,
     _pad1: u32,
-    // per hit, first and last row it can cover: a byte each, two hits a word
-    rows: vec4<u32>,
-    // tree index (bits), closest-approach parameter tc, squared miss distance b2, and a lower
-    // bound of the hit parameter that grows along the list
-    hits: array<vec4<f32>, COLUMN_HITS>,
+    // per span: depth at its first row (f32 bits), depth at its last row (f32 bits),
+    // first row | last row << 8 | grey << 16, unused
+    spans: array<vec4<u32>, COLUMN_SPANS>,
 };
 
 const NORMAL: u32 = 0u;
@@ -178,76 +169,19 @@ fn sphere_t(eye: vec3<f32>, dir: vec3<f32>, centre: vec3<f32>, radius: f32) -> f
     return t;
 }
 
-// Nearest trunk or crown of the column's trees along the ray, closer than `best`.
-fn trees_hit(eye: vec3<f32>, dir: vec3<f32>, column: u32, row: u32, best_in: Hit) -> Hit {
+// The nearest tree span of the column covering this row, if it is closer than `best`.
+fn trees_hit(column: u32, row: u32, best_in: Hit) -> Hit {
     var best = best_in;
-    let d2 = dir.xz;
-    let a = dot(d2, d2);
-    let near = globals.lens.z;
     let count = columns[column].count;
-    let rows = columns[column].rows;
     for (var i = 0u; i < count; i++) {
-        let h = columns[column].hits[i];
-        // Nearest first: nothing from here on can beat `best`.
-        if h.w > best.t {
-            break;
-        }
-        let span = (rows[i / 2u] >> (16u * (i % 2u))) & 0xffffu;
-        if row < (span & 0xffu) || row > (span >> 8u) {
-            continue;
-        }
-        let tree = trees[bitcast<u32>(h.x)];
-        let tc = h.y;
-        let b2 = h.z;
-        let rt = tree.base_r.w;
-        let trunk_top = tree.base_r.y + tree.dims.x;
-        if b2 < rt * rt {
-            let t = tc - sqrt((rt * rt - b2) / a);
-            let y = eye.y + t * dir.y;
-            if t > near && t < best.t && y <= trunk_top {
-                let p = eye.xz + d2 * t - tree.base_r.xz;
-                let n = vec3<f32>(p.x, 0.0, p.y) / rt;
-                best = Hit(t, (0.20 + 0.06 * tree.dims.w) * lambert(n));
-            }
-        }
-        // Crown: the cone |xz - axis| = k (apex - y), from its base up to its apex.
-        let crown_base = tree.base_r.y + 0.6 * tree.dims.x;
-        let k = tree.dims.y / tree.dims.z;
-        let h0 = crown_base + tree.dims.z - eye.y;
-        let f = eye.xz - tree.base_r.xz;
-        let dy = dir.y;
-        let qa = a - k * k * dy * dy;
-        let qb = dot(f, d2) + k * k * h0 * dy;
-        let qc = dot(f, f) - k * k * h0 * h0;
-        let disc = qb * qb - qa * qc;
-        if disc >= 0.0 && abs(qa) > 1e-12 {
-            let s = sqrt(disc);
-            let t0 = (-qb - s) / qa;
-            let t1 = (-qb + s) / qa;
-            let lo = min(t0, t1);
-            let hi = max(t0, t1);
-            var tc_hit = NO_HIT;
-            let y_lo = eye.y + lo * dy;
-            if lo > near && y_lo >= crown_base && y_lo <= crown_base + tree.dims.z {
-                tc_hit = lo;
-            } else {
-                let y_hi = eye.y + hi * dy;
-                if hi > near && y_hi >= crown_base && y_hi <= crown_base + tree.dims.z {
-                    tc_hit = hi;
-                }
-            }
-            if tc_hit < best.t {
-                let p = normalize(eye.xz + d2 * tc_hit - tree.base_r.xz);
-                let n = normalize(vec3<f32>(p.x, k, p.y));
-                best = Hit(tc_hit, (0.16 + 0.08 * tree.dims.w) * lambert(n));
-            }
-        }
-        // The crown's underside, seen from below.
-        if dy > 0.0 {
-            let t = (crown_base - eye.y) / dy;
-            let p = eye.xz + d2 * t - tree.base_r.xz;
-            if t > near && t < best.t && dot(p, p) <= tree.dims.y * tree.dims.y {
-                best = Hit(t, 0.12 + 0.04 * tree.dims.w);
+        let span = columns[column].spans[i];
+        let first = span.z & 0xffu;
+        let last = (span.z >> 8u) & 0xffu;
+        if row >= first && row <= last {
+            let along = f32(row - first) / max(f32(last - first), 1.0);
+            let t = mix(bitcast<f32>(span.x), bitcast<f32>(span.y), along);
+            if t < best.t {
+                best = Hit(t, f32(span.z >> 16u) / 255.0);
             }
         }
     }
@@ -347,7 +281,7 @@ fn pixel(a: u32, within: u32) -> f32 {
     }
     hit = walls_hit(eye, dir, columns[column].wall_t, hit);
     if !hidden_terrain {
-        hit = trees_hit(eye, dir, column, row, hit);
+        hit = trees_hit(column, row, hit);
     }
     let tt = sphere_t(eye, dir, arena.goal.xyz, arena.goal.w);
     if tt < hit.t {

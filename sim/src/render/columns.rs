@@ -1,19 +1,22 @@
-//! The per-column tree lists, built on the CPU.
+//! The per-column tree spans, built on the CPU.
 //!
-//! The camera never pitches or rolls, so all rays of a pixel column lie in one vertical plane
-//! and cross the same tree circles and the same wall. For each (arena, column) this finds, in
-//! closed form, the trees whose circle the column's plane cuts (nearest first, at most
-//! [`COLUMN_HITS`]), the rows each can cover, and the wall the column ends on. The shader's
-//! pixels then test only those few trees, and skip them outside their rows.
+//! The camera never pitches or rolls, so all rays of a pixel column lie in one vertical plane.
+//! A trunk (a vertical cylinder) meets that plane at one distance for every row, and a conical
+//! crown meets it in a region bounded by its apex line and its base: so each tree a column's
+//! plane cuts becomes up to three *spans*, a range of rows with a depth (linear from its first
+//! row to its last) and a grey level. The shader's pixels only pick the nearest span covering
+//! their row, against ground, target and sky.
 //!
-//! Measured at N = 64 on lavapipe: doing this in a compute dispatch of its own cost 3.9 ms a
-//! batch; here it is a fraction of a millisecond of one core.
+//! Trunks are exact (depth, outline and Lambert shading); crowns are exact in outline at the
+//! apex line and base, with depth interpolated in between and shading constant along a
+//! column, as a cone's is along its generators. Measured at N = 64 on lavapipe: exact
+//! per-pixel cone intersection cost 37% of a frame.
 
 use bytemuck::{Pod, Zeroable};
 use glam::{Vec2, Vec3};
 
-/// Trees one pixel column remembers (`COLUMN_HITS` in the shader).
-pub const COLUMN_HITS: usize = 8;
+/// Spans one pixel column holds, nearest trees first (`COLUMN_SPANS` in the shader).
+pub const COLUMN_SPANS: usize = 16;
 
 /// The shader's `Column`.
 #[repr(C)]
@@ -21,32 +24,57 @@ pub const COLUMN_HITS: usize = 8;
 pub struct ColumnGpu {
     /// Distance parameter of the wall the column ends on.
     pub wall_t: f32,
-    /// Hits in use.
+    /// Spans in use.
     pub count: u32,
     pub(crate) _pad: [u32; 2],
-    /// Per hit, the first and last row it can cover, a byte each, two hits a word.
-    pub rows: [u32; 4],
-    /// Per hit: tree index (bits), closest approach `tc`, squared miss distance `b2`, and a
-    /// lower bound of the hit parameter that grows along the list.
-    pub hits: [[f32; 4]; COLUMN_HITS],
+    /// Per span: depth at its first row (f32 bits), depth at its last row (f32 bits), first
+    /// row | last row << 8 | grey << 16, unused.
+    pub spans: [[u32; 4]; COLUMN_SPANS],
 }
 
-/// A tree as culling and column building see it.
+/// A tree as culling and span building see it.
 #[derive(Clone, Copy, Debug)]
-pub struct TreeBounds {
+pub struct TreeShape {
     /// Centre of the trunk, on the ground plane.
     pub centre: Vec2,
     /// Largest horizontal radius (crown or trunk).
     pub reach: f32,
+    /// Trunk radius.
+    pub trunk_radius: f32,
+    /// Height of the trunk's top.
+    pub trunk_top: f32,
+    /// Height of the crown's base.
+    pub crown_base: f32,
+    /// Radius of the crown's base.
+    pub crown_radius: f32,
     /// Height of the crown's apex.
-    pub top: f32,
+    pub apex: f32,
+    /// Grey tint in [0, 1], so that neighbours do not merge into one silhouette.
+    pub tint: f32,
+}
+
+/// Sun and sky light, as the shader uses them.
+#[derive(Clone, Copy, Debug)]
+pub struct Light {
+    /// Unit direction towards the sun.
+    pub sun: Vec3,
+    /// Sun intensity.
+    pub intensity: f32,
+    /// Ambient light.
+    pub ambient: f32,
+}
+
+impl Light {
+    fn lambert(&self, n: Vec3) -> f32 {
+        self.ambient + self.intensity * n.dot(self.sun).max(0.0)
+    }
 }
 
 /// What one arena's columns depend on.
 pub struct ColumnView<'a> {
     /// The eye.
     pub eye: Vec3,
-    /// Heading: forward and right on the ground plane.
+    /// Forward on the ground plane.
     pub forward: Vec2,
     /// Right-hand direction on the ground plane.
     pub right: Vec2,
@@ -58,38 +86,48 @@ pub struct ColumnView<'a> {
     pub near: f32,
     /// Frame height in rows.
     pub height: u32,
-    /// Per column: its horizontal offset (ndc_x times tan of half the horizontal fov).
+    /// Per column: its horizontal offset (ndc_x times `tan_h`).
     pub column_u: &'a [f32],
     /// Walls: min x, max x, min z, max z.
     pub walls: [f32; 4],
+    /// The light.
+    pub light: Light,
 }
 
-/// Fills `columns` (one per pixel column) from `trees`, which are `(lower bound of distance,
-/// global index)` pairs sorted by that bound, looked up in `bounds` by `index - offset`.
-pub fn build(
-    view: &ColumnView,
-    trees: &[(f32, u32)],
-    bounds: &[TreeBounds],
-    offset: u32,
-    columns: &mut [ColumnGpu],
-) {
+impl ColumnView<'_> {
+    /// The continuous row at which a point `rise` above the eye, at distance parameter `t`,
+    /// is seen (row r covers [r - 0.5, r + 0.5]).
+    fn row_of(&self, rise: f32, t: f32) -> f32 {
+        (1.0 - rise / (t * self.tan_v)) * 0.5 * self.height as f32 - 0.5
+    }
+}
+
+fn push(column: &mut ColumnGpu, t0: f32, t1: f32, first: f32, last: f32, grey: f32, rows_last: f32) {
+    let n = column.count as usize;
+    let (r0, r1) = (first.ceil().max(0.0), last.floor().min(rows_last));
+    if n == COLUMN_SPANS || r0 > r1 {
+        return;
+    }
+    let grey = (grey.clamp(0.0, 1.0) * 255.0).round() as u32;
+    column.spans[n] = [t0.to_bits(), t1.to_bits(), r0 as u32 | (r1 as u32) << 8 | grey << 16, 0];
+    column.count += 1;
+}
+
+/// Fills `columns` (one per pixel column) from `trees`: `(lower bound of distance, index)`
+/// pairs sorted by that bound, `index` into `shapes`.
+pub fn build(view: &ColumnView, trees: &[(f32, u32)], shapes: &[TreeShape], columns: &mut [ColumnGpu]) {
     let width = columns.len() as f32;
-    let tan_h = view.tan_h;
     for (column, &u) in columns.iter_mut().zip(view.column_u) {
         column.count = 0;
-        column.rows = [0; 4];
         column.wall_t = wall_t(view, view.forward + view.right * u);
     }
     let last = columns.len() as i64 - 1;
     let rows_last = view.height as f32 - 1.0;
-    for &(lower, index) in trees {
-        let tree = &bounds[(index - offset) as usize];
-        let rel = tree.centre - Vec2::new(view.eye.x, view.eye.z);
-        let (f, s, r2) = (
-            rel.dot(view.forward),
-            rel.dot(view.right),
-            tree.reach * tree.reach,
-        );
+    let eye2 = Vec2::new(view.eye.x, view.eye.z);
+    for &(_, index) in trees {
+        let tree = &shapes[index as usize];
+        let rel = tree.centre - eye2;
+        let (f, s, r2) = (rel.dot(view.forward), rel.dot(view.right), tree.reach * tree.reach);
         // Columns u where the line t (forward + u right) passes within reach of the centre:
         // (f^2 - r^2) u^2 - 2 s f u + (s^2 - r^2) <= 0.
         let a = f * f - r2;
@@ -102,44 +140,52 @@ pub fn build(
                 continue;
             }
             let root = disc.sqrt();
-            let to_col = |u: f32| ((u / tan_h + 1.0) * 0.5 * width - 0.5) as f64;
-            (
-                to_col((s * f - root) / a).ceil() as i64,
-                to_col((s * f + root) / a).floor() as i64,
-            )
+            let to_col = |u: f32| f64::from((u / view.tan_h + 1.0) * 0.5 * width - 0.5);
+            (to_col((s * f - root) / a).ceil() as i64, to_col((s * f + root) / a).floor() as i64)
         } else {
             (0, last)
         };
+        let k = tree.crown_radius / (tree.apex - tree.crown_base);
         for c in c0.max(0)..=c1.min(last) {
             let column = &mut columns[c as usize];
-            let n = column.count as usize;
-            if n == COLUMN_HITS {
-                continue;
-            }
             let u = view.column_u[c as usize];
             let len2 = 1.0 + u * u;
             let d2 = view.forward + view.right * u;
             let tc = rel.dot(d2) / len2;
-            let b2 = rel.length_squared() - tc * tc * len2;
-            if b2 > r2 {
-                continue;
+            let b2 = (rel.length_squared() - tc * tc * len2).max(0.0);
+            let hit_point = |t: f32| eye2 + d2 * t - tree.centre;
+
+            // Trunk: one depth for the whole column, from its top down to the ground.
+            let rt2 = tree.trunk_radius * tree.trunk_radius;
+            if b2 < rt2 {
+                let t = tc - ((rt2 - b2) / len2).sqrt();
+                if t > view.near {
+                    let p = hit_point(t) / tree.trunk_radius;
+                    let grey = (0.20 + 0.06 * tree.tint) * view.light.lambert(Vec3::new(p.x, 0.0, p.y));
+                    let top = view.row_of(tree.trunk_top - view.eye.y, t);
+                    push(column, t, t, top, rows_last, grey, rows_last);
+                }
             }
-            let half = ((r2 - b2) / len2).sqrt();
-            let (t_enter, t_exit) = (tc - half, tc + half);
-            if t_exit <= view.near {
-                continue;
+
+            // Crown: from the apex line (where the cone's radius equals the miss distance, at
+            // the closest approach) down to the base (at the entry through the base circle).
+            let rc2 = tree.crown_radius * tree.crown_radius;
+            if b2 < rc2 && tc > view.near {
+                let y_top = tree.apex - b2.sqrt() / k;
+                let half = ((rc2 - b2) / len2).sqrt();
+                let (t_in, t_out) = ((tc - half).max(view.near), tc + half);
+                let p = hit_point(t_in).normalize_or_zero();
+                let n = Vec3::new(p.x, k, p.y).normalize();
+                let grey = (0.16 + 0.08 * tree.tint) * view.light.lambert(n);
+                let (rise_top, rise_base) = (y_top - view.eye.y, tree.crown_base - view.eye.y);
+                let (row_top, row_base) = (view.row_of(rise_top, tc), view.row_of(rise_base, t_in));
+                push(column, tc, t_in, row_top, row_base, grey, rows_last);
+                // The crown's underside, seen from below: the base disc from entry to exit.
+                if rise_base > 0.0 {
+                    let row_far = view.row_of(rise_base, t_out);
+                    push(column, t_in, t_out, row_base, row_far, 0.12 + 0.04 * tree.tint, rows_last);
+                }
             }
-            // Heights 0 to `top`, at parameters from the entry (or the near plane) to the exit.
-            let te = t_enter.max(view.near);
-            let rise = tree.top - view.eye.y;
-            let ndc_top = rise / (if rise > 0.0 { te } else { t_exit }) / view.tan_v;
-            let ndc_bottom = -view.eye.y / te / view.tan_v;
-            let to_row = |ndc: f32| (1.0 - ndc) * 0.5 * view.height as f32 - 0.5;
-            let row_lo = to_row(ndc_top).floor().clamp(0.0, rows_last) as u32;
-            let row_hi = to_row(ndc_bottom).ceil().clamp(0.0, rows_last) as u32;
-            column.rows[n / 2] |= (row_lo | row_hi << 8) << (16 * (n % 2));
-            column.hits[n] = [f32::from_bits(index), tc, b2, lower / len2.sqrt()];
-            column.count += 1;
         }
     }
 }
@@ -161,4 +207,52 @@ fn wall_t(view: &ColumnView, d2: Vec2) -> f32 {
         f32::MAX
     };
     tx.min(tz)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn view(column_u: &[f32]) -> ColumnView<'_> {
+        ColumnView {
+            eye: Vec3::new(0.0, 0.5, 0.0),
+            forward: Vec2::X,
+            right: Vec2::Y,
+            tan_h: 0.53,
+            tan_v: 0.294,
+            near: 0.3,
+            height: 86,
+            column_u,
+            walls: [-100.0, 100.0, -100.0, 100.0],
+            light: Light { sun: Vec3::Y, intensity: 0.8, ambient: 0.45 },
+        }
+    }
+
+    #[test]
+    fn a_tree_ahead_fills_its_columns_and_only_those() {
+        let u: Vec<f32> = (0..155).map(|c| ((c as f32 + 0.5) / 155.0 * 2.0 - 1.0) * 0.53).collect();
+        let v = view(&u);
+        let tree = TreeShape {
+            centre: Vec2::new(10.0, 0.0),
+            reach: 1.0,
+            trunk_radius: 0.2,
+            trunk_top: 3.0,
+            crown_base: 1.8,
+            crown_radius: 1.0,
+            apex: 6.0,
+            tint: 0.5,
+        };
+        let mut columns = vec![ColumnGpu::zeroed(); 155];
+        build(&v, &[(9.0, 0)], &[tree], &mut columns);
+        // The centre column holds trunk, crown side and underside; far columns nothing.
+        assert_eq!(columns[77].count, 3);
+        assert_eq!(columns[0].count, 0);
+        assert_eq!(columns[154].count, 0);
+        // The trunk's depth is the distance to its face.
+        assert!((f32::from_bits(columns[77].spans[0][0]) - 9.8).abs() < 0.01);
+        // The crown is 1 unit of radius at 10 units: about 1 / (10 * 0.53) * 77.5 = 14.6
+        // columns either side.
+        let covered = columns.iter().filter(|c| c.count > 0).count();
+        assert!((27..=31).contains(&covered), "{covered} columns");
+    }
 }

@@ -20,7 +20,7 @@ use thiserror::Error;
 
 use crate::camera::{forward, right};
 use crate::{ArenaBatch, Condition};
-use columns::{ColumnGpu, ColumnView, TreeBounds};
+use columns::{ColumnGpu, ColumnView, Light, TreeShape};
 
 pub use context::{list_adapters, AdapterSummary, BackendChoice, GpuContext};
 
@@ -191,12 +191,6 @@ struct ArenaGpu {
     info: [u32; 4],
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Pod, Zeroable)]
-struct TreeGpu {
-    base_r: [f32; 4],
-    dims: [f32; 4],
-}
 
 /// Renders the observation of every arena of a batch.
 pub struct Renderer {
@@ -222,8 +216,10 @@ pub struct Renderer {
     padded_bytes: u64,
     groups: (u32, u32),
     scene_groups: (u32, u32),
-    /// Per layout: where its trees start in the tree buffer, and their culling data.
-    layout_trees: Vec<(u32, Vec<TreeBounds>)>,
+    /// Every map's trees, one after the other.
+    shapes: Vec<TreeShape>,
+    /// Per map: where its trees start in `shapes`, and how many there are.
+    layout_trees: Vec<(u32, u32)>,
     // Scratch, reused every frame.
     arena_data: Vec<ArenaGpu>,
     column_data: Vec<ColumnGpu>,
@@ -252,29 +248,24 @@ impl Renderer {
         let scene_groups = ((frame_bytes as u32).div_ceil(256), arena_count as u32);
         let column_count = arena_count * width;
 
-        let mut trees = Vec::new();
+        let mut shapes = Vec::new();
         let mut layout_trees = Vec::new();
         for layout in batch.layouts() {
-            let offset = trees.len() as u32;
-            let mut cull = Vec::with_capacity(layout.trees.len());
+            let offset = shapes.len() as u32;
             for (i, t) in layout.trees.iter().enumerate() {
-                // A tint per tree so that neighbours do not merge into one silhouette.
-                let tint = ((i as u32).wrapping_mul(2_654_435_761) >> 8) as f32 / 16_777_216.0;
-                trees.push(TreeGpu {
-                    base_r: [t.base.x, t.base.y, t.base.z, t.trunk_radius],
-                    dims: [t.trunk_height, t.crown_radius, t.crown_height, tint],
-                });
-                cull.push(TreeBounds {
+                let crown_base = t.base.y + 0.6 * t.trunk_height;
+                shapes.push(TreeShape {
                     centre: Vec2::new(t.base.x, t.base.z),
                     reach: t.crown_radius.max(t.trunk_radius),
-                    top: t.base.y + 0.6 * t.trunk_height + t.crown_height,
+                    trunk_radius: t.trunk_radius,
+                    trunk_top: t.base.y + t.trunk_height,
+                    crown_base,
+                    crown_radius: t.crown_radius,
+                    apex: crown_base + t.crown_height,
+                    tint: ((i as u32).wrapping_mul(2_654_435_761) >> 8) as f32 / 16_777_216.0,
                 });
             }
-            layout_trees.push((offset, cull));
-        }
-        if trees.is_empty() {
-            // wgpu refuses empty storage buffers; the shader never reads this one.
-            trees.push(TreeGpu::zeroed());
+            layout_trees.push((offset, layout.trees.len() as u32));
         }
 
         let walls = &batch.config().scene;
@@ -336,11 +327,6 @@ impl Renderer {
             label: Some("globals"),
             contents: bytemuck::bytes_of(&globals),
             usage: wgpu::BufferUsages::UNIFORM,
-        });
-        let tree_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("trees"),
-            contents: bytemuck::cast_slice(&trees),
-            usage: wgpu::BufferUsages::STORAGE,
         });
         let arena_buffer = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("arenas"),
@@ -407,7 +393,6 @@ impl Renderer {
                     count: None,
                 },
                 storage(1, true),
-                storage(2, true),
                 storage(3, true),
                 storage(4, false),
                 storage(5, true),
@@ -464,10 +449,6 @@ impl Renderer {
                     resource: arena_buffer.as_entire_binding(),
                 },
                 wgpu::BindGroupEntry {
-                    binding: 2,
-                    resource: tree_buffer.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
                     binding: 3,
                     resource: column_buffer.as_entire_binding(),
                 },
@@ -520,9 +501,6 @@ impl Renderer {
                         * camera.half_horizontal_fov().tan()
                 })
                 .collect(),
-            candidates: Vec::with_capacity(
-                layout_trees.iter().map(|(_, t)| t.len()).max().unwrap_or(0),
-            ),
             ctx,
             config,
             pipelines,
@@ -542,6 +520,8 @@ impl Renderer {
             padded_bytes,
             groups: (groups_x, groups_y),
             scene_groups,
+            candidates: Vec::with_capacity(shapes.len()),
+            shapes,
             layout_trees,
         })
     }
@@ -622,10 +602,16 @@ impl Renderer {
         ];
         let width = camera.width as usize;
         let start = task.start;
+        let light = Light {
+            sun: self.config.sun_direction,
+            intensity: self.config.sun_intensity,
+            ambient: self.config.ambient,
+        };
         for (i, arena) in batch.arenas().iter().enumerate() {
             let eye = arena.position();
             let target = arena.target();
-            let (offset, bounds) = &self.layout_trees[arena.layout()];
+            let (offset, count) = self.layout_trees[arena.layout()];
+            let bounds = &self.shapes[offset as usize..][..count as usize];
             let (fwd, side) = (forward(arena.yaw()), right(arena.yaw()));
             let (fwd2, side2) = (Vec2::new(fwd.x, fwd.z), Vec2::new(side.x, side.z));
             self.candidates.clear();
@@ -640,7 +626,7 @@ impl Renderer {
                 {
                     // Sorted by the nearest a ray can meet the tree, so that a pixel may stop at
                     // the first tree that cannot beat what it already hit.
-                    self.candidates.push((dist - t.reach, *offset + j as u32));
+                    self.candidates.push((dist - t.reach, offset + j as u32));
                 }
             }
             self.candidates.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
@@ -655,14 +641,9 @@ impl Renderer {
                 height: camera.height,
                 column_u: &self.column_u,
                 walls,
+                light,
             };
-            columns::build(
-                &view,
-                &self.candidates[..count],
-                bounds,
-                *offset,
-                &mut self.column_data[i * width..][..width],
-            );
+            columns::build(&view, &self.candidates[..count], &self.shapes, &mut self.column_data[i * width..][..width]);
             self.arena_data[i] = ArenaGpu {
                 eye_cos: [eye.x, eye.y, eye.z, fwd.x],
                 goal: [target.x, target.y, target.z, task.body.target_radius],
