@@ -48,6 +48,7 @@ struct Arena {
 
 @group(0) @binding(0) var<uniform> globals: Globals;
 @group(0) @binding(1) var<storage, read> arenas: array<Arena>;
+@group(0) @binding(2) var<storage, read> blobs: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read> columns: array<Column>;
 @group(0) @binding(4) var<storage, read_write> frames: array<atomic<u32>>;
 @group(0) @binding(5) var<storage, read> grass: array<u32>;
@@ -213,26 +214,19 @@ fn walls_hit(eye: vec3<f32>, dir: vec3<f32>, t: f32, best_in: Hit) -> Hit {
     return best;
 }
 
-// Floating blobs between the trial's start and its target, fixed per trial, bobbing slowly.
-fn clutter_hit(eye: vec3<f32>, dir: vec3<f32>, arena: Arena, seconds: f32, best_in: Hit) -> Hit {
+// Floating blobs between the trial's start and its target, placed on the CPU
+// (`clutter_blobs` in sim/src/render/mod.rs): centre, radius (0: not drawn).
+fn clutter_hit(eye: vec3<f32>, dir: vec3<f32>, a: u32, best_in: Hit) -> Hit {
     var best = best_in;
-    let start = arena.start_sin.xyz;
-    let span = arena.goal.xyz - start;
-    let trial_seed = hash(arena.info.z * 7919u + u32(arena.goal.z * 1000.0 + 100000.0));
-    let count = u32(f32(CLUTTER_BLOBS) * globals.misc.w);
-    for (var i = 0u; i < count; i++) {
-        let u = 0.15 + 0.7 * hash3(trial_seed, i, 1u);
-        let side = (hash3(trial_seed, i, 2u) - 0.5) * 1.6;
-        let lift = 0.15 + 0.8 * hash3(trial_seed, i, 3u);
-        let radius = 0.05 + 0.1 * hash3(trial_seed, i, 4u);
-        let phase = 6.2831853 * hash3(trial_seed, i, 5u);
-        let across = normalize(vec3<f32>(-span.z, 0.0, span.x) + vec3<f32>(1e-6, 0.0, 0.0));
-        let centre = start + span * u + across * side
-            + vec3<f32>(0.0, lift - 0.5 + 0.05 * sin(seconds * 1.3 + phase), 0.0);
-        let t = sphere_t(eye, dir, centre, radius);
+    for (var i = 0u; i < CLUTTER_BLOBS; i++) {
+        let blob = blobs[a * CLUTTER_BLOBS + i];
+        if blob.w <= 0.0 {
+            continue;
+        }
+        let t = sphere_t(eye, dir, blob.xyz, blob.w);
         if t < best.t {
-            let n = normalize(eye + dir * t - centre);
-            best = Hit(t, (0.15 + 0.5 * hash3(trial_seed, i, 6u)) * lambert(n));
+            let n = normalize(eye + dir * t - blob.xyz);
+            best = Hit(t, (0.15 + 0.05 * f32(i)) * lambert(n));
         }
     }
     return best;
@@ -289,7 +283,7 @@ fn pixel(a: u32, within: u32) -> f32 {
         hit = Hit(tt, 0.8 * lambert(n));
     }
     if condition == CLUTTER {
-        hit = clutter_hit(eye, dir, arena, seconds, hit);
+        hit = clutter_hit(eye, dir, a, hit);
     }
 
     var grey = hit.grey;

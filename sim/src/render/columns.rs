@@ -102,20 +102,38 @@ impl ColumnView<'_> {
     }
 }
 
-fn push(column: &mut ColumnGpu, t0: f32, t1: f32, first: f32, last: f32, grey: f32, rows_last: f32) {
+fn push(
+    column: &mut ColumnGpu,
+    t0: f32,
+    t1: f32,
+    first: f32,
+    last: f32,
+    grey: f32,
+    rows_last: f32,
+) {
     let n = column.count as usize;
     let (r0, r1) = (first.ceil().max(0.0), last.floor().min(rows_last));
     if n == COLUMN_SPANS || r0 > r1 {
         return;
     }
     let grey = (grey.clamp(0.0, 1.0) * 255.0).round() as u32;
-    column.spans[n] = [t0.to_bits(), t1.to_bits(), r0 as u32 | (r1 as u32) << 8 | grey << 16, 0];
+    column.spans[n] = [
+        t0.to_bits(),
+        t1.to_bits(),
+        r0 as u32 | (r1 as u32) << 8 | grey << 16,
+        0,
+    ];
     column.count += 1;
 }
 
 /// Fills `columns` (one per pixel column) from `trees`: `(lower bound of distance, index)`
 /// pairs sorted by that bound, `index` into `shapes`.
-pub fn build(view: &ColumnView, trees: &[(f32, u32)], shapes: &[TreeShape], columns: &mut [ColumnGpu]) {
+pub fn build(
+    view: &ColumnView,
+    trees: &[(f32, u32)],
+    shapes: &[TreeShape],
+    columns: &mut [ColumnGpu],
+) {
     let width = columns.len() as f32;
     for (column, &u) in columns.iter_mut().zip(view.column_u) {
         column.count = 0;
@@ -127,7 +145,11 @@ pub fn build(view: &ColumnView, trees: &[(f32, u32)], shapes: &[TreeShape], colu
     for &(_, index) in trees {
         let tree = &shapes[index as usize];
         let rel = tree.centre - eye2;
-        let (f, s, r2) = (rel.dot(view.forward), rel.dot(view.right), tree.reach * tree.reach);
+        let (f, s, r2) = (
+            rel.dot(view.forward),
+            rel.dot(view.right),
+            tree.reach * tree.reach,
+        );
         // Columns u where the line t (forward + u right) passes within reach of the centre:
         // (f^2 - r^2) u^2 - 2 s f u + (s^2 - r^2) <= 0.
         let a = f * f - r2;
@@ -141,7 +163,10 @@ pub fn build(view: &ColumnView, trees: &[(f32, u32)], shapes: &[TreeShape], colu
             }
             let root = disc.sqrt();
             let to_col = |u: f32| f64::from((u / view.tan_h + 1.0) * 0.5 * width - 0.5);
-            (to_col((s * f - root) / a).ceil() as i64, to_col((s * f + root) / a).floor() as i64)
+            (
+                to_col((s * f - root) / a).ceil() as i64,
+                to_col((s * f + root) / a).floor() as i64,
+            )
         } else {
             (0, last)
         };
@@ -161,7 +186,8 @@ pub fn build(view: &ColumnView, trees: &[(f32, u32)], shapes: &[TreeShape], colu
                 let t = tc - ((rt2 - b2) / len2).sqrt();
                 if t > view.near {
                     let p = hit_point(t) / tree.trunk_radius;
-                    let grey = (0.20 + 0.06 * tree.tint) * view.light.lambert(Vec3::new(p.x, 0.0, p.y));
+                    let grey =
+                        (0.20 + 0.06 * tree.tint) * view.light.lambert(Vec3::new(p.x, 0.0, p.y));
                     let top = view.row_of(tree.trunk_top - view.eye.y, t);
                     push(column, t, t, top, rows_last, grey, rows_last);
                 }
@@ -183,7 +209,15 @@ pub fn build(view: &ColumnView, trees: &[(f32, u32)], shapes: &[TreeShape], colu
                 // The crown's underside, seen from below: the base disc from entry to exit.
                 if rise_base > 0.0 {
                     let row_far = view.row_of(rise_base, t_out);
-                    push(column, t_in, t_out, row_base, row_far, 0.12 + 0.04 * tree.tint, rows_last);
+                    push(
+                        column,
+                        t_in,
+                        t_out,
+                        row_base,
+                        row_far,
+                        0.12 + 0.04 * tree.tint,
+                        rows_last,
+                    );
                 }
             }
         }
@@ -224,13 +258,19 @@ mod tests {
             height: 86,
             column_u,
             walls: [-100.0, 100.0, -100.0, 100.0],
-            light: Light { sun: Vec3::Y, intensity: 0.8, ambient: 0.45 },
+            light: Light {
+                sun: Vec3::Y,
+                intensity: 0.8,
+                ambient: 0.45,
+            },
         }
     }
 
     #[test]
     fn a_tree_ahead_fills_its_columns_and_only_those() {
-        let u: Vec<f32> = (0..155).map(|c| ((c as f32 + 0.5) / 155.0 * 2.0 - 1.0) * 0.53).collect();
+        let u: Vec<f32> = (0..155)
+            .map(|c| ((c as f32 + 0.5) / 155.0 * 2.0 - 1.0) * 0.53)
+            .collect();
         let v = view(&u);
         let tree = TreeShape {
             centre: Vec2::new(10.0, 0.0),

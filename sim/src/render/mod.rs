@@ -191,6 +191,45 @@ struct ArenaGpu {
     info: [u32; 4],
 }
 
+/// Blobs of the clutter perturbation per arena (`CLUTTER_BLOBS` in the shader).
+const CLUTTER_BLOBS: usize = 10;
+
+/// Places the clutter blobs of an arena's trial: spread between the trial's start and its
+/// target, up to 0.8 aside and 0.15 to 0.95 high, radius 0.05 to 0.15, fixed for the trial
+/// (drawn from the arena's seed and trial count) and bobbing 5 cm at 1.3 rad/s. `strength`
+/// is the share of the blobs drawn.
+fn clutter_blobs(
+    arena: &crate::Arena,
+    start: Vec3,
+    seconds: f32,
+    strength: f32,
+    out: &mut [[f32; 4]],
+) {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_pcg::Pcg32::seed_from_u64(
+        arena.seed() ^ arena.trials().wrapping_mul(0x9e37_79b9_7f4a_7c15),
+    );
+    let span = arena.target() - start;
+    let across = Vec3::new(-span.z, 0.0, span.x).normalize_or(Vec3::Z);
+    let drawn = (out.len() as f32 * strength.clamp(0.0, 1.0)).round() as usize;
+    for (i, blob) in out.iter_mut().enumerate() {
+        let (u, side, lift, radius, phase): (f32, f32, f32, f32, f32) = (
+            rng.random(),
+            rng.random(),
+            rng.random(),
+            rng.random(),
+            rng.random(),
+        );
+        let centre = start
+            + span * (0.15 + 0.7 * u)
+            + across * ((side - 0.5) * 1.6)
+            + Vec3::Y
+                * (0.15 + 0.8 * lift - start.y
+                    + 0.05 * (seconds * 1.3 + phase * std::f32::consts::TAU).sin());
+        let radius = if i < drawn { 0.05 + 0.1 * radius } else { 0.0 };
+        *blob = [centre.x, centre.y, centre.z, radius];
+    }
+}
 
 /// Renders the observation of every arena of a batch.
 pub struct Renderer {
@@ -208,6 +247,9 @@ pub struct Renderer {
     bind_group: wgpu::BindGroup,
     arena_buffer: wgpu::Buffer,
     column_buffer: wgpu::Buffer,
+    blob_buffer: wgpu::Buffer,
+    /// Per arena, its clutter blobs: centre and radius (0: none).
+    blob_data: Vec<[f32; 4]>,
     frame_buffer: wgpu::Buffer,
     /// A separate mappable copy target where storage buffers cannot be mapped.
     readback: Option<wgpu::Buffer>,
@@ -334,6 +376,12 @@ impl Renderer {
             usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
+        let blob_buffer = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("clutter blobs"),
+            size: (arena_count * CLUTTER_BLOBS * 16) as u64,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
         let column_buffer = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("columns"),
             size: (column_count * std::mem::size_of::<ColumnGpu>()) as u64,
@@ -393,6 +441,7 @@ impl Renderer {
                     count: None,
                 },
                 storage(1, true),
+                storage(2, true),
                 storage(3, true),
                 storage(4, false),
                 storage(5, true),
@@ -447,6 +496,10 @@ impl Renderer {
                 wgpu::BindGroupEntry {
                     binding: 1,
                     resource: arena_buffer.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: blob_buffer.as_entire_binding(),
                 },
                 wgpu::BindGroupEntry {
                     binding: 3,
@@ -513,6 +566,8 @@ impl Renderer {
             bind_group,
             arena_buffer,
             column_buffer,
+            blob_buffer,
+            blob_data: vec![[0.0; 4]; arena_count * CLUTTER_BLOBS],
             frame_buffer,
             readback,
             arena_count,
@@ -553,6 +608,7 @@ impl Renderer {
             bytemuck::cast_slice(&self.column_data),
         );
         queue.write_buffer(&self.order_buffer, 0, bytemuck::cast_slice(&self.order));
+        queue.write_buffer(&self.blob_buffer, 0, bytemuck::cast_slice(&self.blob_data));
         for (k, &(first, count)) in self.parts.iter().enumerate() {
             queue.write_buffer(
                 &self.part_buffer,
@@ -643,7 +699,24 @@ impl Renderer {
                 walls,
                 light,
             };
-            columns::build(&view, &self.candidates[..count], &self.shapes, &mut self.column_data[i * width..][..width]);
+            columns::build(
+                &view,
+                &self.candidates[..count],
+                &self.shapes,
+                &mut self.column_data[i * width..][..width],
+            );
+            if arena.condition() == Condition::Clutter {
+                let seconds =
+                    arena.decisions() as f32 * task.tick_seconds * task.decision_period as f32;
+                let start = Vec3::new(start.x, camera.eye_height, start.y);
+                clutter_blobs(
+                    arena,
+                    start,
+                    seconds,
+                    self.config.strength.clutter,
+                    &mut self.blob_data[i * CLUTTER_BLOBS..][..CLUTTER_BLOBS],
+                );
+            }
             self.arena_data[i] = ArenaGpu {
                 eye_cos: [eye.x, eye.y, eye.z, fwd.x],
                 goal: [target.x, target.y, target.z, task.body.target_radius],
