@@ -314,42 +314,34 @@ fn pixel(a: u32, within: u32) -> f32 {
     return clamp(grey, 0.0, 1.0);
 }
 
-var<workgroup> shaded: array<u32, 256>;
-
-// One workgroup shades 256 consecutive pixels of one arena's frame, one an invocation, then
-// packs them into the words they fall in. Frames are 13,330 bytes, so a word may hold the end
-// of one frame and the start of the next, or the edge of two workgroups: those words are OR-ed
-// in atomically (the buffer is cleared before the pass), the rest are stored.
-@compute @workgroup_size(256)
-fn render(@builtin(workgroup_id) group: vec3<u32>, @builtin(local_invocation_index) local: u32) {
+// One invocation per output word of one arena's frame: the 4 bytes of the word that belong
+// to this frame. Frames are 13,330 bytes, so the first and last word of a frame may be shared
+// with its neighbour: those are OR-ed in atomically (the buffer is cleared before the pass),
+// the rest are stored. The arena is the workgroup row's, so its data is uniform.
+@compute @workgroup_size(64)
+fn render(@builtin(global_invocation_id) id: vec3<u32>, @builtin(workgroup_id) group: vec3<u32>) {
     let frame_bytes = globals.width * globals.height;
     let a = order[part.first + group.y];
-    let within = group.x * 256u + local;
-    var v = 0u;
-    if within < frame_bytes {
-        v = u32(pixel(a, within) * 255.0 + 0.5);
+    let frame_start = a * frame_bytes;
+    let frame_end = frame_start + frame_bytes;
+    let word = frame_start / 4u + id.x;
+    if word * 4u >= frame_end {
+        return;
     }
-    shaded[local] = v;
-    workgroupBarrier();
-    let g0 = a * frame_bytes + group.x * 256u;
-    let g_end = min(g0 + 256u, (a + 1u) * frame_bytes);
-    let word = g0 / 4u + local;
-    if local <= 64u && word * 4u < g_end {
-        var packed = 0u;
-        var whole = true;
-        for (var k = 0u; k < 4u; k++) {
-            let g = word * 4u + k;
-            if g >= g0 && g < g_end {
-                packed |= shaded[g - g0] << (8u * k);
-            } else {
-                whole = false;
-            }
-        }
-        if whole {
-            atomicStore(&frames[word], packed);
+    var packed = 0u;
+    var whole = true;
+    for (var k = 0u; k < 4u; k++) {
+        let g = word * 4u + k;
+        if g >= frame_start && g < frame_end {
+            packed |= u32(pixel(a, g - frame_start) * 255.0 + 0.5) << (8u * k);
         } else {
-            atomicOr(&frames[word], packed);
+            whole = false;
         }
+    }
+    if whole {
+        atomicStore(&frames[word], packed);
+    } else {
+        atomicOr(&frames[word], packed);
     }
 }
 
