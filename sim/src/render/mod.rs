@@ -287,7 +287,10 @@ impl Renderer {
         let groups_x = groups_total.clamp(1, MAX_GROUPS_X);
         let groups_y = groups_total.div_ceil(groups_x);
         // The scene pass: one workgroup per 256 pixels of a frame, one row of groups per arena.
-        let scene_groups = ((frame_bytes as u32 / 4 + 2).div_ceil(64), arena_count as u32);
+        let scene_groups = (
+            (frame_bytes as u32 / 4 + 2).div_ceil(64),
+            arena_count as u32,
+        );
         let column_count = arena_count * width;
 
         let mut shapes = Vec::new();
