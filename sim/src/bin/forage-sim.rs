@@ -295,13 +295,7 @@ fn run_snapshot(args: &SnapshotArgs) -> Result<()> {
         },
         ..BatchConfig::default()
     })?;
-    let mut renderer = Renderer::new(
-        RenderConfig {
-            backend: args.backend,
-            ..RenderConfig::default()
-        },
-        &batch,
-    )?;
+    let mut renderer = renderer_for(&batch, args.backend)?;
     let mut out = StepBuffers::new(args.envs);
     let mut walker = Wanderer::new(args.envs, args.seed);
     for _ in 0..args.steps {
@@ -323,6 +317,14 @@ fn run_snapshot(args: &SnapshotArgs) -> Result<()> {
     Ok(())
 }
 
+fn renderer_for(batch: &ArenaBatch, backend: BackendChoice) -> Result<Renderer> {
+    let config = RenderConfig {
+        backend,
+        ..RenderConfig::default()
+    };
+    Ok(Renderer::new(config, batch)?)
+}
+
 fn run_record(args: &RecordArgs) -> Result<()> {
     let steps = (duration(args.seconds)?.as_secs_f64() * 10.0).round() as usize;
     let mut batch = ArenaBatch::new(BatchConfig {
@@ -331,13 +333,7 @@ fn run_record(args: &RecordArgs) -> Result<()> {
         conditions: schedule(&args.condition)?,
         ..BatchConfig::default()
     })?;
-    let mut renderer = Renderer::new(
-        RenderConfig {
-            backend: args.backend,
-            ..RenderConfig::default()
-        },
-        &batch,
-    )?;
+    let mut renderer = renderer_for(&batch, args.backend)?;
     let mut out = StepBuffers::new(1);
     let mut walker = Wanderer::new(1, args.seed);
     let mut frames = Vec::with_capacity(steps);
