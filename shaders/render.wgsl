@@ -76,9 +76,9 @@ const GRASS_SIZE: u32 = 256u;
 struct Column {
     wall_t: f32,
     count: u32,
+    wall_grey: f32,
     _pad0: u32,
-    _pad1: u32,
-    // per span: depth at its first row (f32 bits), depth at its last row (f32 bits),
+    // per span: depth at its first row (f32 bits), depth change a row (f32 bits),
     // first row | last row << 8 | grey << 16, unused
     spans: array<vec4<u32>, COLUMN_SPANS>,
 };
@@ -147,11 +147,13 @@ fn ground(eye: vec3<f32>, dir: vec3<f32>, t: f32, hidden: bool) -> f32 {
     let p = eye + dir * t;
     // Grass: two octaves of noise, faded to their mean with distance so far ground does not
     // alias into speckle at 155 x 86.
+    // Both lookups nearest: the texture is smooth at the coarse scale, and each bilinear
+    // lookup cost four loads.
     let fine = grass_nearest(p.xz * 16.0);
-    let coarse = grass_smooth(p.xz * 0.7 + vec2<f32>(97.0, 31.0));
+    let coarse = grass_nearest(p.xz * 2.0 + vec2<f32>(97.0, 31.0));
     let fade = clamp(t / 25.0, 0.0, 1.0);
     let grass = mix(fine, 0.5, fade) * 0.45 + coarse * 0.55;
-    return (0.30 + 0.22 * grass) * lambert(vec3<f32>(0.0, 1.0, 0.0));
+    return (0.30 + 0.22 * grass) * (globals.misc.y + globals.sun.w * max(globals.sun.y, 0.0));
 }
 
 fn sphere_t(eye: vec3<f32>, dir: vec3<f32>, centre: vec3<f32>, radius: f32) -> f32 {
@@ -179,8 +181,7 @@ fn trees_hit(column: u32, row: u32, best_in: Hit) -> Hit {
         let first = span.z & 0xffu;
         let last = (span.z >> 8u) & 0xffu;
         if row >= first && row <= last {
-            let along = f32(row - first) / max(f32(last - first), 1.0);
-            let t = mix(bitcast<f32>(span.x), bitcast<f32>(span.y), along);
+            let t = bitcast<f32>(span.x) + f32(row - first) * bitcast<f32>(span.y);
             if t < best.t {
                 best = Hit(t, f32(span.z >> 16u) / 255.0);
             }
@@ -197,19 +198,11 @@ fn column_dir(arena: Arena, col: u32) -> vec2<f32> {
     return fwd + right * (ndc_x * globals.lens.x);
 }
 
-fn walls_hit(eye: vec3<f32>, dir: vec3<f32>, t: f32, best_in: Hit) -> Hit {
+fn walls_hit(eye: vec3<f32>, dir: vec3<f32>, t: f32, grey: f32, best_in: Hit) -> Hit {
     var best = best_in;
     let y = eye.y + t * dir.y;
     if t < best.t && y >= 0.0 && y <= globals.misc.x {
-        let p = eye + dir * t;
-        // Which wall: the face whose plane the hit point lies on.
-        let on_x = min(abs(p.x - globals.walls.x), abs(p.x - globals.walls.y));
-        let on_z = min(abs(p.z - globals.walls.z), abs(p.z - globals.walls.w));
-        var n = vec3<f32>(0.0, 0.0, -sign(dir.z));
-        if on_x < on_z {
-            n = vec3<f32>(-sign(dir.x), 0.0, 0.0);
-        }
-        best = Hit(t, 0.42 * lambert(n));
+        best = Hit(t, grey);
     }
     return best;
 }
@@ -253,7 +246,12 @@ fn fog(eye: vec3<f32>, dir: vec3<f32>, t_end: f32, grey: f32, seconds: f32) -> f
 }
 
 fn pixel(a: u32, within: u32) -> f32 {
-    let row = within / globals.width;
+    // within / width through a float reciprocal (integer division has no vector form on the
+    // CPU); exact for frames under 2^22 pixels, corrected for the rounding at row ends.
+    var row = u32((f32(within) + 0.5) / f32(globals.width));
+    if row * globals.width > within {
+        row -= 1u;
+    }
     let col = within - row * globals.width;
     let arena = arenas[a];
     let condition = CONDITION;
@@ -273,7 +271,7 @@ fn pixel(a: u32, within: u32) -> f32 {
             hit = Hit(t, ground(eye, dir, t, hidden_terrain));
         }
     }
-    hit = walls_hit(eye, dir, columns[column].wall_t, hit);
+    hit = walls_hit(eye, dir, columns[column].wall_t, columns[column].wall_grey, hit);
     if !hidden_terrain {
         hit = trees_hit(column, row, hit);
     }

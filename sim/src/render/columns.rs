@@ -26,8 +26,10 @@ pub struct ColumnGpu {
     pub wall_t: f32,
     /// Spans in use.
     pub count: u32,
-    pub(crate) _pad: [u32; 2],
-    /// Per span: depth at its first row (f32 bits), depth at its last row (f32 bits), first
+    /// Grey of the wall the column ends on.
+    pub wall_grey: f32,
+    pub(crate) _pad: u32,
+    /// Per span: depth at its first row (f32 bits), depth change a row (f32 bits), first
     /// row | last row << 8 | grey << 16, unused.
     pub spans: [[u32; 4]; COLUMN_SPANS],
 }
@@ -117,9 +119,17 @@ fn push(
         return;
     }
     let grey = (grey.clamp(0.0, 1.0) * 255.0).round() as u32;
+    // Depth is linear in the row from `first` to `last`; the shader steps it from the first
+    // row covered.
+    let slope = if last > first {
+        (t1 - t0) / (last - first)
+    } else {
+        0.0
+    };
+    let t_first = t0 + (r0 - first).max(0.0) * slope;
     column.spans[n] = [
-        t0.to_bits(),
-        t1.to_bits(),
+        t_first.to_bits(),
+        slope.to_bits(),
         r0 as u32 | (r1 as u32) << 8 | grey << 16,
         0,
     ];
@@ -137,7 +147,9 @@ pub fn build(
     let width = columns.len() as f32;
     for (column, &u) in columns.iter_mut().zip(view.column_u) {
         column.count = 0;
-        column.wall_t = wall_t(view, view.forward + view.right * u);
+        let (t, normal) = wall_hit(view, view.forward + view.right * u);
+        column.wall_t = t;
+        column.wall_grey = 0.42 * view.light.lambert(normal);
     }
     let last = columns.len() as i64 - 1;
     let rows_last = view.height as f32 - 1.0;
@@ -224,23 +236,28 @@ pub fn build(
     }
 }
 
-fn wall_t(view: &ColumnView, d2: Vec2) -> f32 {
+/// The wall a column ends on: its distance parameter and inward normal.
+fn wall_hit(view: &ColumnView, d2: Vec2) -> (f32, Vec3) {
     let [x0, x1, z0, z1] = view.walls;
-    let tx = if d2.x > 0.0 {
-        (x1 - view.eye.x) / d2.x
+    let (tx, nx) = if d2.x > 0.0 {
+        ((x1 - view.eye.x) / d2.x, -Vec3::X)
     } else if d2.x < 0.0 {
-        (x0 - view.eye.x) / d2.x
+        ((x0 - view.eye.x) / d2.x, Vec3::X)
     } else {
-        f32::MAX
+        (f32::MAX, Vec3::X)
     };
-    let tz = if d2.y > 0.0 {
-        (z1 - view.eye.z) / d2.y
+    let (tz, nz) = if d2.y > 0.0 {
+        ((z1 - view.eye.z) / d2.y, -Vec3::Z)
     } else if d2.y < 0.0 {
-        (z0 - view.eye.z) / d2.y
+        ((z0 - view.eye.z) / d2.y, Vec3::Z)
     } else {
-        f32::MAX
+        (f32::MAX, Vec3::Z)
     };
-    tx.min(tz)
+    if tx < tz {
+        (tx, nx)
+    } else {
+        (tz, nz)
+    }
 }
 
 #[cfg(test)]
