@@ -159,6 +159,11 @@ fn the_command_line_refuses_bad_values_with_a_message_and_a_non_zero_exit() {
         (vec!["bench", "--threads", "0"], "thread count 0"),
         (vec!["bench", "--seconds", "0"], "--seconds 0"),
         (vec!["bench", "--envs", "ten"], "invalid value 'ten'"),
+        (vec!["--render-threads", "0", "bench"], "--render-threads 0"),
+        (
+            vec!["snapshot", "--condition", "smoke", "--out", "x.png"],
+            "--condition smoke is unknown",
+        ),
     ] {
         let output = forage_sim().args(&args).output().expect("forage-sim runs");
         assert!(!output.status.success(), "{args:?} succeeded");

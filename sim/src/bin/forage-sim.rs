@@ -19,6 +19,10 @@ use forage_sim::{
     about = "Batched arenas of the Mouse vs. AI foraging task"
 )]
 struct Cli {
+    /// Threads Mesa's CPU rasteriser may use (sets LP_NUM_THREADS; default: every core), so that
+    /// simulator and trainer can share a small machine. No effect on a GPU.
+    #[arg(long, global = true)]
+    render_threads: Option<usize>,
     #[command(subcommand)]
     command: Command,
 }
@@ -124,7 +128,15 @@ fn main() -> Result<()> {
             std::env::set_var("XDG_RUNTIME_DIR", &dir);
         }
     }
-    match Cli::parse().command {
+    let cli = Cli::parse();
+    if let Some(threads) = cli.render_threads {
+        if threads == 0 {
+            bail!("--render-threads 0 is invalid: expected at least 1 thread");
+        }
+        // Read by Mesa when the first device opens; no other thread runs yet.
+        std::env::set_var("LP_NUM_THREADS", threads.to_string());
+    }
+    match cli.command {
         Command::Bench(args) if args.render => run_render_bench(&args),
         Command::Bench(args) => run_physics_bench(&args),
         Command::Info { backend, json } => run_info(backend, json),
