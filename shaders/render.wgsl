@@ -49,7 +49,9 @@ struct Arena {
 @group(0) @binding(0) var<uniform> globals: Globals;
 @group(0) @binding(1) var<storage, read> arenas: array<Arena>;
 @group(0) @binding(2) var<storage, read> blobs: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read> columns: array<Column>;
+// Heads, then spans: depth at the first row (f32 bits), depth change a row (f32 bits),
+// first row | last row << 8 | grey << 16, unused.
+@group(0) @binding(3) var<storage, read> columns: array<vec4<u32>>;
 @group(0) @binding(4) var<storage, read_write> frames: array<atomic<u32>>;
 @group(0) @binding(5) var<storage, read> grass: array<u32>;
 // Arena indices grouped by condition; each dispatch shades one group.
@@ -73,15 +75,10 @@ override CONDITION: u32 = 0u;
 const COLUMN_SPANS: u32 = 16u;
 const GRASS_SIZE: u32 = 256u;
 
-struct Column {
-    wall_t: f32,
-    count: u32,
-    wall_grey: f32,
-    _pad0: u32,
-    // per span: depth at its first row (f32 bits), depth change a row (f32 bits),
-    // first row | last row << 8 | grey << 16, unused
-    spans: array<vec4<u32>, COLUMN_SPANS>,
-};
+// The column buffer (sim/src/render/columns.rs) holds a head per (arena, column): wall_t,
+// span count, wall grey (f32 bits, u32, f32 bits, unused); then every arena's spans,
+// span-major within the arena, so that the lanes of a row, shading neighbouring columns, read
+// neighbouring memory.
 
 const NORMAL: u32 = 0u;
 const FOG: u32 = 1u;
@@ -173,11 +170,12 @@ fn sphere_t(eye: vec3<f32>, dir: vec3<f32>, centre: vec3<f32>, radius: f32) -> f
 }
 
 // The nearest tree span of the column covering this row, if it is closer than `best`.
-fn trees_hit(column: u32, row: u32, best_in: Hit) -> Hit {
+fn trees_hit(a: u32, col: u32, count: u32, row: u32, best_in: Hit) -> Hit {
     var best = best_in;
-    let count = columns[column].count;
+    let heads = globals.arena_count * globals.width;
+    let base = heads + a * COLUMN_SPANS * globals.width + col;
     for (var i = 0u; i < count; i++) {
-        let span = columns[column].spans[i];
+        let span = columns[base + i * globals.width];
         let first = span.z & 0xffu;
         let last = (span.z >> 8u) & 0xffu;
         if row >= first && row <= last {
@@ -261,7 +259,7 @@ fn pixel(a: u32, within: u32) -> f32 {
     let d2 = column_dir(arena, col);
     let ndc_y = 1.0 - (f32(row) + 0.5) / f32(globals.height) * 2.0;
     let dir = vec3<f32>(d2.x, ndc_y * globals.lens.y, d2.y);
-    let column = a * globals.width + col;
+    let head = columns[a * globals.width + col];
 
     var hit = Hit(globals.lens.w, sky(dir));
     let hidden_terrain = condition == CONTRAST;
@@ -271,9 +269,9 @@ fn pixel(a: u32, within: u32) -> f32 {
             hit = Hit(t, ground(eye, dir, t, hidden_terrain));
         }
     }
-    hit = walls_hit(eye, dir, columns[column].wall_t, columns[column].wall_grey, hit);
+    hit = walls_hit(eye, dir, bitcast<f32>(head.x), bitcast<f32>(head.z), hit);
     if !hidden_terrain {
-        hit = trees_hit(column, row, hit);
+        hit = trees_hit(a, col, head.y, row, hit);
     }
     let tt = sphere_t(eye, dir, arena.goal.xyz, arena.goal.w);
     if tt < hit.t {

@@ -18,10 +18,10 @@ use glam::{Vec2, Vec3};
 /// Spans one pixel column holds, nearest trees first (`COLUMN_SPANS` in the shader).
 pub const COLUMN_SPANS: usize = 16;
 
-/// The shader's `Column`.
+/// The shader's `ColumnHead`: what a pixel column ends on and how many spans it holds.
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
-pub struct ColumnGpu {
+pub struct ColumnHead {
     /// Distance parameter of the wall the column ends on.
     pub wall_t: f32,
     /// Spans in use.
@@ -29,9 +29,20 @@ pub struct ColumnGpu {
     /// Grey of the wall the column ends on.
     pub wall_grey: f32,
     pub(crate) _pad: u32,
-    /// Per span: depth at its first row (f32 bits), depth change a row (f32 bits), first
-    /// row | last row << 8 | grey << 16, unused.
-    pub spans: [[u32; 4]; COLUMN_SPANS],
+}
+
+/// One span: depth at its first row (f32 bits), depth change a row (f32 bits), first row |
+/// last row << 8 | grey << 16, unused.
+pub type Span = [u32; 4];
+
+/// One arena's columns as the shader reads them: a head per column, and the spans laid out
+/// span-major (`spans[i * width + column]` is span `i` of `column`), so that the SIMD lanes of
+/// a row, which shade neighbouring columns, read neighbouring memory.
+pub struct ArenaColumns<'a> {
+    /// One head per pixel column.
+    pub heads: &'a mut [ColumnHead],
+    /// `COLUMN_SPANS` times the column count.
+    pub spans: &'a mut [Span],
 }
 
 /// A tree as culling and span building see it.
@@ -104,8 +115,10 @@ impl ColumnView<'_> {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn push(
-    column: &mut ColumnGpu,
+    out: &mut ArenaColumns,
+    column: usize,
     t0: f32,
     t1: f32,
     first: f32,
@@ -113,7 +126,9 @@ fn push(
     grey: f32,
     rows_last: f32,
 ) {
-    let n = column.count as usize;
+    let width = out.heads.len();
+    let head = &mut out.heads[column];
+    let n = head.count as usize;
     let (r0, r1) = (first.ceil().max(0.0), last.floor().min(rows_last));
     if n == COLUMN_SPANS || r0 > r1 {
         return;
@@ -127,31 +142,34 @@ fn push(
         0.0
     };
     let t_first = t0 + (r0 - first).max(0.0) * slope;
-    column.spans[n] = [
+    out.spans[n * width + column] = [
         t_first.to_bits(),
         slope.to_bits(),
         r0 as u32 | (r1 as u32) << 8 | grey << 16,
         0,
     ];
-    column.count += 1;
+    head.count += 1;
 }
 
-/// Fills `columns` (one per pixel column) from `trees`: `(lower bound of distance, index)`
+/// Fills one arena's columns from `trees`: `(lower bound of distance, index)`
 /// pairs sorted by that bound, `index` into `shapes`.
 pub fn build(
     view: &ColumnView,
     trees: &[(f32, u32)],
     shapes: &[TreeShape],
-    columns: &mut [ColumnGpu],
+    out: &mut ArenaColumns,
 ) {
-    let width = columns.len() as f32;
-    for (column, &u) in columns.iter_mut().zip(view.column_u) {
-        column.count = 0;
+    let width = out.heads.len() as f32;
+    for (head, &u) in out.heads.iter_mut().zip(view.column_u) {
         let (t, normal) = wall_hit(view, view.forward + view.right * u);
-        column.wall_t = t;
-        column.wall_grey = 0.42 * view.light.lambert(normal);
+        *head = ColumnHead {
+            wall_t: t,
+            count: 0,
+            wall_grey: 0.42 * view.light.lambert(normal),
+            _pad: 0,
+        };
     }
-    let last = columns.len() as i64 - 1;
+    let last = out.heads.len() as i64 - 1;
     let rows_last = view.height as f32 - 1.0;
     let eye2 = Vec2::new(view.eye.x, view.eye.z);
     for &(_, index) in trees {
@@ -184,7 +202,7 @@ pub fn build(
         };
         let k = tree.crown_radius / (tree.apex - tree.crown_base);
         for c in c0.max(0)..=c1.min(last) {
-            let column = &mut columns[c as usize];
+            let column = c as usize;
             let u = view.column_u[c as usize];
             let len2 = 1.0 + u * u;
             let d2 = view.forward + view.right * u;
@@ -201,7 +219,7 @@ pub fn build(
                     let grey =
                         (0.20 + 0.06 * tree.tint) * view.light.lambert(Vec3::new(p.x, 0.0, p.y));
                     let top = view.row_of(tree.trunk_top - view.eye.y, t);
-                    push(column, t, t, top, rows_last, grey, rows_last);
+                    push(out, column, t, t, top, rows_last, grey, rows_last);
                 }
             }
 
@@ -217,11 +235,12 @@ pub fn build(
                 let grey = (0.16 + 0.08 * tree.tint) * view.light.lambert(n);
                 let (rise_top, rise_base) = (y_top - view.eye.y, tree.crown_base - view.eye.y);
                 let (row_top, row_base) = (view.row_of(rise_top, tc), view.row_of(rise_base, t_in));
-                push(column, tc, t_in, row_top, row_base, grey, rows_last);
+                push(out, column, tc, t_in, row_top, row_base, grey, rows_last);
                 // The crown's underside, seen from below: the base disc from entry to exit.
                 if rise_base > 0.0 {
                     let row_far = view.row_of(rise_base, t_out);
                     push(
+                        out,
                         column,
                         t_in,
                         t_out,
@@ -299,17 +318,22 @@ mod tests {
             apex: 6.0,
             tint: 0.5,
         };
-        let mut columns = vec![ColumnGpu::zeroed(); 155];
-        build(&v, &[(9.0, 0)], &[tree], &mut columns);
+        let mut heads = vec![ColumnHead::zeroed(); 155];
+        let mut spans = vec![[0u32; 4]; 155 * COLUMN_SPANS];
+        let mut out = ArenaColumns {
+            heads: &mut heads,
+            spans: &mut spans,
+        };
+        build(&v, &[(9.0, 0)], &[tree], &mut out);
         // The centre column holds trunk, crown side and underside; far columns nothing.
-        assert_eq!(columns[77].count, 3);
-        assert_eq!(columns[0].count, 0);
-        assert_eq!(columns[154].count, 0);
-        // The trunk's depth is the distance to its face.
-        assert!((f32::from_bits(columns[77].spans[0][0]) - 9.8).abs() < 0.01);
+        assert_eq!(heads[77].count, 3);
+        assert_eq!(heads[0].count, 0);
+        assert_eq!(heads[154].count, 0);
+        // The trunk's depth is the distance to its face; it is span 0 of column 77.
+        assert!((f32::from_bits(spans[77][0]) - 9.8).abs() < 0.01);
         // The crown is 1 unit of radius at 10 units: about 1 / (10 * 0.53) * 77.5 = 14.6
         // columns either side.
-        let covered = columns.iter().filter(|c| c.count > 0).count();
+        let covered = heads.iter().filter(|c| c.count > 0).count();
         assert!((27..=31).contains(&covered), "{covered} columns");
     }
 }

@@ -20,7 +20,7 @@ use thiserror::Error;
 
 use crate::camera::{forward, right};
 use crate::{ArenaBatch, Condition};
-use columns::{ColumnGpu, ColumnView, Light, TreeShape};
+use columns::{ArenaColumns, ColumnHead, ColumnView, Light, Span, TreeShape, COLUMN_SPANS};
 
 pub use context::{list_adapters, AdapterSummary, BackendChoice, GpuContext};
 
@@ -264,7 +264,8 @@ pub struct Renderer {
     layout_trees: Vec<(u32, u32)>,
     // Scratch, reused every frame.
     arena_data: Vec<ArenaGpu>,
-    column_data: Vec<ColumnGpu>,
+    column_heads: Vec<ColumnHead>,
+    column_spans: Vec<Span>,
     /// Per pixel column: ndc_x times tan of half the horizontal field of view.
     column_u: Vec<f32>,
     candidates: Vec<(f32, u32)>,
@@ -387,7 +388,7 @@ impl Renderer {
         });
         let column_buffer = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("columns"),
-            size: (column_count * std::mem::size_of::<ColumnGpu>()) as u64,
+            size: (column_count * (std::mem::size_of::<ColumnHead>() + COLUMN_SPANS * 16)) as u64,
             usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
@@ -550,7 +551,8 @@ impl Renderer {
 
         Ok(Renderer {
             arena_data: vec![ArenaGpu::zeroed(); arena_count],
-            column_data: vec![ColumnGpu::zeroed(); column_count],
+            column_heads: vec![ColumnHead::zeroed(); column_count],
+            column_spans: vec![[0; 4]; column_count * COLUMN_SPANS],
             column_u: (0..width)
                 .map(|c| {
                     ((c as f32 + 0.5) / width as f32 * 2.0 - 1.0)
@@ -605,10 +607,13 @@ impl Renderer {
             0,
             bytemuck::cast_slice(&self.arena_data),
         );
+        // One buffer: every head, then every arena's spans.
+        let heads: &[u8] = bytemuck::cast_slice(&self.column_heads);
+        queue.write_buffer(&self.column_buffer, 0, heads);
         queue.write_buffer(
             &self.column_buffer,
-            0,
-            bytemuck::cast_slice(&self.column_data),
+            heads.len() as u64,
+            bytemuck::cast_slice(&self.column_spans),
         );
         queue.write_buffer(&self.order_buffer, 0, bytemuck::cast_slice(&self.order));
         queue.write_buffer(&self.blob_buffer, 0, bytemuck::cast_slice(&self.blob_data));
@@ -702,12 +707,11 @@ impl Renderer {
                 walls,
                 light,
             };
-            columns::build(
-                &view,
-                &self.candidates[..count],
-                &self.shapes,
-                &mut self.column_data[i * width..][..width],
-            );
+            let mut out = ArenaColumns {
+                heads: &mut self.column_heads[i * width..][..width],
+                spans: &mut self.column_spans[i * width * COLUMN_SPANS..][..width * COLUMN_SPANS],
+            };
+            columns::build(&view, &self.candidates[..count], &self.shapes, &mut out);
             if arena.condition() == Condition::Clutter {
                 let seconds =
                     arena.decisions() as f32 * task.tick_seconds * task.decision_period as f32;
