@@ -49,9 +49,9 @@ struct Arena {
 @group(0) @binding(0) var<uniform> globals: Globals;
 @group(0) @binding(1) var<storage, read> arenas: array<Arena>;
 @group(0) @binding(2) var<storage, read> blobs: array<vec4<f32>>;
-// Heads, then spans: depth at the first row (f32 bits), depth change a row (f32 bits),
-// first row | last row << 8 | grey << 16, unused.
-@group(0) @binding(3) var<storage, read> columns: array<vec4<u32>>;
+// Heads (two vec2 each: wall_t, span count; wall grey, unused), then spans (one vec2 each): depth at the first row and depth change
+// a row (two f16), first row | last row << 8 | grey << 16.
+@group(0) @binding(3) var<storage, read> columns: array<vec2<u32>>;
 @group(0) @binding(4) var<storage, read_write> frames: array<atomic<u32>>;
 @group(0) @binding(5) var<storage, read> grass: array<u32>;
 // Arena indices grouped by condition; each dispatch shades one group.
@@ -172,16 +172,17 @@ fn sphere_t(eye: vec3<f32>, dir: vec3<f32>, centre: vec3<f32>, radius: f32) -> f
 // The nearest tree span of the column covering this row, if it is closer than `best`.
 fn trees_hit(a: u32, col: u32, count: u32, row: u32, best_in: Hit) -> Hit {
     var best = best_in;
-    let heads = globals.arena_count * globals.width;
-    let base = heads + a * COLUMN_SPANS * globals.width + col;
+    // The heads take 2 vec2 slots each.
+    let base = 2u * globals.arena_count * globals.width + a * COLUMN_SPANS * globals.width + col;
     for (var i = 0u; i < count; i++) {
         let span = columns[base + i * globals.width];
-        let first = span.z & 0xffu;
-        let last = (span.z >> 8u) & 0xffu;
+        let first = span.y & 0xffu;
+        let last = (span.y >> 8u) & 0xffu;
         if row >= first && row <= last {
-            let t = bitcast<f32>(span.x) + f32(row - first) * bitcast<f32>(span.y);
+            let depth = unpack2x16float(span.x);
+            let t = depth.x + f32(row - first) * depth.y;
             if t < best.t {
-                best = Hit(t, f32(span.z >> 16u) / 255.0);
+                best = Hit(t, f32(span.y >> 16u) / 255.0);
             }
         }
     }
@@ -259,7 +260,8 @@ fn pixel(a: u32, within: u32) -> f32 {
     let d2 = column_dir(arena, col);
     let ndc_y = 1.0 - (f32(row) + 0.5) / f32(globals.height) * 2.0;
     let dir = vec3<f32>(d2.x, ndc_y * globals.lens.y, d2.y);
-    let head = columns[a * globals.width + col];
+    let head = columns[2u * (a * globals.width + col)];
+    let wall_grey = bitcast<f32>(columns[2u * (a * globals.width + col) + 1u].x);
 
     var hit = Hit(globals.lens.w, sky(dir));
     let hidden_terrain = condition == CONTRAST;
@@ -269,7 +271,7 @@ fn pixel(a: u32, within: u32) -> f32 {
             hit = Hit(t, ground(eye, dir, t, hidden_terrain));
         }
     }
-    hit = walls_hit(eye, dir, bitcast<f32>(head.x), bitcast<f32>(head.z), hit);
+    hit = walls_hit(eye, dir, bitcast<f32>(head.x), wall_grey, hit);
     if !hidden_terrain {
         hit = trees_hit(a, col, head.y, row, hit);
     }

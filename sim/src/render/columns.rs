@@ -31,9 +31,11 @@ pub struct ColumnHead {
     pub(crate) _pad: u32,
 }
 
-/// One span: depth at its first row (f32 bits), depth change a row (f32 bits), first row |
-/// last row << 8 | grey << 16, unused.
-pub type Span = [u32; 4];
+/// One span: depth at its first row and depth change a row (two f16, as WGSL's
+/// `unpack2x16float` reads them), then first row | last row << 8 | grey << 16. Half floats
+/// keep 0.05% of a depth, far finer than any two surfaces here are apart, and halve the loads
+/// a pixel makes per span.
+pub type Span = [u32; 2];
 
 /// One arena's columns as the shader reads them: a head per column, and the spans laid out
 /// span-major (`spans[i * width + column]` is span `i` of `column`), so that the SIMD lanes of
@@ -142,12 +144,9 @@ fn push(
         0.0
     };
     let t_first = t0 + (r0 - first).max(0.0) * slope;
-    out.spans[n * width + column] = [
-        t_first.to_bits(),
-        slope.to_bits(),
-        r0 as u32 | (r1 as u32) << 8 | grey << 16,
-        0,
-    ];
+    let depth = u32::from(half::f16::from_f32(t_first).to_bits())
+        | u32::from(half::f16::from_f32(slope).to_bits()) << 16;
+    out.spans[n * width + column] = [depth, r0 as u32 | (r1 as u32) << 8 | grey << 16];
     head.count += 1;
 }
 
@@ -319,7 +318,7 @@ mod tests {
             tint: 0.5,
         };
         let mut heads = vec![ColumnHead::zeroed(); 155];
-        let mut spans = vec![[0u32; 4]; 155 * COLUMN_SPANS];
+        let mut spans = vec![[0u32; 2]; 155 * COLUMN_SPANS];
         let mut out = ArenaColumns {
             heads: &mut heads,
             spans: &mut spans,
@@ -330,7 +329,8 @@ mod tests {
         assert_eq!(heads[0].count, 0);
         assert_eq!(heads[154].count, 0);
         // The trunk's depth is the distance to its face; it is span 0 of column 77.
-        assert!((f32::from_bits(spans[77][0]) - 9.8).abs() < 0.01);
+        let depth = half::f16::from_bits(spans[77][0] as u16).to_f32();
+        assert!((depth - 9.8).abs() < 0.01, "{depth}");
         // The crown is 1 unit of radius at 10 units: about 1 / (10 * 0.53) * 77.5 = 14.6
         // columns either side.
         let covered = heads.iter().filter(|c| c.count > 0).count();

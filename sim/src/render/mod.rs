@@ -388,7 +388,7 @@ impl Renderer {
         });
         let column_buffer = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("columns"),
-            size: (column_count * (std::mem::size_of::<ColumnHead>() + COLUMN_SPANS * 16)) as u64,
+            size: (column_count * (std::mem::size_of::<ColumnHead>() + COLUMN_SPANS * 8)) as u64,
             usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
@@ -552,7 +552,7 @@ impl Renderer {
         Ok(Renderer {
             arena_data: vec![ArenaGpu::zeroed(); arena_count],
             column_heads: vec![ColumnHead::zeroed(); column_count],
-            column_spans: vec![[0; 4]; column_count * COLUMN_SPANS],
+            column_spans: vec![[0; 2]; column_count * COLUMN_SPANS],
             column_u: (0..width)
                 .map(|c| {
                     ((c as f32 + 0.5) / width as f32 * 2.0 - 1.0)
