@@ -69,6 +69,9 @@ pub enum RenderError {
         /// Arenas the renderer holds buffers for.
         expected: usize,
     },
+    /// `shaders/render.wgsl` or its pipelines failed validation on this adapter.
+    #[error("the render shader failed validation: {0}")]
+    Shader(String),
     /// Reading the frames back failed.
     #[error("reading frames back failed: {0}")]
     Readback(String),
@@ -528,6 +531,8 @@ impl Renderer {
             bind_group_layouts: &[Some(&layout), Some(&part_layout)],
             immediate_size: 0,
         });
+        // Shader and pipeline errors come back as a RenderError, not as wgpu's default panic.
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("render.wgsl"),
             source: wgpu::ShaderSource::Wgsl(SHADER.into()),
@@ -548,6 +553,9 @@ impl Renderer {
         };
         let pipelines = Condition::ALL.map(|c| make("render", c));
         let empty_pipeline = make("render_empty", Condition::Normal);
+        if let Some(error) = pollster::block_on(scope.pop()) {
+            return Err(RenderError::Shader(error.to_string()));
+        }
 
         Ok(Renderer {
             arena_data: vec![ArenaGpu::zeroed(); arena_count],
