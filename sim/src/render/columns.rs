@@ -129,25 +129,65 @@ fn push(
     rows_last: f32,
 ) {
     let width = out.heads.len();
-    let head = &mut out.heads[column];
-    let n = head.count as usize;
-    let (r0, r1) = (first.ceil().max(0.0), last.floor().min(rows_last));
+    let n = out.heads[column].count as usize;
+    let (mut r0, mut r1) = (first.ceil().max(0.0), last.floor().min(rows_last));
     if n == COLUMN_SPANS || r0 > r1 {
         return;
     }
-    let grey = (grey.clamp(0.0, 1.0) * 255.0).round() as u32;
-    // Depth is linear in the row from `first` to `last`; the shader steps it from the first
-    // row covered.
+    // Depth is linear in the row from `first` to `last`.
     let slope = if last > first {
         (t1 - t0) / (last - first)
     } else {
         0.0
     };
-    let t_first = t0 + (r0 - first).max(0.0) * slope;
-    let depth = u32::from(half::f16::from_f32(t_first).to_bits())
+    let depth_at = |row: f32| t0 + (row - first) * slope;
+    // Drop the rows a span already in the column hides (nearer over all of them): a pixel pays
+    // for every span of its column, seen or not.
+    for j in 0..n {
+        let e = decode(out.spans[j * width + column]);
+        let nearer =
+            |a: f32, b: f32| e.depth_at(a).max(e.depth_at(b)) < depth_at(a).min(depth_at(b));
+        if e.first <= r0 && e.last >= r1 && nearer(r0, r1) {
+            return;
+        }
+        if e.first > r0 && e.first <= r1 && e.last >= r1 && nearer(e.first, r1) {
+            r1 = e.first - 1.0;
+        } else if e.first <= r0 && e.last >= r0 && e.last < r1 && nearer(r0, e.last) {
+            r0 = e.last + 1.0;
+        }
+        if r0 > r1 {
+            return;
+        }
+    }
+    let grey = (grey.clamp(0.0, 1.0) * 255.0).round() as u32;
+    // The shader steps the depth from the first row covered.
+    let depth = u32::from(half::f16::from_f32(depth_at(r0)).to_bits())
         | u32::from(half::f16::from_f32(slope).to_bits()) << 16;
     out.spans[n * width + column] = [depth, r0 as u32 | (r1 as u32) << 8 | grey << 16];
-    head.count += 1;
+    out.heads[column].count += 1;
+}
+
+/// A packed span, unpacked.
+struct Unpacked {
+    first: f32,
+    last: f32,
+    depth: f32,
+    slope: f32,
+}
+
+impl Unpacked {
+    fn depth_at(&self, row: f32) -> f32 {
+        self.depth + (row - self.first) * self.slope
+    }
+}
+
+fn decode(span: Span) -> Unpacked {
+    Unpacked {
+        first: (span[1] & 0xff) as f32,
+        last: ((span[1] >> 8) & 0xff) as f32,
+        depth: half::f16::from_bits(span[0] as u16).to_f32(),
+        slope: half::f16::from_bits((span[0] >> 16) as u16).to_f32(),
+    }
 }
 
 /// Fills one arena's columns from `trees`: `(lower bound of distance, index)`
