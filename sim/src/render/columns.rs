@@ -376,4 +376,43 @@ mod tests {
         let covered = heads.iter().filter(|c| c.count > 0).count();
         assert!((27..=31).contains(&covered), "{covered} columns");
     }
+
+    #[test]
+    fn spans_hidden_by_a_nearer_trunk_are_dropped() {
+        let u: Vec<f32> = (0..155)
+            .map(|c| ((c as f32 + 0.5) / 155.0 * 2.0 - 1.0) * 0.53)
+            .collect();
+        let v = view(&u);
+        let tree = |x: f32| TreeShape {
+            centre: Vec2::new(x, 0.0),
+            reach: 1.0,
+            trunk_radius: 0.2,
+            trunk_top: 3.0,
+            crown_base: 1.8,
+            crown_radius: 1.0,
+            apex: 6.0,
+            tint: 0.5,
+        };
+        let mut heads = vec![ColumnHead::zeroed(); 155];
+        let mut spans = vec![[0u32; 2]; 155 * COLUMN_SPANS];
+        let mut out = ArenaColumns {
+            heads: &mut heads,
+            spans: &mut spans,
+        };
+        build(
+            &v,
+            &[(4.0, 0), (9.0, 1)],
+            &[tree(5.0), tree(10.0)],
+            &mut out,
+        );
+        // In the centre column the far trunk (at 9.8) lies wholly behind the near one (4.8).
+        let depths: Vec<f32> = (0..heads[77].count as usize)
+            .map(|i| decode(spans[i * 155 + 77]).depth)
+            .collect();
+        assert!(depths.iter().any(|d| (d - 4.8).abs() < 0.01), "{depths:?}");
+        assert!(
+            !depths.iter().any(|d| (d - 9.8).abs() < 0.02),
+            "hidden trunk kept: {depths:?}"
+        );
+    }
 }
