@@ -64,12 +64,7 @@ impl DynamicArena {
         let mut world = PhysicsWorld::new();
         world.integration_parameters.dt = 0.02;
         for tree in &layout.trees {
-            let half = tree.trunk_height * 0.5;
-            world.insert_collider(
-                ColliderBuilder::cylinder(half, tree.trunk_radius)
-                    .translation(tree.base + Vec3::Y * half),
-                None,
-            );
+            world.insert_collider(forage_sim::physics::trunk_collider(tree), None);
         }
         world.insert_collider(
             ColliderBuilder::cuboid(3000.0, 0.1, 3000.0).translation(Vec3::new(0.0, -0.1, 0.0)),

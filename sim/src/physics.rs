@@ -29,7 +29,7 @@ use rapier3d::prelude::{
 };
 use serde::{Deserialize, Serialize};
 
-use crate::scene::SceneLayout;
+use crate::scene::{SceneLayout, Tree};
 
 /// The agent's body and the target's sensor volume.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -76,12 +76,7 @@ impl StaticWorld {
     pub fn new(layout: &SceneLayout, body: &BodyConfig) -> StaticWorld {
         let mut world = PhysicsWorld::new();
         for tree in &layout.trees {
-            let half = tree.trunk_height * 0.5;
-            world.insert_collider(
-                ColliderBuilder::cylinder(half, tree.trunk_radius)
-                    .translation(tree.base + Vec3::Y * half),
-                None,
-            );
+            world.insert_collider(trunk_collider(tree), None);
         }
         // A box thousands of units long sweeps badly: the GJK sweep of the capsule against it
         // stopped 0.17 units late (its error scales with the shape). Walls go in as segments
@@ -199,6 +194,12 @@ impl StaticWorld {
     pub fn collider_count(&self) -> usize {
         self.world.colliders.len()
     }
+}
+
+/// The collider of a tree's trunk: an upright cylinder standing on the tree's base.
+pub fn trunk_collider(tree: &Tree) -> ColliderBuilder {
+    let half = tree.trunk_height * 0.5;
+    ColliderBuilder::cylinder(half, tree.trunk_radius).translation(tree.base + Vec3::Y * half)
 }
 
 /// Whether the agent's capsule (centred at `agent`) touches the target sphere: the test a

@@ -341,14 +341,16 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_tree_ahead_fills_its_columns_and_only_those() {
-        let u: Vec<f32> = (0..155)
+    fn column_u() -> Vec<f32> {
+        (0..155)
             .map(|c| ((c as f32 + 0.5) / 155.0 * 2.0 - 1.0) * 0.53)
-            .collect();
-        let v = view(&u);
-        let tree = TreeShape {
-            centre: Vec2::new(10.0, 0.0),
+            .collect()
+    }
+
+    /// A tree on the x axis: trunk of 0.2 up to 3, crown of radius 1 from 1.8 to 6.
+    fn tree_at(x: f32) -> TreeShape {
+        TreeShape {
+            centre: Vec2::new(x, 0.0),
             reach: 1.0,
             trunk_radius: 0.2,
             trunk_top: 3.0,
@@ -356,7 +358,14 @@ mod tests {
             crown_radius: 1.0,
             apex: 6.0,
             tint: 0.5,
-        };
+        }
+    }
+
+    #[test]
+    fn a_tree_ahead_fills_its_columns_and_only_those() {
+        let u = column_u();
+        let v = view(&u);
+        let tree = tree_at(10.0);
         let mut heads = vec![ColumnHead::zeroed(); 155];
         let mut spans = vec![[0u32; 2]; 155 * COLUMN_SPANS];
         let mut out = ArenaColumns {
@@ -379,20 +388,9 @@ mod tests {
 
     #[test]
     fn spans_hidden_by_a_nearer_trunk_are_dropped() {
-        let u: Vec<f32> = (0..155)
-            .map(|c| ((c as f32 + 0.5) / 155.0 * 2.0 - 1.0) * 0.53)
-            .collect();
+        let u = column_u();
         let v = view(&u);
-        let tree = |x: f32| TreeShape {
-            centre: Vec2::new(x, 0.0),
-            reach: 1.0,
-            trunk_radius: 0.2,
-            trunk_top: 3.0,
-            crown_base: 1.8,
-            crown_radius: 1.0,
-            apex: 6.0,
-            tint: 0.5,
-        };
+
         let mut heads = vec![ColumnHead::zeroed(); 155];
         let mut spans = vec![[0u32; 2]; 155 * COLUMN_SPANS];
         let mut out = ArenaColumns {
@@ -402,7 +400,7 @@ mod tests {
         build(
             &v,
             &[(4.0, 0), (9.0, 1)],
-            &[tree(5.0), tree(10.0)],
+            &[tree_at(5.0), tree_at(10.0)],
             &mut out,
         );
         // In the centre column the far trunk (at 9.8) lies wholly behind the near one (4.8).
