@@ -14,10 +14,10 @@ struct Globals {
     height: u32,
     arena_count: u32,
     total_bytes: u32,
-    max_visible: u32,
     groups_per_row: u32,
     _pad0: u32,
     _pad1: u32,
+    _pad2: u32,
     // tan(half horizontal fov), tan(half vertical fov), near, far
     lens: vec4<f32>,
     // sun direction (towards the sun, unit), intensity

@@ -173,9 +173,8 @@ struct GlobalsGpu {
     height: u32,
     arena_count: u32,
     total_bytes: u32,
-    max_visible: u32,
     groups_per_row: u32,
-    _pad: [u32; 2],
+    _pad: [u32; 3],
     lens: [f32; 4],
     sun: [f32; 4],
     walls: [f32; 4],
@@ -324,9 +323,8 @@ impl Renderer {
             height: height as u32,
             arena_count: arena_count as u32,
             total_bytes: total_bytes as u32,
-            max_visible: config.max_visible_trees as u32,
             groups_per_row: groups_x,
-            _pad: [0; 2],
+            _pad: [0; 3],
             lens: [
                 camera.half_horizontal_fov().tan(),
                 (camera.vertical_fov_deg.to_radians() * 0.5).tan(),
@@ -674,6 +672,8 @@ impl Renderer {
         ];
         let width = camera.width as usize;
         let start = task.start;
+        let tan_h = camera.half_horizontal_fov().tan();
+        let tan_v = (camera.vertical_fov_deg.to_radians() * 0.5).tan();
         let light = Light {
             sun: self.config.sun_direction,
             intensity: self.config.sun_intensity,
@@ -707,8 +707,8 @@ impl Renderer {
                 eye,
                 forward: fwd2,
                 right: side2,
-                tan_h: camera.half_horizontal_fov().tan(),
-                tan_v: (camera.vertical_fov_deg.to_radians() * 0.5).tan(),
+                tan_h,
+                tan_v,
                 near: camera.near,
                 height: camera.height,
                 column_u: &self.column_u,
