@@ -56,6 +56,11 @@ struct Arena {
 @group(0) @binding(5) var<storage, read> grass: array<u32>;
 // Arena indices grouped by condition; each dispatch shades one group.
 @group(0) @binding(6) var<storage, read> order: array<u32>;
+// Per pixel, frame-major: the ground it sees, built on the CPU (sim/src/render/terrain.rs):
+// distance parameter (f16, low half), Lambert shade times 128 (bits 16-23); 0: no ground.
+// Only the rows of a column's ground band are written (its head's `ground_rows`); rows below
+// the band see the flat plane of the clearing, rows above it no ground.
+@group(0) @binding(7) var<storage, read> ground_hits: array<u32>;
 
 // The slice of `order` one dispatch shades.
 struct Part {
@@ -137,7 +142,7 @@ fn sky(dir: vec3<f32>) -> f32 {
     return mix(0.78, 0.95, clamp(up * 3.0, 0.0, 1.0));
 }
 
-fn ground(eye: vec3<f32>, dir: vec3<f32>, t: f32, hidden: bool) -> f32 {
+fn ground(eye: vec3<f32>, dir: vec3<f32>, t: f32, shade: f32, hidden: bool) -> f32 {
     if hidden {
         return 0.5;
     }
@@ -150,7 +155,7 @@ fn ground(eye: vec3<f32>, dir: vec3<f32>, t: f32, hidden: bool) -> f32 {
     let coarse = grass_nearest(p.xz * 2.0 + vec2<f32>(97.0, 31.0));
     let fade = clamp(t / 25.0, 0.0, 1.0);
     let grass = mix(fine, 0.5, fade) * 0.45 + coarse * 0.55;
-    return (0.30 + 0.22 * grass) * (globals.misc.y + globals.sun.w * max(globals.sun.y, 0.0));
+    return (0.30 + 0.22 * grass) * shade;
 }
 
 fn sphere_t(eye: vec3<f32>, dir: vec3<f32>, centre: vec3<f32>, radius: f32) -> f32 {
@@ -261,14 +266,19 @@ fn pixel(a: u32, within: u32) -> f32 {
     let ndc_y = 1.0 - (f32(row) + 0.5) / f32(globals.height) * 2.0;
     let dir = vec3<f32>(d2.x, ndc_y * globals.lens.y, d2.y);
     let head = columns[2u * (a * globals.width + col)];
-    let wall_grey = bitcast<f32>(columns[2u * (a * globals.width + col) + 1u].x);
+    let head2 = columns[2u * (a * globals.width + col) + 1u];
+    let wall_grey = bitcast<f32>(head2.x);
 
     var hit = Hit(globals.lens.w, sky(dir));
     let hidden_terrain = condition == CONTRAST;
-    if dir.y < 0.0 {
+    if row >= (head2.y >> 8u) {
         let t = -eye.y / dir.y;
-        if t < hit.t {
-            hit = Hit(t, ground(eye, dir, t, hidden_terrain));
+        hit = Hit(t, ground(eye, dir, t, globals.misc.y + globals.sun.w * max(globals.sun.y, 0.0), hidden_terrain));
+    } else if row >= (head2.y & 0xffu) {
+        let ground_word = ground_hits[a * globals.width * globals.height + within];
+        if ground_word != 0u {
+            let t = unpack2x16float(ground_word).x;
+            hit = Hit(t, ground(eye, dir, t, f32(ground_word >> 16u) / 128.0, hidden_terrain));
         }
     }
     hit = walls_hit(eye, dir, bitcast<f32>(head.x), wall_grey, hit);

@@ -161,7 +161,9 @@ fn rendering_is_deterministic_byte_for_byte() {
 
 #[test]
 fn fog_lowers_the_targets_contrast() {
-    for distance in [2.0, 4.0] {
+    // From 3 units on (5 is the evaluation's distance): nearer, the target stands in thin fog
+    // and far hills behind it, fogged brighter, keep 70% of its contrast.
+    for distance in [3.0, 5.0] {
         let (_, clear, a, other) = posed_pair(Condition::Normal, distance);
         let (_, foggy, fa, fother) = posed_pair(Condition::Fog, distance);
         assert_eq!((a, other), (fa, fother), "same seeds pick the same pair");
@@ -276,4 +278,47 @@ fn a_wrong_frame_buffer_is_refused() {
         matches!(err, RenderError::FrameBuffer { got, expected } if got == 2 * W * H - 1 && expected == 2 * W * H)
     );
     assert!(err.to_string().contains("26659"), "{err}");
+}
+
+#[test]
+fn hills_rise_above_the_horizon_and_the_clearing_stays_flat() {
+    // No trees, the target out of sight: only ground, hills, walls and sky.
+    let looking_out = |relief_amplitude: f32| {
+        let mut config = BatchConfig {
+            num_arenas: 4,
+            seed: 5,
+            ..BatchConfig::default()
+        };
+        config.scene.tree_count = 0;
+        config.scene.relief_amplitude = relief_amplitude;
+        let mut b = batch(config);
+        for (i, yaw) in [0.0f32, 1.6, 3.1, -1.6].into_iter().enumerate() {
+            b.place_agent(i, 2.0, 0.0, yaw);
+        }
+        render(&b, RenderConfig::default())
+    };
+    let (flat, hilly) = (looking_out(0.0), looking_out(3.0));
+    // Rows from the horizon (row 43 looks down a little) up: hills seen where sky was.
+    let above = |f: &[u8]| f[..42 * W].to_vec();
+    let raised: usize = (0..4)
+        .map(|i| {
+            above(frame(&hilly, i))
+                .iter()
+                .zip(above(frame(&flat, i)))
+                .filter(|(h, f)| h != &f)
+                .count()
+        })
+        .sum();
+    assert!(
+        raised > 4 * W,
+        "only {raised} pixels above the horizon changed"
+    );
+    // The bottom rows look at the clearing's flat ground, 1.7 to 3 units away: unchanged.
+    for i in 0..4 {
+        assert_eq!(
+            &frame(&hilly, i)[70 * W..],
+            &frame(&flat, i)[70 * W..],
+            "arena {i}: the clearing's ground changed"
+        );
+    }
 }

@@ -28,7 +28,9 @@ pub struct ColumnHead {
     pub count: u32,
     /// Grey of the wall the column ends on.
     pub wall_grey: f32,
-    pub(crate) _pad: u32,
+    /// The rows whose ground comes from the per-pixel ground words: first | end << 8
+    /// (rows from `end` down see the flat plane y = 0; see `terrain.rs`).
+    pub ground_rows: u32,
 }
 
 /// One span: depth at its first row and depth change a row (two f16, as WGSL's
@@ -205,7 +207,7 @@ pub fn build(
             wall_t: t,
             count: 0,
             wall_grey: 0.42 * view.light.lambert(normal),
-            _pad: 0,
+            ground_rows: 0,
         };
     }
     let last = out.heads.len() as i64 - 1;

@@ -12,6 +12,7 @@
 mod columns;
 mod context;
 mod grass;
+mod terrain;
 
 use bytemuck::{Pod, Zeroable};
 use glam::{Vec2, Vec3};
@@ -30,6 +31,8 @@ const WORDS_PER_GROUP: u32 = 64;
 const MAX_GROUPS_X: u32 = 65_535;
 /// Stride of the per-dispatch uniforms: the dynamic-offset alignment every adapter accepts.
 const PART_STRIDE: u64 = 256;
+/// Fewest arenas one preparation task takes: below, hand-offs cost more than they save.
+const ARENAS_PER_PREPARE_TASK: usize = 4;
 
 /// Why rendering could not start or a frame could not be made.
 #[derive(Debug, Error)]
@@ -75,6 +78,9 @@ pub enum RenderError {
     /// Reading the frames back failed.
     #[error("reading frames back failed: {0}")]
     Readback(String),
+    /// The preparation threads could not start.
+    #[error("could not start the renderer's preparation threads: {0}")]
+    Threads(String),
 }
 
 /// The fog perturbation (condition 1).
@@ -147,6 +153,10 @@ pub struct RenderConfig {
     pub rdk_coherence: f32,
     /// Share of RDK lattice cells holding a dot at strength 1. Default 0.15.
     pub rdk_density: f32,
+    /// Threads that build every arena's columns and ground before a pass (the pass waits on
+    /// them, so they never compete with the rasteriser's; 0 also means every core). Default:
+    /// every core.
+    pub prepare_threads: usize,
 }
 
 impl Default for RenderConfig {
@@ -162,6 +172,7 @@ impl Default for RenderConfig {
             strength: PerturbationStrength::default(),
             rdk_coherence: 0.5,
             rdk_density: 0.15,
+            prepare_threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
         }
     }
 }
@@ -233,6 +244,107 @@ fn clutter_blobs(
     }
 }
 
+/// What every arena's preparation reads.
+struct PrepareShared<'a> {
+    batch: &'a ArenaBatch,
+    config: &'a RenderConfig,
+    shapes: &'a [TreeShape],
+    layout_trees: &'a [(u32, u32)],
+    column_u: &'a [f32],
+    walls: [f32; 4],
+    light: Light,
+}
+
+/// One arena's slices of the buffers the pass reads, and its scratch.
+struct ArenaOut<'a> {
+    data: &'a mut ArenaGpu,
+    heads: &'a mut [ColumnHead],
+    spans: &'a mut [Span],
+    ground: &'a mut [u32],
+    blobs: &'a mut [[f32; 4]],
+    candidates: &'a mut Vec<(f32, u32)>,
+}
+
+impl PrepareShared<'_> {
+    fn prepare_arena(&self, arena: &crate::Arena, out: ArenaOut) {
+        let task = &self.batch.config().task;
+        let camera = &task.camera;
+        let (sin_h, cos_h) = camera.half_horizontal_fov().sin_cos();
+        let view_distance = self.config.tree_view_distance;
+        let start = task.start;
+        let eye = arena.position();
+        let target = arena.target();
+        let (offset, count) = self.layout_trees[arena.layout()];
+        let bounds = &self.shapes[offset as usize..][..count as usize];
+        let (fwd, side) = (forward(arena.yaw()), right(arena.yaw()));
+        let (fwd2, side2) = (Vec2::new(fwd.x, fwd.z), Vec2::new(side.x, side.z));
+        let candidates = out.candidates;
+        candidates.clear();
+        for (j, t) in bounds.iter().enumerate() {
+            let rel = t.centre - Vec2::new(eye.x, eye.z);
+            let (ahead, aside) = (rel.dot(fwd2), rel.dot(side2).abs());
+            let dist = rel.length();
+            // In the 2D view wedge, widened by the tree's reach.
+            if dist - t.reach < view_distance
+                && ahead > -t.reach
+                && aside * cos_h - ahead * sin_h <= t.reach
+            {
+                // Sorted by the nearest a ray can meet the tree, so that a pixel may stop at
+                // the first tree that cannot beat what it already hit.
+                candidates.push((dist - t.reach, offset + j as u32));
+            }
+        }
+        candidates.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+        let count = candidates.len().min(self.config.max_visible_trees);
+        let view = ColumnView {
+            eye,
+            forward: fwd2,
+            right: side2,
+            tan_h: camera.half_horizontal_fov().tan(),
+            tan_v: (camera.vertical_fov_deg.to_radians() * 0.5).tan(),
+            near: camera.near,
+            height: camera.height,
+            column_u: self.column_u,
+            walls: self.walls,
+            light: self.light,
+        };
+        let mut columns = ArenaColumns {
+            heads: out.heads,
+            spans: out.spans,
+        };
+        columns::build(&view, &candidates[..count], self.shapes, &mut columns);
+        terrain::build(
+            &self.batch.layouts()[arena.layout()].relief,
+            &view,
+            &mut *columns.heads,
+            out.ground,
+        );
+        if arena.condition() == Condition::Clutter {
+            let seconds =
+                arena.decisions() as f32 * task.tick_seconds * task.decision_period as f32;
+            let start = Vec3::new(start.x, camera.eye_height, start.y);
+            clutter_blobs(
+                arena,
+                start,
+                seconds,
+                self.config.strength.clutter,
+                out.blobs,
+            );
+        }
+        *out.data = ArenaGpu {
+            eye_cos: [eye.x, eye.y, eye.z, fwd.x],
+            goal: [target.x, target.y, target.z, task.body.target_radius],
+            start_sin: [start.x, camera.eye_height, start.y, fwd.z],
+            info: [
+                u32::from(arena.condition().code()),
+                arena.decisions() as u32,
+                arena.seed() as u32,
+                0,
+            ],
+        };
+    }
+}
+
 /// Renders the observation of every arena of a batch.
 pub struct Renderer {
     ctx: GpuContext,
@@ -249,6 +361,8 @@ pub struct Renderer {
     bind_group: wgpu::BindGroup,
     arena_buffer: wgpu::Buffer,
     column_buffer: wgpu::Buffer,
+    /// Per pixel: the ground it sees (`terrain::encode`).
+    ground_buffer: wgpu::Buffer,
     blob_buffer: wgpu::Buffer,
     /// Per arena, its clutter blobs: centre and radius (0: none).
     blob_data: Vec<[f32; 4]>,
@@ -268,9 +382,13 @@ pub struct Renderer {
     arena_data: Vec<ArenaGpu>,
     column_heads: Vec<ColumnHead>,
     column_spans: Vec<Span>,
+    ground: Vec<u32>,
     /// Per pixel column: ndc_x times tan of half the horizontal field of view.
     column_u: Vec<f32>,
-    candidates: Vec<(f32, u32)>,
+    /// Per arena, its trees in view (scratch).
+    candidates: Vec<Vec<(f32, u32)>>,
+    /// Builds the arenas' columns and ground before each pass.
+    pool: rayon::ThreadPool,
 }
 
 impl Renderer {
@@ -393,6 +511,12 @@ impl Renderer {
             usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
+        let ground_buffer = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("ground"),
+            size: (total_bytes * 4) as u64,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
         let grass_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("grass"),
             contents: &grass::texture(),
@@ -451,6 +575,7 @@ impl Renderer {
                 storage(4, false),
                 storage(5, true),
                 storage(6, true),
+                storage(7, true),
             ],
         });
         let part_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
@@ -522,6 +647,10 @@ impl Renderer {
                     binding: 6,
                     resource: order_buffer.as_entire_binding(),
                 },
+                wgpu::BindGroupEntry {
+                    binding: 7,
+                    resource: ground_buffer.as_entire_binding(),
+                },
             ],
         });
         let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
@@ -555,10 +684,16 @@ impl Renderer {
             return Err(RenderError::Shader(error.to_string()));
         }
 
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(config.prepare_threads)
+            .thread_name(|i| format!("forage-render-{i}"))
+            .build()
+            .map_err(|e| RenderError::Threads(e.to_string()))?;
         Ok(Renderer {
             arena_data: vec![ArenaGpu::zeroed(); arena_count],
             column_heads: vec![ColumnHead::zeroed(); column_count],
             column_spans: vec![[0; 2]; column_count * COLUMN_SPANS],
+            ground: vec![0; total_bytes],
             column_u: (0..width)
                 .map(|c| {
                     ((c as f32 + 0.5) / width as f32 * 2.0 - 1.0)
@@ -577,6 +712,7 @@ impl Renderer {
             bind_group,
             arena_buffer,
             column_buffer,
+            ground_buffer,
             blob_buffer,
             blob_data: vec![[0.0; 4]; arena_count * CLUTTER_BLOBS],
             frame_buffer,
@@ -586,7 +722,8 @@ impl Renderer {
             padded_bytes,
             groups: (groups_x, groups_y),
             scene_groups,
-            candidates: Vec::with_capacity(shapes.len()),
+            candidates: vec![Vec::with_capacity(shapes.len()); arena_count],
+            pool,
             shapes,
             layout_trees,
         })
@@ -621,6 +758,7 @@ impl Renderer {
             heads.len() as u64,
             bytemuck::cast_slice(&self.column_spans),
         );
+        queue.write_buffer(&self.ground_buffer, 0, bytemuck::cast_slice(&self.ground));
         queue.write_buffer(&self.order_buffer, 0, bytemuck::cast_slice(&self.order));
         queue.write_buffer(&self.blob_buffer, 0, bytemuck::cast_slice(&self.blob_data));
         for (k, &(first, count)) in self.parts.iter().enumerate() {
@@ -656,94 +794,58 @@ impl Renderer {
         Ok(())
     }
 
-    /// Camera and target of every arena, and the trees of each of its pixel columns.
+    /// Camera and target of every arena, the trees of each of its pixel columns and the
+    /// ground each pixel sees: arenas are independent, so they are spread over the pool.
     fn prepare(&mut self, batch: &ArenaBatch) {
         let task = &batch.config().task;
         let camera = &task.camera;
-        let (sin_h, cos_h) = camera.half_horizontal_fov().sin_cos();
-        let max_visible = self.config.max_visible_trees;
-        let view_distance = self.config.tree_view_distance;
         let scene = &batch.config().scene;
-        let walls = [
-            scene.wall_x.x,
-            scene.wall_x.y,
-            scene.wall_z.x,
-            scene.wall_z.y,
-        ];
         let width = camera.width as usize;
-        let start = task.start;
-        let tan_h = camera.half_horizontal_fov().tan();
-        let tan_v = (camera.vertical_fov_deg.to_radians() * 0.5).tan();
-        let light = Light {
-            sun: self.config.sun_direction,
-            intensity: self.config.sun_intensity,
-            ambient: self.config.ambient,
+        let frame_pixels = width * camera.height as usize;
+        let shared = PrepareShared {
+            batch,
+            config: &self.config,
+            shapes: &self.shapes,
+            layout_trees: &self.layout_trees,
+            column_u: &self.column_u,
+            walls: [
+                scene.wall_x.x,
+                scene.wall_x.y,
+                scene.wall_z.x,
+                scene.wall_z.y,
+            ],
+            light: Light {
+                sun: self.config.sun_direction,
+                intensity: self.config.sun_intensity,
+                ambient: self.config.ambient,
+            },
         };
-        for (i, arena) in batch.arenas().iter().enumerate() {
-            let eye = arena.position();
-            let target = arena.target();
-            let (offset, count) = self.layout_trees[arena.layout()];
-            let bounds = &self.shapes[offset as usize..][..count as usize];
-            let (fwd, side) = (forward(arena.yaw()), right(arena.yaw()));
-            let (fwd2, side2) = (Vec2::new(fwd.x, fwd.z), Vec2::new(side.x, side.z));
-            self.candidates.clear();
-            for (j, t) in bounds.iter().enumerate() {
-                let rel = t.centre - Vec2::new(eye.x, eye.z);
-                let (ahead, aside) = (rel.dot(fwd2), rel.dot(side2).abs());
-                let dist = rel.length();
-                // In the 2D view wedge, widened by the tree's reach.
-                if dist - t.reach < view_distance
-                    && ahead > -t.reach
-                    && aside * cos_h - ahead * sin_h <= t.reach
-                {
-                    // Sorted by the nearest a ray can meet the tree, so that a pixel may stop at
-                    // the first tree that cannot beat what it already hit.
-                    self.candidates.push((dist - t.reach, offset + j as u32));
-                }
-            }
-            self.candidates.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
-            let count = self.candidates.len().min(max_visible);
-            let view = ColumnView {
-                eye,
-                forward: fwd2,
-                right: side2,
-                tan_h,
-                tan_v,
-                near: camera.near,
-                height: camera.height,
-                column_u: &self.column_u,
-                walls,
-                light,
-            };
-            let mut out = ArenaColumns {
-                heads: &mut self.column_heads[i * width..][..width],
-                spans: &mut self.column_spans[i * width * COLUMN_SPANS..][..width * COLUMN_SPANS],
-            };
-            columns::build(&view, &self.candidates[..count], &self.shapes, &mut out);
-            if arena.condition() == Condition::Clutter {
-                let seconds =
-                    arena.decisions() as f32 * task.tick_seconds * task.decision_period as f32;
-                let start = Vec3::new(start.x, camera.eye_height, start.y);
-                clutter_blobs(
-                    arena,
-                    start,
-                    seconds,
-                    self.config.strength.clutter,
-                    &mut self.blob_data[i * CLUTTER_BLOBS..][..CLUTTER_BLOBS],
-                );
-            }
-            self.arena_data[i] = ArenaGpu {
-                eye_cos: [eye.x, eye.y, eye.z, fwd.x],
-                goal: [target.x, target.y, target.z, task.body.target_radius],
-                start_sin: [start.x, camera.eye_height, start.y, fwd.z],
-                info: [
-                    u32::from(arena.condition().code()),
-                    arena.decisions() as u32,
-                    arena.seed() as u32,
-                    0,
-                ],
-            };
-        }
+        use rayon::prelude::*;
+        let work = batch
+            .arenas()
+            .par_iter()
+            .zip(self.arena_data.par_iter_mut())
+            .zip(self.column_heads.par_chunks_mut(width))
+            .zip(self.column_spans.par_chunks_mut(width * COLUMN_SPANS))
+            .zip(self.ground.par_chunks_mut(frame_pixels))
+            .zip(self.blob_data.par_chunks_mut(CLUTTER_BLOBS))
+            .zip(self.candidates.par_iter_mut())
+            .with_min_len(ARENAS_PER_PREPARE_TASK);
+        self.pool.install(|| {
+            work.for_each(
+                |((((((arena, data), heads), spans), ground), blobs), candidates)| {
+                    let out = ArenaOut {
+                        data,
+                        heads,
+                        spans,
+                        ground,
+                        blobs,
+                        candidates,
+                    };
+                    shared.prepare_arena(arena, out);
+                },
+            )
+        });
         // Group the arenas by condition, one dispatch (and pipeline) per group.
         self.order.clear();
         for (k, condition) in Condition::ALL.into_iter().enumerate() {

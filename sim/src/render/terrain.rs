@@ -1,0 +1,422 @@
+//! The relief as each pixel sees it, built on the CPU a pixel column at a time.
+//!
+//! All rays of a column lie in one vertical plane, so the ground they can hit is the relief's
+//! profile along that plane (the voxel-space idea). Each row's hit lies no nearer than the hit
+//! of the row below it, so one front-to-back march along the profile serves the whole column:
+//! rows are handed out from the bottom up as the march passes under them, O(samples + rows).
+//! The crossing between two samples is found by linear interpolation, exact on flat ground.
+//!
+//! Samples are an eighth of an octave apart (0.25 to 0.5, 0.5 to 1, ... up to 512 units),
+//! so far hills, a row or less high, cost few samples. Every wave's phase advances by a
+//! rotation (a complex multiplication), so a sample calls no trigonometric function. Rows
+//! that meet the ground inside the flat clearing round the origin are solved in closed form.
+//!
+//! Output: per column, the rows that see the flat plane in the clearing (the shader solves
+//! those itself) and the band of rows above them that see relief or far ground; per pixel of
+//! that band only, the distance parameter of the hit as an f16 (low half) and the Lambert
+//! shade times 128 (bits 16 to 23). Pixels outside the band are left as they are.
+
+use glam::{Vec2, Vec3};
+
+use super::columns::{ColumnHead, ColumnView};
+use crate::scene::{Relief, RELIEF_WAVES};
+
+/// Samples per doubling of the distance.
+pub const SAMPLES_PER_OCTAVE: usize = 8;
+/// Distance of the first sample.
+pub const FIRST_SAMPLE: f32 = 0.25;
+/// Farthest sample: hills beyond are under a row high.
+pub const FAR: f32 = 512.0;
+/// Shade is stored times this, in 8 bits.
+pub const SHADE_SCALE: f32 = 128.0;
+
+/// Packs a ground hit as the shader reads it.
+pub fn encode(t: f32, shade: f32) -> u32 {
+    let t = u32::from(half::f16::from_f32(t.max(1e-3)).to_bits());
+    let shade = (shade * SHADE_SCALE).round().clamp(0.0, 255.0) as u32;
+    t | shade << 16
+}
+
+/// Unpacks a ground hit: distance parameter and shade, or `None` where no ground is seen.
+#[cfg(test)]
+pub fn decode(word: u32) -> Option<(f32, f32)> {
+    (word != 0).then(|| {
+        (
+            half::f16::from_bits(word as u16).to_f32(),
+            ((word >> 16) & 0xff) as f32 / SHADE_SCALE,
+        )
+    })
+}
+
+/// The waves' phases along one column's ray: sin and cos of each, advanced by rotation.
+struct Waves {
+    sin: [f32; RELIEF_WAVES],
+    cos: [f32; RELIEF_WAVES],
+    /// Rotation of one step: cos and sin of the phase change.
+    step_cos: [f32; RELIEF_WAVES],
+    step_sin: [f32; RELIEF_WAVES],
+}
+
+impl Waves {
+    /// Phases at distance `t` along the ray from `eye` in direction `d2`, with steps of `dt`.
+    fn at(relief: &Relief, eye: Vec2, d2: Vec2, t: f32, dt: f32) -> Waves {
+        let mut w = Waves {
+            sin: [0.0; RELIEF_WAVES],
+            cos: [0.0; RELIEF_WAVES],
+            step_cos: [0.0; RELIEF_WAVES],
+            step_sin: [0.0; RELIEF_WAVES],
+        };
+        let p = eye + d2 * t;
+        for i in 0..RELIEF_WAVES {
+            let k = relief.wave_vectors[i];
+            (w.sin[i], w.cos[i]) = (k.dot(p) + relief.phases[i]).sin_cos();
+            (w.step_sin[i], w.step_cos[i]) = (k.dot(d2) * dt).sin_cos();
+        }
+        w
+    }
+
+    fn advance(&mut self) {
+        for i in 0..RELIEF_WAVES {
+            let (s, c) = (self.sin[i], self.cos[i]);
+            self.sin[i] = s * self.step_cos[i] + c * self.step_sin[i];
+            self.cos[i] = c * self.step_cos[i] - s * self.step_sin[i];
+        }
+    }
+
+    /// Twice the step (the next octave): the double-angle formulas.
+    fn double_step(&mut self) {
+        for i in 0..RELIEF_WAVES {
+            let (s, c) = (self.step_sin[i], self.step_cos[i]);
+            self.step_sin[i] = 2.0 * s * c;
+            self.step_cos[i] = c * c - s * s;
+        }
+    }
+
+    /// Height before the fade.
+    fn height(&self, relief: &Relief) -> f32 {
+        let mut h = 0.0;
+        for i in 0..RELIEF_WAVES {
+            h += 0.5 * relief.amplitudes[i] * (self.sin[i] + 1.0);
+        }
+        h
+    }
+
+    /// Gradient of the height before the fade (the fade's own slope is left out: it is
+    /// gentle, and only shading uses this).
+    fn gradient(&self, relief: &Relief) -> Vec2 {
+        let mut grad = Vec2::ZERO;
+        for i in 0..RELIEF_WAVES {
+            grad += relief.wave_vectors[i] * (0.5 * relief.amplitudes[i] * self.cos[i]);
+        }
+        grad
+    }
+}
+
+/// Where the horizontal ray `eye + t d2` leaves the disc of `radius` round the origin, for an
+/// eye inside it.
+fn flat_exit(eye: Vec2, d2: Vec2, radius: f32) -> f32 {
+    let (a, b, c) = (
+        d2.length_squared(),
+        eye.dot(d2),
+        eye.length_squared() - radius * radius,
+    );
+    (-b + (b * b - a * c).max(0.0).sqrt()) / a
+}
+
+fn smoothstep(edge0: f32, edge1: f32, x: f32) -> f32 {
+    let t = ((x - edge0) / (edge1 - edge0).max(f32::EPSILON)).clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
+/// Fills one arena's ground words (`height x width`, row-major) for the view, and each
+/// column's `ground_rows`; `heads` give each column's wall distance, beyond which no ground
+/// is seen.
+pub fn build(relief: &Relief, view: &ColumnView, heads: &mut [ColumnHead], out: &mut [u32]) {
+    let width = view.column_u.len();
+    let rows = view.height as usize;
+    debug_assert_eq!(out.len(), width * rows);
+    let peak: f32 = relief.amplitudes.iter().sum();
+    let eye2 = Vec2::new(view.eye.x, view.eye.z);
+    let ground_under_eye = relief.height_at(eye2.x, eye2.y);
+    let slope = |row: usize| (1.0 - (row as f32 + 0.5) / rows as f32 * 2.0) * view.tan_v;
+    let shade = |grad: Vec2| {
+        let n = Vec3::new(-grad.x, 1.0, -grad.y).normalize();
+        view.light.ambient + view.light.intensity * n.dot(view.light.sun).max(0.0)
+    };
+    let flat_shade = shade(Vec2::ZERO);
+
+    for (column, (&u, head)) in view.column_u.iter().zip(heads.iter_mut()).enumerate() {
+        let d2 = view.forward + view.right * u;
+        let t_end = head.wall_t.min(FAR);
+        // The next row to resolve, from the bottom up, and its ray's rise per unit of t.
+        let mut row = rows as isize - 1;
+        let mut v = slope(rows - 1);
+        // Inside the flat clearing the ground is the plane y = 0: rows that meet it before
+        // the ray leaves the clearing need no march.
+        let t_flat_end = if ground_under_eye == 0.0 {
+            flat_exit(eye2, d2, relief.flat_radius).min(t_end)
+        } else {
+            0.0
+        };
+        while row >= 0 && v < 0.0 && -view.eye.y / v <= t_flat_end {
+            row -= 1;
+            v = slope(row.max(0) as usize);
+        }
+        let flat_from = (row + 1) as u32;
+        // The previous sample: the clearing's edge, or the ground under the eye.
+        let (mut t_a, mut h_a) = if t_flat_end > 0.0 {
+            (t_flat_end, 0.0)
+        } else {
+            (0.0f32, ground_under_eye)
+        };
+        let mut waves: Option<Waves> = None;
+        let mut dt = t_a.max(FIRST_SAMPLE) / SAMPLES_PER_OCTAVE as f32;
+        let mut t_b = t_a + dt;
+        let mut in_octave = 0;
+        'march: while row >= 0 {
+            let t = t_b.min(t_end);
+            let p = eye2 + d2 * t;
+            let fade = smoothstep(relief.flat_radius, relief.full_radius, p.length());
+            let h_b = if fade > 0.0 {
+                let w = waves.get_or_insert_with(|| Waves::at(relief, eye2, d2, t, dt));
+                w.height(relief) * fade
+            } else {
+                // Phases are (re)started where the ray next leaves the flat clearing.
+                waves = None;
+                0.0
+            };
+            // Hand out every row whose ray passes under this sample.
+            while row >= 0 {
+                let y_b = view.eye.y + t * v;
+                if h_b < y_b {
+                    break;
+                }
+                let g_a = h_a - (view.eye.y + t_a * v);
+                let g_b = h_b - y_b;
+                let alpha = if g_a < g_b { g_a / (g_a - g_b) } else { 1.0 };
+                let t_hit = t_a + alpha.clamp(0.0, 1.0) * (t - t_a);
+                let s = match &waves {
+                    Some(w) => shade(w.gradient(relief) * fade),
+                    None => flat_shade,
+                };
+                out[row as usize * width + column] = encode(t_hit, s);
+                row -= 1;
+                if row >= 0 {
+                    v = slope(row as usize);
+                }
+            }
+            // Rows from here up climb away above the highest hill, or the wall ends the column.
+            if row < 0 || t >= t_end || (v >= 0.0 && view.eye.y + t * v > peak) {
+                break 'march;
+            }
+            (t_a, h_a) = (t, h_b);
+            t_b += dt;
+            in_octave += 1;
+            if let Some(w) = waves.as_mut() {
+                w.advance();
+            }
+            if in_octave == SAMPLES_PER_OCTAVE {
+                in_octave = 0;
+                dt *= 2.0;
+                if let Some(w) = waves.as_mut() {
+                    w.double_step();
+                }
+            }
+        }
+        // Rows below the horizon that reached no sample see ground at the end of the march;
+        // rows above it see sky or wall.
+        while row >= 0 && slope(row as usize) < 0.0 {
+            out[row as usize * width + column] = encode(t_end, flat_shade);
+            row -= 1;
+        }
+        head.ground_rows = (row + 1) as u32 | flat_from << 8;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::columns::Light;
+    use bytemuck::Zeroable;
+
+    fn column_u() -> Vec<f32> {
+        (0..155)
+            .map(|c| ((c as f32 + 0.5) / 155.0 * 2.0 - 1.0) * 0.53)
+            .collect()
+    }
+
+    fn view(column_u: &[f32], eye: Vec3) -> ColumnView<'_> {
+        ColumnView {
+            eye,
+            forward: Vec2::X,
+            right: Vec2::Y,
+            tan_h: 0.53,
+            tan_v: 0.294,
+            near: 0.3,
+            height: 86,
+            column_u,
+            walls: [-2000.0, 2000.0, -2000.0, 2000.0],
+            light: Light {
+                sun: Vec3::new(0.3, 0.9, 0.3).normalize(),
+                intensity: 0.8,
+                ambient: 0.45,
+            },
+        }
+    }
+
+    /// A pixel's ground as the shader reads it.
+    fn ground(
+        v: &ColumnView,
+        heads: &[ColumnHead],
+        out: &[u32],
+        row: usize,
+        column: usize,
+    ) -> Option<(f32, f32)> {
+        let (first, end) = (
+            heads[column].ground_rows & 0xff,
+            heads[column].ground_rows >> 8,
+        );
+        let slope = (1.0 - (row as f32 + 0.5) / 86.0 * 2.0) * v.tan_v;
+        if row as u32 >= end {
+            Some((-v.eye.y / slope, 0.45 + 0.8 * v.light.sun.y))
+        } else if row as u32 >= first {
+            decode(out[row * 155 + column])
+        } else {
+            None
+        }
+    }
+
+    fn heads(t: f32) -> Vec<ColumnHead> {
+        let mut h = vec![ColumnHead::zeroed(); 155];
+        for head in &mut h {
+            head.wall_t = t;
+        }
+        h
+    }
+
+    fn flat() -> Relief {
+        Relief {
+            wave_vectors: [Vec2::X; RELIEF_WAVES],
+            phases: [0.0; RELIEF_WAVES],
+            amplitudes: [0.0; RELIEF_WAVES],
+            flat_radius: 15.0,
+            full_radius: 45.0,
+        }
+    }
+
+    /// One wave along x, 2 high, flat within `flat_radius` and full beyond `full_radius`.
+    fn hills(flat_radius: f32, full_radius: f32) -> Relief {
+        let mut amplitudes = [0.0; RELIEF_WAVES];
+        amplitudes[0] = 2.0;
+        let mut wave_vectors = [Vec2::X; RELIEF_WAVES];
+        wave_vectors[0] = Vec2::new(std::f32::consts::TAU / 40.0, 0.0);
+        Relief {
+            wave_vectors,
+            phases: [0.0; RELIEF_WAVES],
+            amplitudes,
+            flat_radius,
+            full_radius,
+        }
+    }
+
+    /// The first hit along a row's ray, by fine brute-force marching of the height function.
+    fn brute_force(relief: &Relief, eye: Vec3, d2: Vec2, v: f32) -> Option<f32> {
+        let mut t = 0.0;
+        while t < FAR {
+            let p = Vec2::new(eye.x, eye.z) + d2 * t;
+            if relief.height_at(p.x, p.y) >= eye.y + v * t {
+                return Some(t);
+            }
+            t += 0.005 * t.max(1.0);
+        }
+        None
+    }
+
+    #[test]
+    fn flat_ground_is_hit_exactly_below_the_horizon_and_never_above() {
+        let u = column_u();
+        let v = view(&u, Vec3::new(0.0, 0.5, 0.0));
+        let mut out = vec![0u32; 86 * 155];
+        let mut h = heads(1e9);
+        build(&flat(), &v, &mut h, &mut out);
+        for row in 0..86 {
+            let slope = (1.0 - (row as f32 + 0.5) / 86.0 * 2.0) * 0.294;
+            let got = ground(&v, &h, &out, row, 77);
+            if slope < 0.0 {
+                let (t, shade) = got.expect("ground below the horizon");
+                let exact = (-0.5 / slope).min(FAR);
+                assert!(
+                    (t - exact).abs() <= 2e-3 * exact,
+                    "row {row}: {t} vs {exact}"
+                );
+                assert!((shade - (0.45 + 0.8 * v.light.sun.y)).abs() < 0.01);
+            } else {
+                assert_eq!(got, None, "row {row} above the horizon");
+            }
+        }
+    }
+
+    #[test]
+    fn hills_are_hit_where_a_fine_march_finds_them() {
+        // Hills everywhere (the march from the eye), and round a flat clearing the eye stands
+        // in (rows solved in closed form, then the march from the clearing's edge).
+        for (relief, eye_x) in [(hills(0.0, 0.0), 3.0), (hills(8.0, 20.0), 3.0)] {
+            hills_match_a_fine_march(&relief, eye_x);
+        }
+    }
+
+    fn hills_match_a_fine_march(relief: &Relief, eye_x: f32) {
+        let u = column_u();
+        let eye = Vec3::new(eye_x, relief.height_at(eye_x, 0.0) + 0.5, 0.0);
+        let v = view(&u, eye);
+        let mut out = vec![0u32; 86 * 155];
+        let mut h = heads(1e9);
+        build(relief, &v, &mut h, &mut out);
+        let mut above_horizon_hits = 0;
+        for column in [0, 40, 77, 120, 154] {
+            let d2 = v.forward + v.right * u[column];
+            for row in 0..86 {
+                let slope = (1.0 - (row as f32 + 0.5) / 86.0 * 2.0) * 0.294;
+                let got = ground(&v, &h, &out, row, column).map(|(t, _)| t);
+                let want = brute_force(relief, eye, d2, slope);
+                match (got, want) {
+                    (Some(t), Some(w)) => {
+                        // Samples are 1/8 of an octave apart; hits agree within a step.
+                        assert!(
+                            (t - w).abs() <= 0.13 * w + 0.05,
+                            "{column}/{row}: {t} vs {w}"
+                        );
+                        above_horizon_hits += usize::from(slope > 0.0);
+                    }
+                    (None, None) => {}
+                    (got, want) => {
+                        // Grazing rays may differ at the crest; only near the horizon.
+                        assert!(slope.abs() < 0.02, "{column}/{row}: {got:?} vs {want:?}");
+                    }
+                }
+            }
+        }
+        // The hills rise above the eye: some rows above the horizon see ground.
+        assert!(above_horizon_hits > 0);
+    }
+
+    #[test]
+    fn a_near_wall_ends_the_ground() {
+        let u = column_u();
+        let v = view(&u, Vec3::new(0.0, 0.5, 0.0));
+        let mut out = vec![0u32; 86 * 155];
+        let mut h = heads(5.0);
+        build(&flat(), &v, &mut h, &mut out);
+        let ts: Vec<f32> = (0..86)
+            .filter_map(|row| ground(&v, &h, &out, row, 77).map(|(t, _)| t))
+            .collect();
+        assert!(ts.iter().all(|&t| t <= 5.0 + 1e-2), "{ts:?}");
+    }
+
+    #[test]
+    fn encoding_round_trips() {
+        let (t, s) = decode(encode(12.5, 1.1)).unwrap();
+        assert!((t - 12.5).abs() < 0.01 && (s - 1.1).abs() < 0.01);
+        assert_eq!(decode(0), None);
+    }
+}
