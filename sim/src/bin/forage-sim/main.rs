@@ -1,4 +1,7 @@
-//! `forage-sim`: the arena simulator's command line.
+//! `forage-sim`: the arena simulator's command line. With no subcommand it serves its arenas
+//! over shared memory (`forage-sim --envs 64`).
+
+mod serve;
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -16,7 +19,9 @@ use forage_sim::{
 #[command(
     name = "forage-sim",
     version,
-    about = "Batched arenas of the Mouse vs. AI foraging task"
+    about = "Batched arenas of the Mouse vs. AI foraging task; with no subcommand, serves them \
+             over shared memory",
+    args_conflicts_with_subcommands = true
 )]
 struct Cli {
     /// Threads Mesa's CPU rasteriser may use (sets LP_NUM_THREADS; default: every core), so that
@@ -24,7 +29,9 @@ struct Cli {
     #[arg(long, global = true)]
     render_threads: Option<usize>,
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
+    #[command(flatten)]
+    serve: serve::ServeArgs,
 }
 
 #[derive(Subcommand)]
@@ -44,6 +51,10 @@ enum Command {
     Snapshot(SnapshotArgs),
     /// An animated GIF of one arena walking about.
     Record(RecordArgs),
+    /// Serve the arenas over shared memory (the same as no subcommand).
+    Serve(serve::ServeArgs),
+    /// A client of a running server: random actions, decisions/s and round-trip latency.
+    Client(serve::ClientArgs),
 }
 
 #[derive(clap::Args)]
@@ -137,11 +148,14 @@ fn main() -> Result<()> {
         std::env::set_var("LP_NUM_THREADS", threads.to_string());
     }
     match cli.command {
-        Command::Bench(args) if args.render => run_render_bench(&args),
-        Command::Bench(args) => run_physics_bench(&args),
-        Command::Info { backend, json } => run_info(backend, json),
-        Command::Snapshot(args) => run_snapshot(&args),
-        Command::Record(args) => run_record(&args),
+        None => serve::run_serve(&cli.serve),
+        Some(Command::Serve(args)) => serve::run_serve(&args),
+        Some(Command::Client(args)) => serve::run_client(&args),
+        Some(Command::Bench(args)) if args.render => run_render_bench(&args),
+        Some(Command::Bench(args)) => run_physics_bench(&args),
+        Some(Command::Info { backend, json }) => run_info(backend, json),
+        Some(Command::Snapshot(args)) => run_snapshot(&args),
+        Some(Command::Record(args)) => run_record(&args),
     }
 }
 

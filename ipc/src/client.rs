@@ -1,0 +1,514 @@
+//! The client's half: reads each step's frames and results in place from shared memory and
+//! writes its actions into a loaned sample.
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+
+use crate::channel::{
+    self, node, wait_for, Ipc, Listener, Notifier, Publisher, Services, Subscriber, WaitEnd,
+};
+use crate::protocol::{
+    ActionLayout, Header, MessageKind, RejectReason, Shape, StepLayout, StepView, ACTION_DIMS,
+    ALIGN, MAGIC, PROTOCOL_VERSION,
+};
+use crate::server::SERVER_ROLE;
+
+/// Node name of a client.
+pub const CLIENT_ROLE: &str = "forage-client";
+
+/// Why a client could not connect.
+#[derive(Debug, thiserror::Error)]
+pub enum ConnectError {
+    /// The run name cannot name services.
+    #[error(transparent)]
+    RunName(#[from] channel::RunNameError),
+    /// No simulator answered in time.
+    #[error(
+        "no simulator answered on run {run:?} within {waited:?}: start one with \
+         `forage-sim serve --run {run}` (or pass the same --run to both)"
+    )]
+    NoServer {
+        /// The run.
+        run: String,
+        /// How long the client waited.
+        waited: Duration,
+    },
+    /// The simulator speaks another protocol version.
+    #[error("the simulator speaks protocol version {server}, this client version {client}")]
+    Version {
+        /// The server's version.
+        server: u32,
+        /// Ours.
+        client: u32,
+    },
+    /// The simulator serves another number of arenas.
+    #[error("the simulator serves {server} arenas, this client expects {expected}")]
+    ArenaCount {
+        /// The server's count.
+        server: u32,
+        /// What the client asked for.
+        expected: usize,
+    },
+    /// A message that is not of this protocol (another program on the same service?).
+    #[error("a message on run {run:?} is not a forage message (magic {magic:#x})")]
+    Foreign {
+        /// The run.
+        run: String,
+        /// The magic found.
+        magic: u32,
+    },
+    /// SIGINT or SIGTERM arrived.
+    #[error("asked to stop")]
+    Terminated,
+    /// iceoryx2 failed.
+    #[error("shared memory set-up for run {run:?} failed: {reason}")]
+    Ipc {
+        /// The run.
+        run: String,
+        /// iceoryx2's report.
+        reason: String,
+    },
+}
+
+/// Why a step could not be received.
+#[derive(Debug, thiserror::Error)]
+pub enum RecvError {
+    /// The simulator's process died or shut down.
+    #[error("the simulator (pid {pid}) is gone")]
+    ServerGone {
+        /// Its process id.
+        pid: u32,
+    },
+    /// The simulator refused our last actions.
+    #[error("the simulator refused the actions: {why}")]
+    Refused {
+        /// What it said.
+        why: String,
+    },
+    /// A message of another shape or version (the simulator was replaced?).
+    #[error("unexpected message from the simulator: {0}")]
+    Protocol(String),
+    /// SIGINT or SIGTERM arrived.
+    #[error("asked to stop")]
+    Terminated,
+    /// iceoryx2 failed.
+    #[error("shared memory failed: {0}")]
+    Ipc(String),
+}
+
+/// Why actions could not be sent.
+#[derive(Debug, thiserror::Error)]
+pub enum SendError {
+    /// Not one action per arena.
+    #[error("{got} actions, expected one per arena ({expected})")]
+    ActionCount {
+        /// Actions given.
+        got: usize,
+        /// Arenas served.
+        expected: usize,
+    },
+    /// An action was NaN or infinite (checked here, before the simulator sees it).
+    #[error("arena {arena}'s action {action:?} is not finite")]
+    NonFinite {
+        /// The arena.
+        arena: usize,
+        /// Its action.
+        action: [f32; ACTION_DIMS],
+    },
+    /// iceoryx2 failed.
+    #[error("shared memory failed: {0}")]
+    Ipc(String),
+}
+
+/// Settings of a client, built by [`ClientBuilder`].
+pub struct ClientBuilder {
+    run: String,
+    expected_arenas: usize,
+    timeout: Duration,
+    spin: bool,
+    version: u32,
+}
+
+impl ClientBuilder {
+    /// A client of run `run`.
+    pub fn new(run: &str) -> ClientBuilder {
+        ClientBuilder {
+            run: run.to_string(),
+            expected_arenas: 0,
+            timeout: Duration::from_secs(30),
+            spin: false,
+            version: PROTOCOL_VERSION,
+        }
+    }
+
+    /// Arenas the client expects; 0 accepts any. Default 0.
+    pub fn expected_arenas(mut self, n: usize) -> Self {
+        self.expected_arenas = n;
+        self
+    }
+
+    /// How long to wait for a simulator. Default 30 s.
+    pub fn timeout(mut self, timeout: Duration) -> Self {
+        self.timeout = timeout;
+        self
+    }
+
+    /// Poll instead of sleeping on events. Default off.
+    pub fn spin(mut self, spin: bool) -> Self {
+        self.spin = spin;
+        self
+    }
+
+    /// Claims another protocol version in the hello (tests of the refusal use it).
+    #[doc(hidden)]
+    pub fn protocol_version(mut self, version: u32) -> Self {
+        self.version = version;
+        self
+    }
+
+    /// Connects: opens the run's services, says hello until the simulator answers, and
+    /// checks its answer. The first [`Client::recv`] returns the first observation.
+    pub fn connect(self) -> Result<Client, ConnectError> {
+        channel::check_run_name(&self.run)?;
+        let run = self.run.clone();
+        let ipc = |reason: String| ConnectError::Ipc {
+            run: run.clone(),
+            reason,
+        };
+        let node = node(CLIENT_ROLE).map_err(ipc)?;
+        let services = Services::open_or_create(&node, &self.run).map_err(ipc)?;
+        let steps = services
+            .steps
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc(format!("step subscriber: {e:?}")))?;
+        let steps_ready = services
+            .steps_ready
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc(format!("step listener: {e:?}")))?;
+        let actions_ready = services
+            .actions_ready
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc(format!("action notifier: {e:?}")))?;
+        // The action publisher's size depends on the server's arena count, which only its
+        // answer tells: the hello goes out on a small publisher first.
+        let hello_publisher = services
+            .actions
+            .publisher_builder()
+            .initial_max_slice_len(ALIGN)
+            .create()
+            .map_err(|e| ipc(format!("hello publisher: {e:?}")))?;
+        let start = Instant::now();
+        let deadline = start + self.timeout;
+        let first = loop {
+            // Messages sent before the server subscribes are lost: repeat until answered.
+            let mut hello = hello_publisher
+                .loan_slice(ALIGN)
+                .map_err(|e| ipc(format!("hello: {e:?}")))?;
+            *bytemuck::from_bytes_mut::<Header>(hello.payload_mut()) = Header {
+                version: self.version,
+                arena_count: self.expected_arenas as u32,
+                ..Header::new(MessageKind::Hello)
+            };
+            hello.send().map_err(|e| ipc(format!("hello: {e:?}")))?;
+            let _ = actions_ready.notify();
+            let answer = wait_for(
+                &node,
+                &steps_ready,
+                false,
+                None,
+                Some(Instant::now() + Duration::from_millis(250)),
+                || steps.receive().map_err(|e| format!("{e:?}")),
+            );
+            match answer {
+                Ok(sample) => break sample,
+                Err(WaitEnd::TimedOut) if Instant::now() < deadline => continue,
+                Err(WaitEnd::TimedOut) => {
+                    return Err(ConnectError::NoServer {
+                        run: self.run,
+                        waited: start.elapsed(),
+                    })
+                }
+                Err(WaitEnd::Terminated) => return Err(ConnectError::Terminated),
+                Err(WaitEnd::PeerGone) => unreachable!("no peer yet"),
+                Err(WaitEnd::Failed(e)) => return Err(ipc(e)),
+            }
+        };
+        let bytes = first.payload();
+        let header: Header = *bytemuck::from_bytes(&bytes[..ALIGN.min(bytes.len())]);
+        if bytes.len() < ALIGN || header.magic != MAGIC {
+            return Err(ConnectError::Foreign {
+                run: self.run,
+                magic: header.magic,
+            });
+        }
+        if header.version != self.version {
+            return Err(ConnectError::Version {
+                server: header.version,
+                client: self.version,
+            });
+        }
+        if header.kind() == Some(MessageKind::Rejected) {
+            return Err(match RejectReason::from_u32(header.reason) {
+                Some(RejectReason::ArenaCount) => ConnectError::ArenaCount {
+                    server: header.arena_count,
+                    expected: self.expected_arenas,
+                },
+                _ => ConnectError::Version {
+                    server: header.version,
+                    client: self.version,
+                },
+            });
+        }
+        let shape = Shape {
+            arenas: header.arena_count as usize,
+            height: header.height as usize,
+            width: header.width as usize,
+        };
+        let action_layout = ActionLayout::new(shape.arenas);
+        drop(hello_publisher);
+        let actions = services
+            .actions
+            .publisher_builder()
+            .initial_max_slice_len(action_layout.len)
+            .create()
+            .map_err(|e| ipc(format!("action publisher: {e:?}")))?;
+        Ok(Client {
+            run: self.run,
+            spin: self.spin,
+            server: header.pid,
+            step_layout: StepLayout::new(shape),
+            action_layout,
+            pending: Some(first),
+            last_step: 0,
+            steps,
+            actions,
+            steps_ready,
+            actions_ready,
+            node,
+        })
+    }
+}
+
+/// The client's end of a run: `recv` a batch, `send` its actions, repeat.
+pub struct Client {
+    run: String,
+    spin: bool,
+    server: u32,
+    step_layout: StepLayout,
+    action_layout: ActionLayout,
+    /// The first observation, received during the handshake.
+    pending: Option<iceoryx2::sample::Sample<Ipc, [u8], ()>>,
+    last_step: u64,
+    steps: Subscriber,
+    actions: Publisher,
+    steps_ready: Listener,
+    actions_ready: Notifier,
+    node: Node<Ipc>,
+}
+
+/// One step of every arena, read in place from shared memory until dropped.
+pub struct Batch {
+    sample: iceoryx2::sample::Sample<Ipc, [u8], ()>,
+    layout: StepLayout,
+}
+
+impl Batch {
+    /// All sections.
+    pub fn view(&self) -> StepView<'_> {
+        self.layout.split(self.sample.payload())
+    }
+
+    /// Every frame, `[arenas, height, width]` u8, frame-major.
+    pub fn frames(&self) -> &[u8] {
+        self.view().frames
+    }
+
+    /// Reward per arena.
+    pub fn rewards(&self) -> &[f32] {
+        self.view().rewards
+    }
+
+    /// The step counter (0: the first observation).
+    pub fn step(&self) -> u64 {
+        self.view().header.step
+    }
+
+    /// The batch shape.
+    pub fn shape(&self) -> Shape {
+        self.layout.shape
+    }
+}
+
+impl Client {
+    /// Connects to run `run` with default settings (see [`ClientBuilder`]).
+    pub fn connect(run: &str) -> Result<Client, ConnectError> {
+        ClientBuilder::new(run).connect()
+    }
+
+    /// The run name.
+    pub fn run(&self) -> &str {
+        &self.run
+    }
+
+    /// The batch shape served.
+    pub fn shape(&self) -> Shape {
+        self.step_layout.shape
+    }
+
+    /// The simulator's process id.
+    pub fn server_pid(&self) -> u32 {
+        self.server
+    }
+
+    /// Waits for the next step (the first call: the first observation).
+    pub fn recv(&mut self) -> Result<Batch, RecvError> {
+        let sample = match self.pending.take() {
+            Some(s) => s,
+            None => {
+                let steps = &self.steps;
+                wait_for(
+                    &self.node,
+                    &self.steps_ready,
+                    self.spin,
+                    Some((SERVER_ROLE, self.server)),
+                    None,
+                    || steps.receive().map_err(|e| format!("{e:?}")),
+                )
+                .map_err(|end| match end {
+                    WaitEnd::PeerGone => RecvError::ServerGone { pid: self.server },
+                    WaitEnd::Terminated => RecvError::Terminated,
+                    WaitEnd::TimedOut => unreachable!("no deadline"),
+                    WaitEnd::Failed(e) => RecvError::Ipc(e),
+                })?
+            }
+        };
+        let bytes = sample.payload();
+        if bytes.len() < ALIGN {
+            return Err(RecvError::Protocol(format!("{} bytes", bytes.len())));
+        }
+        let header: Header = *bytemuck::from_bytes(&bytes[..ALIGN]);
+        match header.kind() {
+            Some(MessageKind::Step) => {}
+            Some(MessageKind::Goodbye) => return Err(RecvError::ServerGone { pid: header.pid }),
+            Some(MessageKind::Rejected) => {
+                return Err(RecvError::Refused {
+                    why: match RejectReason::from_u32(header.reason) {
+                        Some(RejectReason::NonFiniteAction) => {
+                            format!("arena {} got a NaN or infinite action", header.detail)
+                        }
+                        _ => format!("reason {} ({})", header.reason, header.detail),
+                    },
+                })
+            }
+            other => return Err(RecvError::Protocol(format!("kind {other:?}"))),
+        }
+        if header.magic != MAGIC
+            || header.version != PROTOCOL_VERSION
+            || header.arena_count as usize != self.step_layout.shape.arenas
+            || bytes.len() != self.step_layout.len
+        {
+            return Err(RecvError::Protocol(format!(
+                "a step of {} arenas, version {}, {} bytes; expected {} arenas, version {}, {} bytes",
+                header.arena_count,
+                header.version,
+                bytes.len(),
+                self.step_layout.shape.arenas,
+                PROTOCOL_VERSION,
+                self.step_layout.len
+            )));
+        }
+        self.last_step = header.step;
+        Ok(Batch {
+            sample,
+            layout: self.step_layout,
+        })
+    }
+
+    /// Writes the actions straight into a loaned sample (`write` fills one per arena, all
+    /// zero to start with), checks them and sends them.
+    pub fn send_with(
+        &mut self,
+        write: impl FnOnce(&mut [[f32; ACTION_DIMS]]),
+    ) -> Result<(), SendError> {
+        let mut sample = self
+            .actions
+            .loan_slice(self.action_layout.len)
+            .map_err(|e| SendError::Ipc(format!("loan of an action message: {e:?}")))?;
+        let (header, actions) = self.action_layout.split_mut(sample.payload_mut());
+        write(actions);
+        if let Some(arena) = actions
+            .iter()
+            .position(|a| !a.iter().all(|v| v.is_finite()))
+        {
+            return Err(SendError::NonFinite {
+                arena,
+                action: actions[arena],
+            });
+        }
+        *header = Header {
+            arena_count: self.action_layout.arenas as u32,
+            step: self.last_step,
+            ..Header::new(MessageKind::Actions)
+        };
+        sample
+            .send()
+            .map_err(|e| SendError::Ipc(format!("send of actions: {e:?}")))?;
+        self.actions_ready
+            .notify()
+            .map_err(|e| SendError::Ipc(format!("action notification: {e:?}")))?;
+        Ok(())
+    }
+
+    /// Sends one action per arena (copied into the loaned sample).
+    pub fn send(&mut self, actions: &[[f32; ACTION_DIMS]]) -> Result<(), SendError> {
+        if actions.len() != self.action_layout.arenas {
+            return Err(SendError::ActionCount {
+                got: actions.len(),
+                expected: self.action_layout.arenas,
+            });
+        }
+        self.send_with(|slots| slots.copy_from_slice(actions))
+    }
+
+    /// Sends a message with unchecked actions (tests of the server's refusal use it).
+    #[doc(hidden)]
+    pub fn send_unchecked(&mut self, actions: &[[f32; ACTION_DIMS]]) -> Result<(), SendError> {
+        let mut sample = self
+            .actions
+            .loan_slice(self.action_layout.len)
+            .map_err(|e| SendError::Ipc(format!("{e:?}")))?;
+        let (header, slots) = self.action_layout.split_mut(sample.payload_mut());
+        slots.copy_from_slice(actions);
+        *header = Header {
+            arena_count: self.action_layout.arenas as u32,
+            step: self.last_step,
+            ..Header::new(MessageKind::Actions)
+        };
+        sample
+            .send()
+            .map_err(|e| SendError::Ipc(format!("{e:?}")))?;
+        let _ = self.actions_ready.notify();
+        Ok(())
+    }
+
+    /// Whether SIGINT or SIGTERM asked this process to stop.
+    pub fn termination_requested(&self) -> bool {
+        channel::termination_requested(&self.node)
+    }
+}
+
+impl Drop for Client {
+    /// Tells the simulator this client leaves, so it can serve the next one at once.
+    fn drop(&mut self) {
+        if let Ok(mut sample) = self.actions.loan_slice(self.action_layout.len) {
+            let (header, _) = self.action_layout.split_mut(sample.payload_mut());
+            *header = Header::new(MessageKind::Goodbye);
+            let _ = sample.send();
+            let _ = self.actions_ready.notify();
+        }
+    }
+}

@@ -1,0 +1,393 @@
+//! The bytes both sides agree on: one `#[repr(C)]` header and the layout of the arrays after it.
+//!
+//! A step message is one contiguous, 64-byte-aligned slice of shared memory:
+//!
+//! | section | type | count |
+//! | --- | --- | --- |
+//! | [`Header`] | 64 bytes | 1 |
+//! | rewards | f32 | N |
+//! | episode returns (on the step an episode ends, else 0) | f32 | N |
+//! | episode lengths (likewise) | u32 | N |
+//! | terminated, truncated, success, condition code | u8 | N each |
+//! | frames, frame-major, row-major (an `[N, 1, height, width]` u8 tensor) | u8 | N·height·width |
+//!
+//! Every section starts on a 64-byte boundary. An action message is a [`Header`] followed by
+//! N·[`ACTION_DIMS`] f32. Both layouts are computed in one place, [`StepLayout`] and
+//! [`ActionLayout`], and both sides use them.
+
+use bytemuck::{Pod, Zeroable};
+
+/// First word of every message: "FRG2" little-endian.
+pub const MAGIC: u32 = u32::from_le_bytes(*b"FRG2");
+/// Bumped whenever a layout or the handshake changes.
+pub const PROTOCOL_VERSION: u32 = 1;
+/// Floats of one arena's action (forward, turn, unused third axis of the competition's
+/// action space).
+pub const ACTION_DIMS: usize = 3;
+/// Every section of a message starts on this boundary.
+pub const ALIGN: usize = 64;
+
+/// What a message is.
+#[repr(u32)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MessageKind {
+    /// Client to server: "I am here", with the client's protocol version and expected arena
+    /// count (0: any).
+    Hello = 1,
+    /// Server to client: the observation after a step (or the first one after a hello).
+    Step = 2,
+    /// Client to server: one action per arena.
+    Actions = 3,
+    /// Server to client: the hello or the actions were refused; `reason` says why.
+    Rejected = 4,
+    /// Either way: the sender is shutting down cleanly.
+    Goodbye = 5,
+}
+
+impl MessageKind {
+    /// The kind a header's `kind` field names, if any.
+    pub fn from_u32(v: u32) -> Option<MessageKind> {
+        Some(match v {
+            1 => MessageKind::Hello,
+            2 => MessageKind::Step,
+            3 => MessageKind::Actions,
+            4 => MessageKind::Rejected,
+            5 => MessageKind::Goodbye,
+            _ => return None,
+        })
+    }
+}
+
+/// Why the server refused a client.
+#[repr(u32)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RejectReason {
+    /// The client speaks another protocol version.
+    Version = 1,
+    /// The client expects another arena count.
+    ArenaCount = 2,
+    /// An action was NaN or infinite; `detail` is the arena.
+    NonFiniteAction = 3,
+    /// The action message was malformed (wrong arena count or length).
+    BadActions = 4,
+}
+
+impl RejectReason {
+    /// The reason a header's `reason` field names, if any.
+    pub fn from_u32(v: u32) -> Option<RejectReason> {
+        Some(match v {
+            1 => RejectReason::Version,
+            2 => RejectReason::ArenaCount,
+            3 => RejectReason::NonFiniteAction,
+            4 => RejectReason::BadActions,
+            _ => return None,
+        })
+    }
+}
+
+/// The header every message starts with (64 bytes).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable)]
+pub struct Header {
+    /// [`MAGIC`].
+    pub magic: u32,
+    /// [`PROTOCOL_VERSION`] of the sender.
+    pub version: u32,
+    /// A [`MessageKind`].
+    pub kind: u32,
+    /// Arenas in the batch (for a hello: the count the client expects, 0 for any).
+    pub arena_count: u32,
+    /// Frame height in rows.
+    pub height: u32,
+    /// Frame width in pixels.
+    pub width: u32,
+    /// Decisions the server has stepped since it started serving this client (0: the first
+    /// observation); an action message repeats the step it answers.
+    pub step: u64,
+    /// The sender's process id (the peer watches it for liveness).
+    pub pid: u32,
+    /// A [`RejectReason`] (0 unless `kind` is `Rejected`).
+    pub reason: u32,
+    /// More about the reason (the arena of a non-finite action, the server's arena count).
+    pub detail: u32,
+    /// Which half of the arenas this message carries in split mode (0 in lock-step).
+    pub half: u32,
+    /// Zero; room for fields of later versions.
+    pub reserved: [u32; 4],
+}
+
+impl Header {
+    /// A header of `kind` from this process, everything else zero.
+    pub fn new(kind: MessageKind) -> Header {
+        Header {
+            magic: MAGIC,
+            version: PROTOCOL_VERSION,
+            kind: kind as u32,
+            pid: std::process::id(),
+            ..Header::zeroed()
+        }
+    }
+
+    /// The message kind, if the header names a known one.
+    pub fn kind(&self) -> Option<MessageKind> {
+        MessageKind::from_u32(self.kind)
+    }
+}
+
+const _: () = assert!(std::mem::size_of::<Header>() == ALIGN);
+
+fn align(n: usize) -> usize {
+    n.div_ceil(ALIGN) * ALIGN
+}
+
+/// The shape of a batch: what both sides must agree on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shape {
+    /// Arenas.
+    pub arenas: usize,
+    /// Frame rows.
+    pub height: usize,
+    /// Frame columns.
+    pub width: usize,
+}
+
+/// Byte offsets of a step message's sections.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StepLayout {
+    /// The batch shape.
+    pub shape: Shape,
+    rewards: usize,
+    episode_return: usize,
+    episode_length: usize,
+    terminated: usize,
+    truncated: usize,
+    success: usize,
+    condition: usize,
+    frames: usize,
+    /// Total bytes.
+    pub len: usize,
+}
+
+impl StepLayout {
+    /// The layout for `shape`.
+    pub fn new(shape: Shape) -> StepLayout {
+        let n = shape.arenas;
+        let rewards = ALIGN;
+        let episode_return = rewards + align(4 * n);
+        let episode_length = episode_return + align(4 * n);
+        let terminated = episode_length + align(4 * n);
+        let truncated = terminated + align(n);
+        let success = truncated + align(n);
+        let condition = success + align(n);
+        let frames = condition + align(n);
+        let len = frames + align(n * shape.height * shape.width);
+        StepLayout {
+            shape,
+            rewards,
+            episode_return,
+            episode_length,
+            terminated,
+            truncated,
+            success,
+            condition,
+            frames,
+            len,
+        }
+    }
+
+    /// Splits a step message's bytes into its sections, to be written.
+    ///
+    /// `bytes` must be `len` long and 4-byte aligned (iceoryx2 hands out 64-byte-aligned
+    /// payloads; see the services in `server.rs`).
+    pub fn split_mut<'a>(&self, bytes: &'a mut [u8]) -> StepSlots<'a> {
+        assert_eq!(bytes.len(), self.len, "step message length");
+        let n = self.shape.arenas;
+        let (head, rest) = bytes.split_at_mut(self.rewards);
+        let (rewards, rest) = rest.split_at_mut(self.episode_return - self.rewards);
+        let (episode_return, rest) = rest.split_at_mut(self.episode_length - self.episode_return);
+        let (episode_length, rest) = rest.split_at_mut(self.terminated - self.episode_length);
+        let (terminated, rest) = rest.split_at_mut(self.truncated - self.terminated);
+        let (truncated, rest) = rest.split_at_mut(self.success - self.truncated);
+        let (success, rest) = rest.split_at_mut(self.condition - self.success);
+        let (condition, frames) = rest.split_at_mut(self.frames - self.condition);
+        StepSlots {
+            header: bytemuck::from_bytes_mut(head),
+            rewards: &mut bytemuck::cast_slice_mut(rewards)[..n],
+            episode_return: &mut bytemuck::cast_slice_mut(episode_return)[..n],
+            episode_length: &mut bytemuck::cast_slice_mut(episode_length)[..n],
+            terminated: &mut terminated[..n],
+            truncated: &mut truncated[..n],
+            success: &mut success[..n],
+            condition: &mut condition[..n],
+            frames: &mut frames[..n * self.shape.height * self.shape.width],
+        }
+    }
+
+    /// Reads a step message's sections in place.
+    pub fn split<'a>(&self, bytes: &'a [u8]) -> StepView<'a> {
+        assert_eq!(bytes.len(), self.len, "step message length");
+        let n = self.shape.arenas;
+        let f32s = |at: usize| -> &'a [f32] { bytemuck::cast_slice(&bytes[at..at + 4 * n]) };
+        StepView {
+            header: bytemuck::from_bytes(&bytes[..ALIGN]),
+            rewards: f32s(self.rewards),
+            episode_return: f32s(self.episode_return),
+            episode_length: bytemuck::cast_slice(
+                &bytes[self.episode_length..self.episode_length + 4 * n],
+            ),
+            terminated: &bytes[self.terminated..][..n],
+            truncated: &bytes[self.truncated..][..n],
+            success: &bytes[self.success..][..n],
+            condition: &bytes[self.condition..][..n],
+            frames: &bytes[self.frames..][..n * self.shape.height * self.shape.width],
+        }
+    }
+}
+
+/// A step message's sections, to be written in place (the server's side).
+pub struct StepSlots<'a> {
+    /// The header.
+    pub header: &'a mut Header,
+    /// Reward of this decision, per arena.
+    pub rewards: &'a mut [f32],
+    /// Return of the episode that ended on this decision; 0 while it runs.
+    pub episode_return: &'a mut [f32],
+    /// Length in decisions of the episode that ended on this decision; 0 while it runs.
+    pub episode_length: &'a mut [u32],
+    /// 1 where the trial ended (target reached or timed out).
+    pub terminated: &'a mut [u8],
+    /// 1 where the episode hit its tick cap.
+    pub truncated: &'a mut [u8],
+    /// 1 where the trial ended at the target.
+    pub success: &'a mut [u8],
+    /// Condition code (0, 1, 2, 4, 5) of each arena's trial.
+    pub condition: &'a mut [u8],
+    /// Every frame, frame-major, row-major.
+    pub frames: &'a mut [u8],
+}
+
+/// A step message's sections, read in place (the client's side).
+#[derive(Clone, Copy)]
+pub struct StepView<'a> {
+    /// The header.
+    pub header: &'a Header,
+    /// See [`StepSlots::rewards`].
+    pub rewards: &'a [f32],
+    /// See [`StepSlots::episode_return`].
+    pub episode_return: &'a [f32],
+    /// See [`StepSlots::episode_length`].
+    pub episode_length: &'a [u32],
+    /// See [`StepSlots::terminated`].
+    pub terminated: &'a [u8],
+    /// See [`StepSlots::truncated`].
+    pub truncated: &'a [u8],
+    /// See [`StepSlots::success`].
+    pub success: &'a [u8],
+    /// See [`StepSlots::condition`].
+    pub condition: &'a [u8],
+    /// See [`StepSlots::frames`].
+    pub frames: &'a [u8],
+}
+
+/// Byte layout of an action message: the header, then `arenas` actions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ActionLayout {
+    /// Arenas.
+    pub arenas: usize,
+    /// Total bytes.
+    pub len: usize,
+}
+
+impl ActionLayout {
+    /// The layout for `arenas` actions.
+    pub fn new(arenas: usize) -> ActionLayout {
+        ActionLayout {
+            arenas,
+            len: ALIGN + align(4 * ACTION_DIMS * arenas),
+        }
+    }
+
+    /// Header and actions, to be written.
+    pub fn split_mut<'a>(&self, bytes: &'a mut [u8]) -> (&'a mut Header, &'a mut [[f32; 3]]) {
+        let (head, rest) = bytes.split_at_mut(ALIGN);
+        let actions = bytemuck::cast_slice_mut(&mut rest[..4 * ACTION_DIMS * self.arenas]);
+        (bytemuck::from_bytes_mut(head), actions)
+    }
+
+    /// Header and actions, read in place.
+    pub fn split<'a>(&self, bytes: &'a [u8]) -> (&'a Header, &'a [[f32; 3]]) {
+        let actions = bytemuck::cast_slice(&bytes[ALIGN..][..4 * ACTION_DIMS * self.arenas]);
+        (bytemuck::from_bytes(&bytes[..ALIGN]), actions)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A buffer aligned like iceoryx2's payloads.
+    fn aligned(len: usize) -> Vec<u64> {
+        vec![0u64; len.div_ceil(8)]
+    }
+
+    #[test]
+    fn sections_are_aligned_disjoint_and_round_trip() {
+        let layout = StepLayout::new(Shape {
+            arenas: 5,
+            height: 86,
+            width: 155,
+        });
+        let offsets = [
+            layout.rewards,
+            layout.episode_return,
+            layout.episode_length,
+            layout.terminated,
+            layout.truncated,
+            layout.success,
+            layout.condition,
+            layout.frames,
+            layout.len,
+        ];
+        assert!(offsets.iter().all(|o| o % ALIGN == 0), "{offsets:?}");
+        assert!(offsets.windows(2).all(|w| w[0] < w[1]));
+        assert!(layout.len - layout.frames >= 5 * 86 * 155);
+
+        let mut words = aligned(layout.len);
+        let bytes = &mut bytemuck::cast_slice_mut(&mut words)[..layout.len];
+        let slots = layout.split_mut(bytes);
+        *slots.header = Header::new(MessageKind::Step);
+        slots.rewards[4] = 20.0;
+        slots.episode_return[0] = -1.5;
+        slots.episode_length[2] = 77;
+        slots.terminated[1] = 1;
+        slots.truncated[3] = 1;
+        slots.success[4] = 1;
+        slots.condition[2] = 5;
+        slots.frames[5 * 86 * 155 - 1] = 9;
+        let view = layout.split(bytes);
+        assert_eq!(view.header.kind(), Some(MessageKind::Step));
+        assert_eq!(view.rewards, &[0.0, 0.0, 0.0, 0.0, 20.0]);
+        assert_eq!(view.episode_return[0], -1.5);
+        assert_eq!(view.episode_length, &[0, 0, 77, 0, 0]);
+        assert_eq!(view.terminated, &[0, 1, 0, 0, 0]);
+        assert_eq!(view.truncated, &[0, 0, 0, 1, 0]);
+        assert_eq!(view.success, &[0, 0, 0, 0, 1]);
+        assert_eq!(view.condition, &[0, 0, 5, 0, 0]);
+        assert_eq!(view.frames[5 * 86 * 155 - 1], 9);
+        assert_eq!(view.frames.len(), 5 * 86 * 155);
+    }
+
+    #[test]
+    fn actions_round_trip() {
+        let layout = ActionLayout::new(2);
+        let mut words = aligned(layout.len);
+        let bytes = &mut bytemuck::cast_slice_mut(&mut words)[..layout.len];
+        let (header, actions) = layout.split_mut(bytes);
+        *header = Header::new(MessageKind::Actions);
+        actions[1] = [0.5, -1.0, 0.0];
+        // 2 actions are 24 bytes of a 64-byte section: the rest is padding.
+        let (header, actions) = layout.split(bytes);
+        assert_eq!(header.kind(), Some(MessageKind::Actions));
+        assert_eq!(actions, &[[0.0; 3], [0.5, -1.0, 0.0]]);
+    }
+}

@@ -1,0 +1,370 @@
+//! The simulator's half: publishes every step into loaned shared memory, reads the client's
+//! actions in place.
+
+use std::time::Duration;
+
+use iceoryx2::prelude::*;
+
+use crate::channel::{
+    self, node, wait_for, Ipc, Listener, Notifier, Publisher, Services, Subscriber, WaitEnd,
+};
+use crate::protocol::{
+    ActionLayout, Header, MessageKind, RejectReason, Shape, StepLayout, StepSlots, ACTION_DIMS,
+    PROTOCOL_VERSION,
+};
+
+/// Node name of a server.
+pub const SERVER_ROLE: &str = "forage-sim";
+
+/// Why a server could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum ServerCreateError {
+    /// The run name cannot name services.
+    #[error(transparent)]
+    RunName(#[from] channel::RunNameError),
+    /// The shape is empty.
+    #[error("a batch of {0:?} is empty: expected at least one arena of at least one pixel")]
+    EmptyShape(Shape),
+    /// iceoryx2 refused a node, service or port.
+    #[error("shared memory set-up for run {run:?} failed: {reason}")]
+    Ipc {
+        /// The run.
+        run: String,
+        /// iceoryx2's report.
+        reason: String,
+    },
+}
+
+/// Why serving stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// The client's process died or disconnected; the server can wait for another.
+    #[error("the client (pid {pid}) is gone")]
+    ClientGone {
+        /// Its process id.
+        pid: u32,
+    },
+    /// The client sent something the server refused (it was told why); wait for another.
+    #[error("refused the client (pid {pid}): {why}")]
+    ClientRefused {
+        /// Its process id.
+        pid: u32,
+        /// What was wrong.
+        why: String,
+    },
+    /// SIGINT or SIGTERM arrived.
+    #[error("asked to stop")]
+    Terminated,
+    /// iceoryx2 failed.
+    #[error("shared memory failed: {0}")]
+    Ipc(String),
+}
+
+/// Settings of a server, built by [`ServerBuilder`].
+pub struct ServerBuilder {
+    run: String,
+    shape: Shape,
+    spin: bool,
+}
+
+impl ServerBuilder {
+    /// A server for run `run` (services `forage/<run>/...`) of batches shaped `shape`.
+    pub fn new(run: &str, shape: Shape) -> ServerBuilder {
+        ServerBuilder {
+            run: run.to_string(),
+            shape,
+            spin: false,
+        }
+    }
+
+    /// Poll instead of sleeping on events: lowest latency, one core busy. Default off.
+    pub fn spin(mut self, spin: bool) -> Self {
+        self.spin = spin;
+        self
+    }
+
+    /// Opens the run's shared memory (removing what dead processes left there).
+    pub fn create(self) -> Result<Server, ServerCreateError> {
+        channel::check_run_name(&self.run)?;
+        if self.shape.arenas == 0 || self.shape.height == 0 || self.shape.width == 0 {
+            return Err(ServerCreateError::EmptyShape(self.shape));
+        }
+        let run = self.run.clone();
+        let ipc = |reason: String| ServerCreateError::Ipc {
+            run: run.clone(),
+            reason,
+        };
+        let node = node(SERVER_ROLE).map_err(ipc)?;
+        let services = Services::open_or_create(&node, &self.run).map_err(ipc)?;
+        let step_layout = StepLayout::new(self.shape);
+        let action_layout = ActionLayout::new(self.shape.arenas);
+        let steps = services
+            .steps
+            .publisher_builder()
+            .initial_max_slice_len(step_layout.len)
+            .create()
+            .map_err(|e| ipc(format!("step publisher: {e:?}")))?;
+        let actions = services
+            .actions
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc(format!("action subscriber: {e:?}")))?;
+        let steps_ready = services
+            .steps_ready
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc(format!("step notifier: {e:?}")))?;
+        let actions_ready = services
+            .actions_ready
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc(format!("action listener: {e:?}")))?;
+        Ok(Server {
+            run: self.run,
+            spin: self.spin,
+            step_layout,
+            action_layout,
+            client: None,
+            step: 0,
+            steps,
+            actions,
+            steps_ready,
+            actions_ready,
+            node,
+        })
+    }
+}
+
+/// The simulator's end of a run.
+pub struct Server {
+    run: String,
+    spin: bool,
+    step_layout: StepLayout,
+    action_layout: ActionLayout,
+    /// The connected client's pid.
+    client: Option<u32>,
+    step: u64,
+    steps: Publisher,
+    actions: Subscriber,
+    steps_ready: Notifier,
+    actions_ready: Listener,
+    node: Node<Ipc>,
+}
+
+/// A client's actions, read in place from shared memory until dropped.
+pub struct Actions {
+    sample: iceoryx2::sample::Sample<Ipc, [u8], ()>,
+    layout: ActionLayout,
+}
+
+impl Actions {
+    /// One action per arena.
+    pub fn actions(&self) -> &[[f32; ACTION_DIMS]] {
+        self.layout.split(self.sample.payload()).1
+    }
+}
+
+impl Server {
+    /// The run name.
+    pub fn run(&self) -> &str {
+        &self.run
+    }
+
+    /// The batch shape served.
+    pub fn shape(&self) -> Shape {
+        self.step_layout.shape
+    }
+
+    /// The connected client's process id.
+    pub fn client(&self) -> Option<u32> {
+        self.client
+    }
+
+    /// Decisions stepped for the current client.
+    pub fn step(&self) -> u64 {
+        self.step
+    }
+
+    /// Waits for a client's hello and accepts it, or refuses it (telling it why) and waits on.
+    /// Returns the client's process id; the next call is [`Server::publish`] of the first
+    /// observation.
+    pub fn accept(&mut self) -> Result<u32, ServeError> {
+        self.client = None;
+        loop {
+            let hello = self.wait_message(None)?;
+            let Some((header, _)) = hello else { continue };
+            if header.kind() != Some(MessageKind::Hello) {
+                continue; // a stale message of a previous client
+            }
+            let refusal = if header.version != PROTOCOL_VERSION {
+                Some((RejectReason::Version, header.version))
+            } else if header.arena_count != 0
+                && header.arena_count as usize != self.step_layout.shape.arenas
+            {
+                Some((RejectReason::ArenaCount, header.arena_count))
+            } else {
+                None
+            };
+            if let Some((reason, detail)) = refusal {
+                self.reject(reason, detail)?;
+                continue;
+            }
+            self.client = Some(header.pid);
+            self.step = 0;
+            return Ok(header.pid);
+        }
+    }
+
+    /// Loans the next step message, lets `fill` write its sections (header fields are set
+    /// here), sends it and wakes the client. `fill` is where the simulator steps and renders
+    /// straight into shared memory.
+    pub fn publish<E>(
+        &mut self,
+        fill: impl FnOnce(&mut StepSlots) -> Result<(), E>,
+    ) -> Result<Result<(), E>, ServeError> {
+        let mut sample = self
+            .steps
+            .loan_slice(self.step_layout.len)
+            .map_err(|e| ServeError::Ipc(format!("loan of a step message: {e:?}")))?;
+        let mut slots = self.step_layout.split_mut(sample.payload_mut());
+        if let Err(e) = fill(&mut slots) {
+            return Ok(Err(e));
+        }
+        let shape = self.step_layout.shape;
+        *slots.header = Header {
+            arena_count: shape.arenas as u32,
+            height: shape.height as u32,
+            width: shape.width as u32,
+            step: self.step,
+            ..Header::new(MessageKind::Step)
+        };
+        sample
+            .send()
+            .map_err(|e| ServeError::Ipc(format!("send of a step message: {e:?}")))?;
+        self.steps_ready
+            .notify()
+            .map_err(|e| ServeError::Ipc(format!("step notification: {e:?}")))?;
+        Ok(Ok(()))
+    }
+
+    /// Waits for the client's actions for the step just published.
+    pub fn recv_actions(&mut self) -> Result<Actions, ServeError> {
+        let pid = self.client.expect("recv_actions before accept");
+        loop {
+            let Some((header, sample)) = self.wait_message(Some(pid))? else {
+                continue;
+            };
+            match header.kind() {
+                Some(MessageKind::Actions) if header.pid == pid => {
+                    if header.arena_count as usize != self.action_layout.arenas
+                        || sample.payload().len() != self.action_layout.len
+                    {
+                        self.reject(RejectReason::BadActions, header.arena_count)?;
+                        return Err(ServeError::ClientRefused {
+                            pid,
+                            why: format!(
+                                "{} actions, expected {}",
+                                header.arena_count, self.action_layout.arenas
+                            ),
+                        });
+                    }
+                    self.step += 1;
+                    return Ok(Actions {
+                        sample,
+                        layout: self.action_layout,
+                    });
+                }
+                Some(MessageKind::Goodbye) if header.pid == pid => {
+                    return Err(ServeError::ClientGone { pid })
+                }
+                // A new client while the old one lives: the old one is replaced.
+                Some(MessageKind::Hello) => {
+                    return Err(ServeError::ClientGone { pid });
+                }
+                _ => continue,
+            }
+        }
+    }
+
+    /// Tells the client its actions were refused (the batch is left as it was).
+    pub fn refuse_actions(&mut self, non_finite_arena: usize) -> Result<ServeError, ServeError> {
+        let pid = self.client.take().unwrap_or(0);
+        self.reject(RejectReason::NonFiniteAction, non_finite_arena as u32)?;
+        Ok(ServeError::ClientRefused {
+            pid,
+            why: format!("arena {non_finite_arena} got a NaN or infinite action"),
+        })
+    }
+
+    fn reject(&mut self, reason: RejectReason, detail: u32) -> Result<(), ServeError> {
+        let shape = self.step_layout.shape;
+        let mut sample = self
+            .steps
+            .loan_slice(self.step_layout.len)
+            .map_err(|e| ServeError::Ipc(format!("loan of a refusal: {e:?}")))?;
+        let slots = self.step_layout.split_mut(sample.payload_mut());
+        *slots.header = Header {
+            arena_count: shape.arenas as u32,
+            height: shape.height as u32,
+            width: shape.width as u32,
+            reason: reason as u32,
+            detail,
+            ..Header::new(MessageKind::Rejected)
+        };
+        sample
+            .send()
+            .map_err(|e| ServeError::Ipc(format!("send of a refusal: {e:?}")))?;
+        let _ = self.steps_ready.notify();
+        Ok(())
+    }
+
+    /// The next message on the action service, `None` for one that is too short to read.
+    #[allow(clippy::type_complexity)]
+    fn wait_message(
+        &mut self,
+        peer: Option<u32>,
+    ) -> Result<Option<(Header, iceoryx2::sample::Sample<Ipc, [u8], ()>)>, ServeError> {
+        let actions = &self.actions;
+        let sample = wait_for(
+            &self.node,
+            &self.actions_ready,
+            self.spin,
+            peer.map(|pid| (crate::client::CLIENT_ROLE, pid)),
+            None,
+            || actions.receive().map_err(|e| format!("{e:?}")),
+        )
+        .map_err(|end| match end {
+            WaitEnd::PeerGone => ServeError::ClientGone {
+                pid: peer.unwrap_or(0),
+            },
+            WaitEnd::Terminated => ServeError::Terminated,
+            WaitEnd::TimedOut => unreachable!("no deadline"),
+            WaitEnd::Failed(e) => ServeError::Ipc(e),
+        })?;
+        let bytes = sample.payload();
+        if bytes.len() < crate::protocol::ALIGN {
+            return Ok(None);
+        }
+        let header: Header = *bytemuck::from_bytes(&bytes[..crate::protocol::ALIGN]);
+        if header.magic != crate::protocol::MAGIC {
+            return Ok(None);
+        }
+        Ok(Some((header, sample)))
+    }
+
+    /// Tells the client the server is going away.
+    pub fn say_goodbye(&mut self) {
+        if let Ok(mut sample) = self.steps.loan_slice(self.step_layout.len) {
+            let slots = self.step_layout.split_mut(sample.payload_mut());
+            *slots.header = Header::new(MessageKind::Goodbye);
+            let _ = sample.send();
+            let _ = self.steps_ready.notify();
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+
+    /// Whether SIGINT or SIGTERM asked this process to stop.
+    pub fn termination_requested(&self) -> bool {
+        channel::termination_requested(&self.node)
+    }
+}
