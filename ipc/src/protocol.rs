@@ -21,8 +21,7 @@ use bytemuck::{Pod, Zeroable};
 pub const MAGIC: u32 = u32::from_le_bytes(*b"FRG2");
 /// Bumped whenever a layout or the handshake changes.
 pub const PROTOCOL_VERSION: u32 = 1;
-/// Floats of one arena's action (forward, turn, unused third axis of the competition's
-/// action space).
+/// Floats of one arena's action: `[strafe, forward, yaw]`, as `ArenaBatch::step` takes them.
 pub const ACTION_DIMS: usize = 3;
 /// Every section of a message starts on this boundary.
 pub const ALIGN: usize = 64;
