@@ -20,8 +20,7 @@ use forage_sim::{
     name = "forage-sim",
     version,
     about = "Batched arenas of the Mouse vs. AI foraging task; with no subcommand, serves them \
-             over shared memory",
-    args_conflicts_with_subcommands = true
+             over shared memory"
 )]
 struct Cli {
     /// Threads Mesa's CPU rasteriser may use (sets LP_NUM_THREADS; default: every core), so that
