@@ -185,7 +185,7 @@ pub(crate) fn wait_for<T>(
         let now = Instant::now();
         if now.duration_since(quiet_since) >= LIVENESS_CHECK {
             quiet_since = now;
-            if node.wait(Duration::ZERO).is_err() {
+            if termination_requested(node) {
                 return Err(WaitEnd::Terminated);
             }
             if let Some((role, pid)) = peer {

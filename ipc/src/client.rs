@@ -434,33 +434,7 @@ impl Client {
         &mut self,
         write: impl FnOnce(&mut [[f32; ACTION_DIMS]]),
     ) -> Result<(), SendError> {
-        let mut sample = self
-            .actions
-            .loan_slice(self.action_layout.len)
-            .map_err(|e| SendError::Ipc(format!("loan of an action message: {e:?}")))?;
-        let (header, actions) = self.action_layout.split_mut(sample.payload_mut());
-        write(actions);
-        if let Some(arena) = actions
-            .iter()
-            .position(|a| !a.iter().all(|v| v.is_finite()))
-        {
-            return Err(SendError::NonFinite {
-                arena,
-                action: actions[arena],
-            });
-        }
-        *header = Header {
-            arena_count: self.action_layout.arenas as u32,
-            step: self.last_step,
-            ..Header::new(MessageKind::Actions)
-        };
-        sample
-            .send()
-            .map_err(|e| SendError::Ipc(format!("send of actions: {e:?}")))?;
-        self.actions_ready
-            .notify()
-            .map_err(|e| SendError::Ipc(format!("action notification: {e:?}")))?;
-        Ok(())
+        self.send_message(MessageKind::Actions, true, write)
     }
 
     /// Sends one action per arena (copied into the loaned sample).
@@ -477,21 +451,45 @@ impl Client {
     /// Sends a message with unchecked actions (tests of the server's refusal use it).
     #[doc(hidden)]
     pub fn send_unchecked(&mut self, actions: &[[f32; ACTION_DIMS]]) -> Result<(), SendError> {
+        self.send_message(MessageKind::Actions, false, |slots| {
+            slots.copy_from_slice(actions)
+        })
+    }
+
+    /// Loans an action message, lets `write` fill the actions, checks them (with `check`),
+    /// stamps the header, sends it and wakes the server.
+    fn send_message(
+        &mut self,
+        kind: MessageKind,
+        check: bool,
+        write: impl FnOnce(&mut [[f32; ACTION_DIMS]]),
+    ) -> Result<(), SendError> {
         let mut sample = self
             .actions
             .loan_slice(self.action_layout.len)
-            .map_err(|e| SendError::Ipc(format!("{e:?}")))?;
-        let (header, slots) = self.action_layout.split_mut(sample.payload_mut());
-        slots.copy_from_slice(actions);
+            .map_err(|e| SendError::Ipc(format!("loan of an action message: {e:?}")))?;
+        let (header, actions) = self.action_layout.split_mut(sample.payload_mut());
+        write(actions);
+        if let Some(arena) = actions
+            .iter()
+            .position(|a| check && !a.iter().all(|v| v.is_finite()))
+        {
+            return Err(SendError::NonFinite {
+                arena,
+                action: actions[arena],
+            });
+        }
         *header = Header {
             arena_count: self.action_layout.arenas as u32,
             step: self.last_step,
-            ..Header::new(MessageKind::Actions)
+            ..Header::new(kind)
         };
         sample
             .send()
-            .map_err(|e| SendError::Ipc(format!("{e:?}")))?;
-        let _ = self.actions_ready.notify();
+            .map_err(|e| SendError::Ipc(format!("send of an action message: {e:?}")))?;
+        self.actions_ready
+            .notify()
+            .map_err(|e| SendError::Ipc(format!("action notification: {e:?}")))?;
         Ok(())
     }
 
@@ -504,11 +502,6 @@ impl Client {
 impl Drop for Client {
     /// Tells the simulator this client leaves, so it can serve the next one at once.
     fn drop(&mut self) {
-        if let Ok(mut sample) = self.actions.loan_slice(self.action_layout.len) {
-            let (header, _) = self.action_layout.split_mut(sample.payload_mut());
-            *header = Header::new(MessageKind::Goodbye);
-            let _ = sample.send();
-            let _ = self.actions_ready.notify();
-        }
+        let _ = self.send_message(MessageKind::Goodbye, false, |_| {});
     }
 }

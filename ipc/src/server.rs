@@ -222,6 +222,31 @@ impl Server {
         &mut self,
         fill: impl FnOnce(&mut StepSlots) -> Result<(), E>,
     ) -> Result<Result<(), E>, ServeError> {
+        let header = Header {
+            step: self.step,
+            ..self.header(MessageKind::Step)
+        };
+        self.send(header, fill)
+    }
+
+    /// A header of `kind` carrying the served shape.
+    fn header(&self, kind: MessageKind) -> Header {
+        let shape = self.step_layout.shape;
+        Header {
+            arena_count: shape.arenas as u32,
+            height: shape.height as u32,
+            width: shape.width as u32,
+            ..Header::new(kind)
+        }
+    }
+
+    /// Loans a step message, lets `fill` write its sections, stamps `header` on it, sends it
+    /// and wakes the client. Nothing is sent when `fill` fails.
+    fn send<E>(
+        &mut self,
+        header: Header,
+        fill: impl FnOnce(&mut StepSlots) -> Result<(), E>,
+    ) -> Result<Result<(), E>, ServeError> {
         let mut sample = self
             .steps
             .loan_slice(self.step_layout.len)
@@ -230,14 +255,7 @@ impl Server {
         if let Err(e) = fill(&mut slots) {
             return Ok(Err(e));
         }
-        let shape = self.step_layout.shape;
-        *slots.header = Header {
-            arena_count: shape.arenas as u32,
-            height: shape.height as u32,
-            width: shape.width as u32,
-            step: self.step,
-            ..Header::new(MessageKind::Step)
-        };
+        *slots.header = header;
         sample
             .send()
             .map_err(|e| ServeError::Ipc(format!("send of a step message: {e:?}")))?;
@@ -297,24 +315,13 @@ impl Server {
     }
 
     fn reject(&mut self, reason: RejectReason, detail: u32) -> Result<(), ServeError> {
-        let shape = self.step_layout.shape;
-        let mut sample = self
-            .steps
-            .loan_slice(self.step_layout.len)
-            .map_err(|e| ServeError::Ipc(format!("loan of a refusal: {e:?}")))?;
-        let slots = self.step_layout.split_mut(sample.payload_mut());
-        *slots.header = Header {
-            arena_count: shape.arenas as u32,
-            height: shape.height as u32,
-            width: shape.width as u32,
+        let header = Header {
             reason: reason as u32,
             detail,
-            ..Header::new(MessageKind::Rejected)
+            ..self.header(MessageKind::Rejected)
         };
-        sample
-            .send()
-            .map_err(|e| ServeError::Ipc(format!("send of a refusal: {e:?}")))?;
-        let _ = self.steps_ready.notify();
+        self.send(header, |_| Ok::<(), ()>(()))?
+            .expect("an empty fill cannot fail");
         Ok(())
     }
 
@@ -354,12 +361,7 @@ impl Server {
 
     /// Tells the client the server is going away.
     pub fn say_goodbye(&mut self) {
-        if let Ok(mut sample) = self.steps.loan_slice(self.step_layout.len) {
-            let slots = self.step_layout.split_mut(sample.payload_mut());
-            *slots.header = Header::new(MessageKind::Goodbye);
-            let _ = sample.send();
-            let _ = self.steps_ready.notify();
-        }
+        let _ = self.send(self.header(MessageKind::Goodbye), |_| Ok::<(), ()>(()));
         std::thread::sleep(Duration::from_millis(10));
     }
 

@@ -83,7 +83,7 @@ impl Relief {
     /// Ground height at (x, z).
     pub fn height_at(&self, x: f32, z: f32) -> f32 {
         let p = Vec2::new(x, z);
-        let fade = smoothstep(self.flat_radius, self.full_radius, p.length());
+        let fade = self.fade_at(p);
         if fade == 0.0 {
             return 0.0;
         }
@@ -95,6 +95,11 @@ impl Relief {
                 * ((self.wave_vectors[i].dot(p) + self.phases[i]).sin() + 1.0);
         }
         h * fade
+    }
+
+    /// Share of the waves' height at `p`: 0 within the flat radius, 1 beyond the full one.
+    pub fn fade_at(&self, p: Vec2) -> f32 {
+        smoothstep(self.flat_radius, self.full_radius, p.length())
     }
 }
 

@@ -321,7 +321,7 @@ fn wall_hit(view: &ColumnView, d2: Vec2) -> (f32, Vec3) {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
 
     fn view(column_u: &[f32]) -> ColumnView<'_> {
@@ -343,7 +343,8 @@ mod tests {
         }
     }
 
-    fn column_u() -> Vec<f32> {
+    /// Per column of a 155-wide frame: its horizontal offset at tan(half fov) = 0.53.
+    pub(in crate::render) fn column_u() -> Vec<f32> {
         (0..155)
             .map(|c| ((c as f32 + 0.5) / 155.0 * 2.0 - 1.0) * 0.53)
             .collect()

@@ -253,6 +253,11 @@ struct PrepareShared<'a> {
     column_u: &'a [f32],
     walls: [f32; 4],
     light: Light,
+    /// sin and cos of half the horizontal field of view (the culling wedge).
+    half_fov_sin_cos: (f32, f32),
+    /// tan of half the horizontal and of half the vertical field of view.
+    tan_h: f32,
+    tan_v: f32,
 }
 
 /// One arena's slices of the buffers the pass reads, and its scratch.
@@ -269,7 +274,7 @@ impl PrepareShared<'_> {
     fn prepare_arena(&self, arena: &crate::Arena, out: ArenaOut) {
         let task = &self.batch.config().task;
         let camera = &task.camera;
-        let (sin_h, cos_h) = camera.half_horizontal_fov().sin_cos();
+        let (sin_h, cos_h) = self.half_fov_sin_cos;
         let view_distance = self.config.tree_view_distance;
         let start = task.start;
         let eye = arena.position();
@@ -300,8 +305,8 @@ impl PrepareShared<'_> {
             eye,
             forward: fwd2,
             right: side2,
-            tan_h: camera.half_horizontal_fov().tan(),
-            tan_v: (camera.vertical_fov_deg.to_radians() * 0.5).tan(),
+            tan_h: self.tan_h,
+            tan_v: self.tan_v,
             near: camera.near,
             height: camera.height,
             column_u: self.column_u,
@@ -819,6 +824,9 @@ impl Renderer {
                 intensity: self.config.sun_intensity,
                 ambient: self.config.ambient,
             },
+            half_fov_sin_cos: camera.half_horizontal_fov().sin_cos(),
+            tan_h: camera.half_horizontal_fov().tan(),
+            tan_v: (camera.vertical_fov_deg.to_radians() * 0.5).tan(),
         };
         use rayon::prelude::*;
         let work = batch

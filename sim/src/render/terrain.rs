@@ -123,11 +123,6 @@ fn flat_exit(eye: Vec2, d2: Vec2, radius: f32) -> f32 {
     (-b + (b * b - a * c).max(0.0).sqrt()) / a
 }
 
-fn smoothstep(edge0: f32, edge1: f32, x: f32) -> f32 {
-    let t = ((x - edge0) / (edge1 - edge0).max(f32::EPSILON)).clamp(0.0, 1.0);
-    t * t * (3.0 - 2.0 * t)
-}
-
 /// Fills one arena's ground words (`height x width`, row-major) for the view, and each
 /// column's `ground_rows`; `heads` give each column's wall distance, beyond which no ground
 /// is seen.
@@ -176,7 +171,7 @@ pub fn build(relief: &Relief, view: &ColumnView, heads: &mut [ColumnHead], out: 
         'march: while row >= 0 {
             let t = t_b.min(t_end);
             let p = eye2 + d2 * t;
-            let fade = smoothstep(relief.flat_radius, relief.full_radius, p.length());
+            let fade = relief.fade_at(p);
             let h_b = if fade > 0.0 {
                 let w = waves.get_or_insert_with(|| Waves::at(relief, eye2, d2, t, dt));
                 w.height(relief) * fade
@@ -236,14 +231,9 @@ pub fn build(relief: &Relief, view: &ColumnView, heads: &mut [ColumnHead], out: 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::render::columns::tests::column_u;
     use crate::render::columns::Light;
     use bytemuck::Zeroable;
-
-    fn column_u() -> Vec<f32> {
-        (0..155)
-            .map(|c| ((c as f32 + 0.5) / 155.0 * 2.0 - 1.0) * 0.53)
-            .collect()
-    }
 
     fn view(column_u: &[f32], eye: Vec3) -> ColumnView<'_> {
         ColumnView {
