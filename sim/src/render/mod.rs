@@ -266,6 +266,8 @@ struct ArenaOut<'a> {
     heads: &'a mut [ColumnHead],
     spans: &'a mut [Span],
     ground: &'a mut [u32],
+    /// The rows of `ground` written this frame (only those are uploaded).
+    ground_band: &'a mut std::ops::Range<usize>,
     blobs: &'a mut [[f32; 4]],
     candidates: &'a mut Vec<(f32, u32)>,
 }
@@ -318,7 +320,7 @@ impl PrepareShared<'_> {
             spans: out.spans,
         };
         columns::build(&view, &candidates[..count], self.shapes, &mut columns);
-        terrain::build(
+        *out.ground_band = terrain::build(
             &self.batch.layouts()[arena.layout()].relief,
             &view,
             &mut *columns.heads,
@@ -388,6 +390,8 @@ pub struct Renderer {
     column_heads: Vec<ColumnHead>,
     column_spans: Vec<Span>,
     ground: Vec<u32>,
+    /// Per arena: the rows of `ground` its last frame wrote.
+    ground_bands: Vec<std::ops::Range<usize>>,
     /// Per pixel column: ndc_x times tan of half the horizontal field of view.
     column_u: Vec<f32>,
     /// Per arena, its trees in view (scratch).
@@ -699,6 +703,7 @@ impl Renderer {
             column_heads: vec![ColumnHead::zeroed(); column_count],
             column_spans: vec![[0; 2]; column_count * COLUMN_SPANS],
             ground: vec![0; total_bytes],
+            ground_bands: vec![0..0; arena_count],
             column_u: (0..width)
                 .map(|c| {
                     ((c as f32 + 0.5) / width as f32 * 2.0 - 1.0)
@@ -763,7 +768,20 @@ impl Renderer {
             heads.len() as u64,
             bytemuck::cast_slice(&self.column_spans),
         );
-        queue.write_buffer(&self.ground_buffer, 0, bytemuck::cast_slice(&self.ground));
+        // Only the rows of each arena's ground band hold words the shader reads.
+        let frame_pixels = self.frame_bytes;
+        let width = self.column_u.len();
+        for (i, band) in self.ground_bands.iter().enumerate() {
+            if !band.is_empty() {
+                let words =
+                    i * frame_pixels + band.start * width..i * frame_pixels + band.end * width;
+                queue.write_buffer(
+                    &self.ground_buffer,
+                    (words.start * 4) as u64,
+                    bytemuck::cast_slice(&self.ground[words]),
+                );
+            }
+        }
         queue.write_buffer(&self.order_buffer, 0, bytemuck::cast_slice(&self.order));
         queue.write_buffer(&self.blob_buffer, 0, bytemuck::cast_slice(&self.blob_data));
         for (k, &(first, count)) in self.parts.iter().enumerate() {
@@ -836,17 +854,22 @@ impl Renderer {
             .zip(self.column_heads.par_chunks_mut(width))
             .zip(self.column_spans.par_chunks_mut(width * COLUMN_SPANS))
             .zip(self.ground.par_chunks_mut(frame_pixels))
+            .zip(self.ground_bands.par_iter_mut())
             .zip(self.blob_data.par_chunks_mut(CLUTTER_BLOBS))
             .zip(self.candidates.par_iter_mut())
             .with_min_len(ARENAS_PER_PREPARE_TASK);
         self.pool.install(|| {
             work.for_each(
-                |((((((arena, data), heads), spans), ground), blobs), candidates)| {
+                |(
+                    ((((((arena, data), heads), spans), ground), ground_band), blobs),
+                    candidates,
+                )| {
                     let out = ArenaOut {
                         data,
                         heads,
                         spans,
                         ground,
+                        ground_band,
                         blobs,
                         candidates,
                     };

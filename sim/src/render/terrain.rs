@@ -125,8 +125,13 @@ fn flat_exit(eye: Vec2, d2: Vec2, radius: f32) -> f32 {
 
 /// Fills one arena's ground words (`height x width`, row-major) for the view, and each
 /// column's `ground_rows`; `heads` give each column's wall distance, beyond which no ground
-/// is seen.
-pub fn build(relief: &Relief, view: &ColumnView, heads: &mut [ColumnHead], out: &mut [u32]) {
+/// is seen. Returns the rows any column's band covers: only those words were written.
+pub fn build(
+    relief: &Relief,
+    view: &ColumnView,
+    heads: &mut [ColumnHead],
+    out: &mut [u32],
+) -> std::ops::Range<usize> {
     let width = view.column_u.len();
     let rows = view.height as usize;
     debug_assert_eq!(out.len(), width * rows);
@@ -139,6 +144,7 @@ pub fn build(relief: &Relief, view: &ColumnView, heads: &mut [ColumnHead], out: 
         view.light.ambient + view.light.intensity * n.dot(view.light.sun).max(0.0)
     };
     let flat_shade = shade(Vec2::ZERO);
+    let mut written = rows..0;
 
     for (column, (&u, head)) in view.column_u.iter().zip(heads.iter_mut()).enumerate() {
         let d2 = view.forward + view.right * u;
@@ -225,6 +231,12 @@ pub fn build(relief: &Relief, view: &ColumnView, heads: &mut [ColumnHead], out: 
             row -= 1;
         }
         head.ground_rows = (row + 1) as u32 | flat_from << 8;
+        written = written.start.min((row + 1) as usize)..written.end.max(flat_from as usize);
+    }
+    if written.is_empty() {
+        0..0
+    } else {
+        written
     }
 }
 
