@@ -161,6 +161,14 @@ fn the_command_line_refuses_bad_values_with_a_message_and_a_non_zero_exit() {
         (vec!["bench", "--envs", "ten"], "invalid value 'ten'"),
         (vec!["--render-threads", "0", "bench"], "--render-threads 0"),
         (
+            vec!["--envs", "5", "--split", "2"],
+            "--split 2 does not divide --envs 5",
+        ),
+        (
+            vec!["--envs", "4", "--split", "0"],
+            "--split 0 does not divide --envs 4",
+        ),
+        (
             vec!["snapshot", "--condition", "smoke", "--out", "x.png"],
             "--condition smoke is unknown",
         ),

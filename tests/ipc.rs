@@ -32,15 +32,38 @@ impl Drop for Server {
 }
 
 fn serve(run: &str, envs: usize, seed: u64) -> Server {
+    serve_with(run, envs, seed, &[])
+}
+
+/// Where a server of `run` writes its messages.
+fn server_log(run: &str) -> std::path::PathBuf {
+    std::env::temp_dir().join(format!("{run}.log"))
+}
+
+fn serve_with(run: &str, envs: usize, seed: u64, extra: &[&str]) -> Server {
     Server(
         Command::new(sim_binary())
             .args(["--envs", &envs.to_string(), "--seed", &seed.to_string()])
             .args(["--run", run, "--quiet"])
+            .args(extra)
             .stdout(Stdio::null())
-            .stderr(std::fs::File::create(std::env::temp_dir().join(format!("{run}.log"))).unwrap())
+            .stderr(std::fs::File::create(server_log(run)).unwrap())
             .spawn()
             .expect("starting forage-sim"),
     )
+}
+
+/// Waits (up to `limit`) until the server's log holds `needle`; the time it took.
+fn wait_for_log(run: &str, needle: &str, limit: Duration) -> Option<Duration> {
+    let start = Instant::now();
+    while start.elapsed() < limit {
+        let log = std::fs::read_to_string(server_log(run)).unwrap_or_default();
+        if log.contains(needle) {
+            return Some(start.elapsed());
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    None
 }
 
 fn connect(run: &str) -> forage_ipc::Client {
@@ -90,6 +113,50 @@ fn frames_over_ipc_equal_the_in_process_renderers() {
         assert_eq!(view.rewards, &out.rewards[..], "step {step}: rewards");
         assert_eq!(view.terminated, &out.terminated[..]);
         assert_eq!(view.condition, &out.condition[..]);
+    }
+}
+
+#[test]
+fn split_mode_serves_two_halves_in_turn_with_the_frames_of_one_batch() {
+    let (n, seed) = (4, 11);
+    let run = run_name("split");
+    let _server = serve_with(&run, n, seed, &["--split", "2"]);
+    let mut client = connect(&run);
+    assert_eq!((client.halves(), client.shape().arenas), (2, n / 2));
+
+    // The reference: all four arenas in one in-process batch.
+    let mut batch = ArenaBatch::new(BatchConfig {
+        num_arenas: n,
+        seed,
+        conditions: forage_sim::ConditionSchedule::Fixed(forage_sim::Condition::Normal),
+        ..BatchConfig::default()
+    })
+    .unwrap();
+    let mut renderer = Renderer::new(RenderConfig::default(), &batch).unwrap();
+    let frame = renderer.frame_bytes();
+    let mut frames = vec![0u8; n * frame];
+    let mut out = StepBuffers::new(n);
+    let mut walker = Wanderer::new(n, 5);
+    renderer.render(&batch, &mut frames).unwrap();
+    for step in 0..12u64 {
+        let actions = walker.actions().to_vec();
+        for half in 0..2 {
+            let got = client.recv().unwrap();
+            assert_eq!((got.half(), got.step()), (half, step));
+            let arenas = half * 2..half * 2 + 2;
+            assert!(
+                got.frames() == &frames[arenas.start * frame..arenas.end * frame],
+                "step {step}, half {half}: frames differ"
+            );
+            if step > 0 {
+                assert_eq!(got.rewards(), &out.rewards[arenas.clone()]);
+                assert_eq!(got.view().terminated, &out.terminated[arenas.clone()]);
+            }
+            drop(got);
+            client.send(&actions[arenas]).unwrap();
+        }
+        batch.step(&actions, &mut out.as_outputs()).unwrap();
+        renderer.render(&batch, &mut frames).unwrap();
     }
 }
 
@@ -146,10 +213,16 @@ fn a_killed_client_is_noticed_and_a_new_one_served() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    std::thread::sleep(Duration::from_secs(3));
+    wait_for_log(&run, "connected", Duration::from_secs(60)).expect("the client connected");
+    std::thread::sleep(Duration::from_millis(500));
     first.kill().unwrap();
     first.wait().unwrap();
-    // The server must take a new client within about a second.
+    // The bound: the server notices within 1 s (its check runs every 200 ms).
+    let noticed = wait_for_log(&run, "is gone", Duration::from_secs(5));
+    assert!(
+        noticed.is_some_and(|t| t < Duration::from_secs(1)),
+        "the server noticed the kill after {noticed:?}"
+    );
     let start = Instant::now();
     let mut client = connect(&run);
     client.recv().unwrap();
@@ -174,9 +247,10 @@ fn a_killed_server_is_noticed_and_a_restarted_one_serves() {
     let start = Instant::now();
     let err = client.recv().err().expect("the server is dead");
     assert!(matches!(err, RecvError::ServerGone { .. }), "{err:?}");
+    // The bound: within 1 s (the check runs after 200 ms of silence).
     assert!(
-        start.elapsed() < Duration::from_secs(2),
-        "{:?}",
+        start.elapsed() < Duration::from_secs(1),
+        "noticed after {:?}",
         start.elapsed()
     );
     drop(client);
@@ -197,4 +271,50 @@ fn runs_with_different_names_do_not_see_each_other() {
         .timeout(Duration::from_millis(800))
         .connect();
     assert!(matches!(nobody, Err(ConnectError::NoServer { .. })));
+}
+
+#[test]
+fn shared_memory_and_run_files_are_readable_by_their_owner_only() {
+    use std::os::unix::fs::MetadataExt;
+    let run = run_name("perms");
+    let _server = serve(&run, 2, 0);
+    let mut client = connect(&run);
+    client.recv().unwrap();
+    let mine = std::env::temp_dir().join(format!("{run}.uid"));
+    std::fs::write(&mine, b"").unwrap();
+    let uid = std::fs::metadata(&mine).unwrap().uid();
+    std::fs::remove_file(&mine).unwrap();
+
+    // Every file iceoryx2 made for this user: shared memory in /dev/shm, service and node
+    // records under /tmp/iceoryx2.
+    let mut files = Vec::new();
+    let mut dirs = vec![std::path::PathBuf::from("/dev/shm"), "/tmp/iceoryx2".into()];
+    while let Some(dir) = dirs.pop() {
+        for entry in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
+            let path = entry.path();
+            let Ok(meta) = entry.metadata() else { continue };
+            if meta.is_dir() && path.starts_with("/tmp/iceoryx2") {
+                dirs.push(path);
+            } else if meta.uid() == uid
+                && path
+                    .file_name()
+                    .unwrap()
+                    .to_string_lossy()
+                    .starts_with("iox2_")
+            {
+                files.push((path, meta.mode()));
+            }
+        }
+    }
+    assert!(
+        files.iter().any(|(p, _)| p.starts_with("/dev/shm")),
+        "no shared memory found: {files:?}"
+    );
+    // The one exception is iceoryx2's global node counter (a u32 every user of the host
+    // shares by design; it carries no data of a run).
+    let open: Vec<_> = files
+        .iter()
+        .filter(|(p, mode)| !p.to_string_lossy().ends_with("global_mgmt") && mode & 0o077 != 0)
+        .collect();
+    assert!(open.is_empty(), "readable by others: {open:?}");
 }

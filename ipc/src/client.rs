@@ -254,7 +254,7 @@ impl ClientBuilder {
         if header.kind() == Some(MessageKind::Rejected) {
             return Err(match RejectReason::from_u32(header.reason) {
                 Some(RejectReason::ArenaCount) => ConnectError::ArenaCount {
-                    server: header.arena_count,
+                    server: header.arena_count * header.halves.max(1),
                     expected: self.expected_arenas,
                 },
                 _ => ConnectError::Version {
@@ -268,6 +268,7 @@ impl ClientBuilder {
             height: header.height as usize,
             width: header.width as usize,
         };
+        let halves = header.halves.max(1) as usize;
         let action_layout = ActionLayout::new(shape.arenas);
         drop(hello_publisher);
         let actions = services
@@ -282,8 +283,10 @@ impl ClientBuilder {
             server: header.pid,
             step_layout: StepLayout::new(shape),
             action_layout,
+            halves,
             pending: Some(first),
             last_step: 0,
+            last_half: 0,
             steps,
             actions,
             steps_ready,
@@ -298,11 +301,15 @@ pub struct Client {
     run: String,
     spin: bool,
     server: u32,
+    /// The layouts of one message: every arena's in lock-step, one part's in split mode.
     step_layout: StepLayout,
     action_layout: ActionLayout,
+    halves: usize,
     /// The first observation, received during the handshake.
     pending: Option<iceoryx2::sample::Sample<Ipc, [u8], ()>>,
+    /// Step and part of the last batch received: the next actions answer it.
     last_step: u64,
+    last_half: u32,
     steps: Subscriber,
     actions: Publisher,
     steps_ready: Listener,
@@ -332,9 +339,15 @@ impl Batch {
         self.view().rewards
     }
 
-    /// The step counter (0: the first observation).
+    /// The step counter of this batch's part (0: the first observation).
     pub fn step(&self) -> u64 {
         self.view().header.step
+    }
+
+    /// The part of the run's arenas this batch holds (0 in lock-step): part `h` holds arenas
+    /// `h * shape().arenas ..`.
+    pub fn half(&self) -> usize {
+        self.view().header.half as usize
     }
 
     /// The batch shape.
@@ -354,9 +367,15 @@ impl Client {
         &self.run
     }
 
-    /// The batch shape served.
+    /// The shape of one batch: every arena in lock-step, one part in split mode.
     pub fn shape(&self) -> Shape {
         self.step_layout.shape
+    }
+
+    /// Parts the run's arenas come in (1: lock-step; 2 with `forage-sim --split 2`, where
+    /// batches of the two halves alternate and each `send` answers the last `recv`).
+    pub fn halves(&self) -> usize {
+        self.halves
     }
 
     /// The simulator's process id.
@@ -410,18 +429,24 @@ impl Client {
             || header.version != PROTOCOL_VERSION
             || header.arena_count as usize != self.step_layout.shape.arenas
             || bytes.len() != self.step_layout.len
+            || header.half as usize >= self.halves
         {
             return Err(RecvError::Protocol(format!(
-                "a step of {} arenas, version {}, {} bytes; expected {} arenas, version {}, {} bytes",
+                "a step of {} arenas (part {} of {}), version {}, {} bytes; expected {} arenas \
+                 (parts: {}), version {}, {} bytes",
                 header.arena_count,
+                header.half,
+                header.halves,
                 header.version,
                 bytes.len(),
                 self.step_layout.shape.arenas,
+                self.halves,
                 PROTOCOL_VERSION,
                 self.step_layout.len
             )));
         }
         self.last_step = header.step;
+        self.last_half = header.half;
         Ok(Batch {
             sample,
             layout: self.step_layout,
@@ -482,6 +507,8 @@ impl Client {
         *header = Header {
             arena_count: self.action_layout.arenas as u32,
             step: self.last_step,
+            half: self.last_half,
+            halves: self.halves as u32,
             ..Header::new(kind)
         };
         sample

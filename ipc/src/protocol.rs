@@ -20,7 +20,7 @@ use bytemuck::{Pod, Zeroable};
 /// First word of every message: "FRG2" little-endian.
 pub const MAGIC: u32 = u32::from_le_bytes(*b"FRG2");
 /// Bumped whenever a layout or the handshake changes.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 /// Floats of one arena's action: `[strafe, forward, yaw]`, as `ArenaBatch::step` takes them.
 pub const ACTION_DIMS: usize = 3;
 /// Every section of a message starts on this boundary.
@@ -109,10 +109,14 @@ pub struct Header {
     pub reason: u32,
     /// More about the reason (the arena of a non-finite action, the server's arena count).
     pub detail: u32,
-    /// Which half of the arenas this message carries in split mode (0 in lock-step).
+    /// Which part of the arenas this message carries (0 in lock-step): part `h` holds arenas
+    /// `h * arena_count ..` of the run.
     pub half: u32,
+    /// Parts the run's arenas are served in: 1 in lock-step, 2 in split mode (`--split 2`),
+    /// where the simulator steps one part while the client works on the other.
+    pub halves: u32,
     /// Zero; room for fields of later versions.
-    pub reserved: [u32; 4],
+    pub reserved: [u32; 3],
 }
 
 impl Header {

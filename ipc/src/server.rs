@@ -25,6 +25,14 @@ pub enum ServerCreateError {
     /// The shape is empty.
     #[error("a batch of {0:?} is empty: expected at least one arena of at least one pixel")]
     EmptyShape(Shape),
+    /// The arenas cannot be split into equal parts.
+    #[error("{arenas} arenas cannot be served in {halves} equal parts: expected a part count of 1 or more that divides the arena count")]
+    UnevenSplit {
+        /// Arenas of the run.
+        arenas: usize,
+        /// Parts asked for.
+        halves: usize,
+    },
     /// iceoryx2 refused a node, service or port.
     #[error("shared memory set-up for run {run:?} failed: {reason}")]
     Ipc {
@@ -65,6 +73,7 @@ pub struct ServerBuilder {
     run: String,
     shape: Shape,
     spin: bool,
+    halves: usize,
 }
 
 impl ServerBuilder {
@@ -74,7 +83,16 @@ impl ServerBuilder {
             run: run.to_string(),
             shape,
             spin: false,
+            halves: 1,
         }
+    }
+
+    /// Serves the arenas in `halves` equal parts, one message each, in turn (EnvPool's
+    /// `batch_size < num_envs`): the simulator steps one part while the client works on
+    /// another. Default 1 (lock-step: every arena in every message).
+    pub fn split(mut self, halves: usize) -> Self {
+        self.halves = halves;
+        self
     }
 
     /// Poll instead of sleeping on events: lowest latency, one core busy. Default off.
@@ -89,6 +107,16 @@ impl ServerBuilder {
         if self.shape.arenas == 0 || self.shape.height == 0 || self.shape.width == 0 {
             return Err(ServerCreateError::EmptyShape(self.shape));
         }
+        if self.halves == 0 || !self.shape.arenas.is_multiple_of(self.halves) {
+            return Err(ServerCreateError::UnevenSplit {
+                arenas: self.shape.arenas,
+                halves: self.halves,
+            });
+        }
+        let part = Shape {
+            arenas: self.shape.arenas / self.halves,
+            ..self.shape
+        };
         let run = self.run.clone();
         let ipc = |reason: String| ServerCreateError::Ipc {
             run: run.clone(),
@@ -96,8 +124,8 @@ impl ServerBuilder {
         };
         let node = node(SERVER_ROLE).map_err(ipc)?;
         let services = Services::open_or_create(&node, &self.run).map_err(ipc)?;
-        let step_layout = StepLayout::new(self.shape);
-        let action_layout = ActionLayout::new(self.shape.arenas);
+        let step_layout = StepLayout::new(part);
+        let action_layout = ActionLayout::new(part.arenas);
         let steps = services
             .steps
             .publisher_builder()
@@ -124,8 +152,11 @@ impl ServerBuilder {
             spin: self.spin,
             step_layout,
             action_layout,
+            halves: self.halves,
             client: None,
             step: 0,
+            part_steps: vec![0; self.halves],
+            awaiting: vec![false; self.halves],
             steps,
             actions,
             steps_ready,
@@ -139,11 +170,18 @@ impl ServerBuilder {
 pub struct Server {
     run: String,
     spin: bool,
+    /// The layouts of one part's messages (every arena's in lock-step).
     step_layout: StepLayout,
     action_layout: ActionLayout,
+    halves: usize,
     /// The connected client's pid.
     client: Option<u32>,
+    /// Action messages taken from the current client.
     step: u64,
+    /// Per part: decisions stepped for the current client.
+    part_steps: Vec<u64>,
+    /// Per part: published and waiting for the client's actions.
+    awaiting: Vec<bool>,
     steps: Publisher,
     actions: Subscriber,
     steps_ready: Notifier,
@@ -155,9 +193,15 @@ pub struct Server {
 pub struct Actions {
     sample: iceoryx2::sample::Sample<Ipc, [u8], ()>,
     layout: ActionLayout,
+    half: usize,
 }
 
 impl Actions {
+    /// The part of the arenas these actions are for (0 in lock-step).
+    pub fn half(&self) -> usize {
+        self.half
+    }
+
     /// One action per arena.
     pub fn actions(&self) -> &[[f32; ACTION_DIMS]] {
         self.layout.split(self.sample.payload()).1
@@ -170,9 +214,22 @@ impl Server {
         &self.run
     }
 
-    /// The batch shape served.
+    /// The shape of the whole run.
     pub fn shape(&self) -> Shape {
+        Shape {
+            arenas: self.step_layout.shape.arenas * self.halves,
+            ..self.step_layout.shape
+        }
+    }
+
+    /// The shape of one message: the whole run in lock-step, one part in split mode.
+    pub fn part_shape(&self) -> Shape {
         self.step_layout.shape
+    }
+
+    /// Parts the arenas are served in (1: lock-step).
+    pub fn halves(&self) -> usize {
+        self.halves
     }
 
     /// The connected client's process id.
@@ -180,7 +237,8 @@ impl Server {
         self.client
     }
 
-    /// Decisions stepped for the current client.
+    /// Action messages taken from the current client (batch steps, or part steps in split
+    /// mode).
     pub fn step(&self) -> u64 {
         self.step
     }
@@ -198,8 +256,7 @@ impl Server {
             }
             let refusal = if header.version != PROTOCOL_VERSION {
                 Some((RejectReason::Version, header.version))
-            } else if header.arena_count != 0
-                && header.arena_count as usize != self.step_layout.shape.arenas
+            } else if header.arena_count != 0 && header.arena_count as usize != self.shape().arenas
             {
                 Some((RejectReason::ArenaCount, header.arena_count))
             } else {
@@ -211,22 +268,34 @@ impl Server {
             }
             self.client = Some(header.pid);
             self.step = 0;
+            self.part_steps.fill(0);
+            self.awaiting.fill(false);
             return Ok(header.pid);
         }
     }
 
-    /// Loans the next step message, lets `fill` write its sections (header fields are set
-    /// here), sends it and wakes the client. `fill` is where the simulator steps and renders
-    /// straight into shared memory.
+    /// Loans the next step message of part `half` (0 in lock-step), lets `fill` write its
+    /// sections (header fields are set here), sends it and wakes the client. `fill` is where
+    /// the simulator steps and renders straight into shared memory.
+    ///
+    /// # Panics
+    /// If `half` is not below [`Server::halves`].
     pub fn publish<E>(
         &mut self,
+        half: usize,
         fill: impl FnOnce(&mut StepSlots) -> Result<(), E>,
     ) -> Result<Result<(), E>, ServeError> {
+        assert!(half < self.halves, "part {half} of {}", self.halves);
         let header = Header {
-            step: self.step,
+            step: self.part_steps[half],
+            half: half as u32,
             ..self.header(MessageKind::Step)
         };
-        self.send(header, fill)
+        let sent = self.send(header, fill)?;
+        if sent.is_ok() {
+            self.awaiting[half] = true;
+        }
+        Ok(sent)
     }
 
     /// A header of `kind` carrying the served shape.
@@ -236,6 +305,7 @@ impl Server {
             arena_count: shape.arenas as u32,
             height: shape.height as u32,
             width: shape.width as u32,
+            halves: self.halves as u32,
             ..Header::new(kind)
         }
     }
@@ -265,7 +335,8 @@ impl Server {
         Ok(Ok(()))
     }
 
-    /// Waits for the client's actions for the step just published.
+    /// Waits for the client's actions for a part it was sent (the step just published, in
+    /// lock-step).
     pub fn recv_actions(&mut self) -> Result<Actions, ServeError> {
         let pid = self.client.expect("recv_actions before accept");
         loop {
@@ -274,27 +345,40 @@ impl Server {
             };
             match header.kind() {
                 Some(MessageKind::Actions) if header.pid == pid => {
-                    if header.arena_count as usize != self.action_layout.arenas
+                    let half = header.half as usize;
+                    let why = if header.arena_count as usize != self.action_layout.arenas
                         || sample.payload().len() != self.action_layout.len
                     {
+                        Some(format!(
+                            "{} actions, expected {}",
+                            header.arena_count, self.action_layout.arenas
+                        ))
+                    } else if !self.awaiting.get(half).copied().unwrap_or(false) {
+                        Some(format!(
+                            "actions for part {half}, which is not waiting for any (parts: {})",
+                            self.halves
+                        ))
+                    } else {
+                        None
+                    };
+                    if let Some(why) = why {
                         self.reject(RejectReason::BadActions, header.arena_count)?;
-                        return Err(ServeError::ClientRefused {
-                            pid,
-                            why: format!(
-                                "{} actions, expected {}",
-                                header.arena_count, self.action_layout.arenas
-                            ),
-                        });
+                        return Err(ServeError::ClientRefused { pid, why });
                     }
                     self.step += 1;
+                    self.part_steps[half] += 1;
+                    self.awaiting[half] = false;
                     return Ok(Actions {
                         sample,
                         layout: self.action_layout,
+                        half,
                     });
                 }
                 Some(MessageKind::Goodbye) if header.pid == pid => {
                     return Err(ServeError::ClientGone { pid })
                 }
+                // A repeated hello of this client (sent before it heard the answer).
+                Some(MessageKind::Hello) if header.pid == pid => continue,
                 // A new client while the old one lives: the old one is replaced.
                 Some(MessageKind::Hello) => {
                     return Err(ServeError::ClientGone { pid });

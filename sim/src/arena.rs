@@ -75,11 +75,11 @@ impl Arena {
         arena
     }
 
-    /// Index of the arena in its batch.
+    /// Id of the arena in its run: its place in the batch plus the batch's `first_arena`.
     pub fn index(&self) -> usize {
         self.index
     }
-    /// Seed the arena's trials are drawn from (batch seed + index).
+    /// Seed the arena's trials are drawn from (batch seed + id).
     pub fn seed(&self) -> u64 {
         self.seed
     }

@@ -40,7 +40,11 @@ impl ArenaBatch {
             LayoutMode::Shared => 1,
             LayoutMode::PerArena => config.num_arenas,
         };
-        let layouts: Vec<SceneLayout> = (0..map_count)
+        let first_map = match config.layout {
+            LayoutMode::Shared => 0,
+            LayoutMode::PerArena => config.first_arena,
+        };
+        let layouts: Vec<SceneLayout> = (first_map..first_map + map_count)
             .map(|i| SceneLayout::generate(&config.scene, i as u64))
             .collect();
         let worlds = layouts
@@ -75,13 +79,16 @@ impl ArenaBatch {
     /// Returns every arena to its first trial: seeds, curricula and clocks as at construction.
     pub fn reset(&mut self) {
         let ctx = context(&self.config, &self.layouts, &self.worlds);
-        let seed = self.config.seed;
+        let (seed, first) = (self.config.seed, self.config.first_arena);
         let layout_of = |i: usize| match self.config.layout {
             LayoutMode::Shared => 0,
             LayoutMode::PerArena => i,
         };
         self.arenas = (0..self.config.num_arenas)
-            .map(|i| Arena::new(i, seed.wrapping_add(i as u64), layout_of(i), &ctx))
+            .map(|i| {
+                let id = first + i;
+                Arena::new(id, seed.wrapping_add(id as u64), layout_of(i), &ctx)
+            })
             .collect();
     }
 

@@ -92,6 +92,11 @@ pub struct BatchConfig {
     pub num_arenas: usize,
     /// Arena `i` draws its trials from seed `seed + i`. Default 0.
     pub seed: u64,
+    /// Id of the first arena: this batch holds arenas `first_arena ..` of a larger run, each
+    /// with the seed, map and condition it has there (split mode steps a run as two such
+    /// batches). Default 0.
+    #[serde(default)]
+    pub first_arena: usize,
     /// Threads that step the arenas (1: the caller's thread alone). Default 1.
     pub threads: usize,
     /// Trial rules. Default [`TaskConfig::default`].
@@ -111,6 +116,7 @@ impl Default for BatchConfig {
         Self {
             num_arenas: 64,
             seed: 0,
+            first_arena: 0,
             threads: 1,
             task: TaskConfig::default(),
             curriculum: CurriculumMode::default(),
@@ -128,6 +134,12 @@ impl BatchConfig {
         if self.num_arenas == 0 || self.num_arenas > MAX_ARENAS {
             return Err(BatchError::ArenaCount {
                 requested: self.num_arenas,
+                max: MAX_ARENAS,
+            });
+        }
+        if self.first_arena + self.num_arenas > MAX_ARENAS {
+            return Err(BatchError::ArenaCount {
+                requested: self.first_arena + self.num_arenas,
                 max: MAX_ARENAS,
             });
         }

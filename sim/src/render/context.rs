@@ -84,7 +84,9 @@ pub fn list_adapters(choice: BackendChoice) -> Vec<AdapterInfo> {
     infos
 }
 
-/// Instance, adapter, device and queue: made once, used by every pass.
+/// Instance, adapter, device and queue: made once, used by every pass (and shared, by
+/// cloning, between renderers of one process).
+#[derive(Clone)]
 pub struct GpuContext {
     /// The chosen adapter's description.
     pub info: AdapterInfo,

@@ -403,7 +403,16 @@ pub struct Renderer {
 impl Renderer {
     /// Opens the adapter, uploads the maps of `batch` and makes every buffer frames need.
     pub fn new(config: RenderConfig, batch: &ArenaBatch) -> Result<Renderer, RenderError> {
-        let ctx = GpuContext::new(config.backend)?;
+        Renderer::with_context(GpuContext::new(config.backend)?, config, batch)
+    }
+
+    /// Like [`Renderer::new`], on a device already open (`config.backend` is not looked at):
+    /// split mode renders its two halves with two renderers on one device.
+    pub fn with_context(
+        ctx: GpuContext,
+        config: RenderConfig,
+        batch: &ArenaBatch,
+    ) -> Result<Renderer, RenderError> {
         let device = &ctx.device;
         let task = &batch.config().task;
         let camera = &task.camera;
@@ -744,6 +753,11 @@ impl Renderer {
         &self.ctx.info
     }
 
+    /// The device and queue (to open another renderer on them).
+    pub fn context(&self) -> &GpuContext {
+        &self.ctx
+    }
+
     /// Bytes of one frame (height x width).
     pub fn frame_bytes(&self) -> usize {
         self.frame_bytes
@@ -885,8 +899,9 @@ impl Renderer {
                 batch
                     .arenas()
                     .iter()
-                    .filter(|a| a.condition() == condition)
-                    .map(|a| a.index() as u32),
+                    .enumerate()
+                    .filter(|(_, a)| a.condition() == condition)
+                    .map(|(i, _)| i as u32),
             );
             self.parts[k] = (first, self.order.len() as u32 - first);
         }

@@ -61,6 +61,16 @@ struct BenchArgs {
     /// Measure the renderer (frames/s per condition, the empty pass, the whole step).
     #[arg(long)]
     render: bool,
+    /// Measure the simulator serving a random client in another process over shared memory,
+    /// beside the in-process step [default envs: 16,64,256].
+    #[arg(long, conflicts_with = "render")]
+    ipc: bool,
+    /// With --ipc: serve in this many parts that take turns (see `forage-sim --split`).
+    #[arg(long, default_value_t = 1)]
+    split: usize,
+    /// With --ipc: both sides poll instead of sleeping on events.
+    #[arg(long)]
+    spin: bool,
     /// Arena counts, comma-separated [default: 1,16,64,256,1024; with --render 1,16,64,256].
     #[arg(long, value_delimiter = ',')]
     envs: Option<Vec<usize>>,
@@ -151,6 +161,15 @@ fn main() -> Result<()> {
         Some(Command::Serve(args)) => serve::run_serve(&args),
         Some(Command::Client(args)) => serve::run_client(&args),
         Some(Command::Bench(args)) if args.render => run_render_bench(&args),
+        Some(Command::Bench(args)) if args.ipc => serve::run_ipc_bench(&serve::IpcBench {
+            envs: args.envs.clone().unwrap_or_else(|| vec![16, 64, 256]),
+            threads: *args.threads.first().context("--threads needs a value")?,
+            split: args.split,
+            spin: args.spin,
+            backend: args.backend,
+            seconds: duration(args.seconds)?.as_secs_f64(),
+            json: args.json,
+        }),
         Some(Command::Bench(args)) => run_physics_bench(&args),
         Some(Command::Info { backend, json }) => run_info(backend, json),
         Some(Command::Snapshot(args)) => run_snapshot(&args),

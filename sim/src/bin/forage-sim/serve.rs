@@ -4,7 +4,8 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use forage_ipc::{ClientBuilder, RecvError, ServeError, ServerBuilder, Shape};
+use forage_ipc::{ClientBuilder, RecvError, ServeError, ServerBuilder, Shape, StepSlots};
+use forage_sim::bench::RenderBenchResult;
 use forage_sim::render::{BackendChoice, RenderConfig, Renderer};
 use forage_sim::snapshot::Wanderer;
 use forage_sim::{ArenaBatch, BatchConfig, StepError, StepOutputs};
@@ -33,7 +34,12 @@ pub struct ServeArgs {
     /// Adapter choice.
     #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
     pub backend: BackendChoice,
-    /// Stop after this many served decisions (all clients together); 0: serve until stopped.
+    /// Serve the arenas in this many equal parts that take turns (2: the simulator steps one
+    /// half while the client works on the other); 1 is lock-step.
+    #[arg(long, default_value_t = 1)]
+    pub split: usize,
+    /// Stop after this many batch steps of all arenas (all clients together); 0: serve until
+    /// stopped.
     #[arg(long, default_value_t = 0)]
     pub max_steps: u64,
     /// No progress lines.
@@ -41,39 +47,101 @@ pub struct ServeArgs {
     pub quiet: bool,
 }
 
+/// One part of the served arenas: its batch and its renderer (lock-step has one part).
+struct Part {
+    batch: ArenaBatch,
+    renderer: Renderer,
+}
+
+impl Part {
+    /// Writes this part's conditions and its current frames: the first observation.
+    fn observe(&mut self, slots: &mut StepSlots) -> Result<()> {
+        for (slot, arena) in slots.condition.iter_mut().zip(self.batch.arenas()) {
+            *slot = arena.condition().code();
+        }
+        self.renderer.render(&self.batch, slots.frames)?;
+        Ok(())
+    }
+
+    /// Steps the part with `actions` and renders the result, all straight into `slots`.
+    fn step(&mut self, actions: &[[f32; 3]], slots: &mut StepSlots) -> Result<()> {
+        let mut out = StepOutputs {
+            rewards: slots.rewards,
+            terminated: slots.terminated,
+            truncated: slots.truncated,
+            success: slots.success,
+            condition: slots.condition,
+            episode_return: slots.episode_return,
+            episode_length: slots.episode_length,
+        };
+        self.batch.step(actions, &mut out)?;
+        self.renderer.render(&self.batch, slots.frames)?;
+        Ok(())
+    }
+}
+
+/// The run's arenas in `halves` parts, arena ids (and so seeds, maps and conditions) as in one
+/// batch of all of them; the renderers share one device.
+fn parts(args: &ServeArgs) -> Result<Vec<Part>> {
+    if args.split == 0 || !args.envs.is_multiple_of(args.split) {
+        anyhow::bail!(
+            "--split {} does not divide --envs {}: expected a part count of 1 or more that \
+             divides the arena count",
+            args.split,
+            args.envs
+        );
+    }
+    let size = args.envs / args.split;
+    let mut parts: Vec<Part> = Vec::with_capacity(args.split);
+    for h in 0..args.split {
+        let batch = ArenaBatch::new(BatchConfig {
+            num_arenas: size,
+            first_arena: h * size,
+            seed: args.seed,
+            conditions: super::schedule(&args.condition)?,
+            threads: args.threads,
+            ..BatchConfig::default()
+        })
+        .context("the arena batch")?;
+        let config = RenderConfig {
+            backend: args.backend,
+            ..RenderConfig::default()
+        };
+        let renderer = match parts.first() {
+            Some(first) => Renderer::with_context(first.renderer.context().clone(), config, &batch),
+            None => Renderer::new(config, &batch),
+        }
+        .context("the renderer")?;
+        parts.push(Part { batch, renderer });
+    }
+    Ok(parts)
+}
+
 /// Serves clients one after another until SIGINT/SIGTERM (or `--max-steps`).
 pub fn run_serve(args: &ServeArgs) -> Result<()> {
-    let config = BatchConfig {
-        num_arenas: args.envs,
-        seed: args.seed,
-        conditions: super::schedule(&args.condition)?,
-        threads: args.threads,
-        ..BatchConfig::default()
-    };
-    let mut batch = ArenaBatch::new(config).context("the arena batch")?;
-    let camera = &batch.config().task.camera;
+    let mut parts = parts(args)?;
+    let camera = &parts[0].batch.config().task.camera;
     let shape = Shape {
         arenas: args.envs,
         height: camera.height as usize,
         width: camera.width as usize,
     };
-    let mut renderer = Renderer::new(
-        RenderConfig {
-            backend: args.backend,
-            ..RenderConfig::default()
-        },
-        &batch,
-    )
-    .context("the renderer")?;
     let mut server = ServerBuilder::new(&args.run, shape)
         .spin(args.spin)
+        .split(args.split)
         .create()?;
     eprintln!(
-        "forage-sim: serving {} arenas on run {:?} (renderer: {}); waiting for a client",
+        "forage-sim: serving {} arenas{} on run {:?} (renderer: {}); waiting for a client",
         args.envs,
+        if args.split > 1 {
+            format!(" in {} parts of {}", args.split, args.envs / args.split)
+        } else {
+            String::new()
+        },
         args.run,
-        renderer.adapter().name
+        parts[0].renderer.adapter().name
     );
+    let part_arenas = (args.envs / args.split) as u64;
     let mut served = 0u64;
     loop {
         let pid = match server.accept() {
@@ -82,13 +150,10 @@ pub fn run_serve(args: &ServeArgs) -> Result<()> {
             Err(e) => return Err(e).context("waiting for a client"),
         };
         eprintln!("forage-sim: client {pid} connected");
-        // The first observation: the batch as it stands.
-        server.publish(|slots| {
-            for (slot, arena) in slots.condition.iter_mut().zip(batch.arenas()) {
-                *slot = arena.condition().code();
-            }
-            renderer.render(&batch, slots.frames)
-        })??;
+        // The first observation of every part: the batch as it stands.
+        for (h, part) in parts.iter_mut().enumerate() {
+            server.publish(h, |slots| part.observe(slots))??;
+        }
         let mut window = (Instant::now(), 0u64);
         loop {
             let actions = match server.recv_actions() {
@@ -103,43 +168,32 @@ pub fn run_serve(args: &ServeArgs) -> Result<()> {
                 }
                 Err(e) => return Err(e.into()),
             };
-            let stepped = server.publish(|slots| -> Result<()> {
-                let mut out = StepOutputs {
-                    rewards: slots.rewards,
-                    terminated: slots.terminated,
-                    truncated: slots.truncated,
-                    success: slots.success,
-                    condition: slots.condition,
-                    episode_return: slots.episode_return,
-                    episode_length: slots.episode_length,
-                };
-                batch.step(actions.actions(), &mut out)?;
-                renderer.render(&batch, slots.frames)?;
-                Ok(())
-            })?;
+            let h = actions.half();
+            let part = &mut parts[h];
+            let stepped = server.publish(h, |slots| part.step(actions.actions(), slots))?;
             drop(actions);
             if let Err(e) = stepped {
                 // A bad action changes nothing (the batch checks all before it steps any):
                 // the client is told, the batch waits for the next one.
                 if let Some(&StepError::NonFiniteAction { arena, .. }) = e.downcast_ref() {
-                    let refusal = server.refuse_actions(arena)?;
+                    let refusal = server.refuse_actions(h * part_arenas as usize + arena)?;
                     eprintln!("forage-sim: {refusal}; waiting for another client");
                     break;
                 }
                 return Err(e);
             }
-            served += 1;
-            window.1 += 1;
+            served += part_arenas;
+            window.1 += part_arenas;
             let elapsed = window.0.elapsed();
             if !args.quiet && elapsed >= Duration::from_secs(5) {
                 eprintln!(
                     "forage-sim: step {} of client {pid}, {:.0} decisions/s",
                     server.step(),
-                    (window.1 * args.envs as u64) as f64 / elapsed.as_secs_f64()
+                    window.1 as f64 / elapsed.as_secs_f64()
                 );
                 window = (Instant::now(), 0);
             }
-            if args.max_steps > 0 && served >= args.max_steps {
+            if args.max_steps > 0 && served >= args.max_steps * args.envs as u64 {
                 server.say_goodbye();
                 return Ok(());
             }
@@ -184,6 +238,93 @@ pub struct ClientArgs {
     pub json: bool,
 }
 
+/// What a random-action client measured.
+pub struct Measured {
+    /// Action messages answered.
+    pub steps: u64,
+    /// Seconds timed.
+    pub seconds: f64,
+    /// Decisions per second, all arenas.
+    pub sps: f64,
+    /// Round trip of one message (send to the next batch), microseconds.
+    pub p50_us: f64,
+    /// Likewise, 99th percentile.
+    pub p99_us: f64,
+}
+
+/// A client's random actions: answers every batch with seeded random walks of all arenas.
+struct RandomDriver {
+    walker: Wanderer,
+    /// The current decision of every arena (both halves in split mode).
+    actions: Vec<[f32; 3]>,
+    /// Part of the batch received last and not answered yet.
+    half: usize,
+}
+
+impl RandomDriver {
+    /// Receives the first batch; nothing is answered until [`RandomDriver::run`].
+    fn new(client: &mut forage_ipc::Client, seed: u64) -> Result<RandomDriver> {
+        let arenas = client.shape().arenas * client.halves();
+        let half = client.recv()?.half();
+        Ok(RandomDriver {
+            walker: Wanderer::new(arenas, seed),
+            actions: vec![[0.0; 3]; arenas],
+            half,
+        })
+    }
+
+    /// Answers batches for `limit` (`None`: until the server goes or SIGINT), after `warmup`
+    /// untimed. It stops with a batch received and unanswered, so the server waits idle.
+    fn run(
+        &mut self,
+        client: &mut forage_ipc::Client,
+        warmup: Duration,
+        limit: Option<Duration>,
+    ) -> Result<Measured> {
+        let part = client.shape().arenas;
+        let mut latencies_us = Vec::with_capacity(1 << 16);
+        let mut steps = 0u64;
+        let warm = Instant::now();
+        let mut start = None;
+        loop {
+            if self.half == 0 {
+                self.actions.copy_from_slice(self.walker.actions());
+            }
+            let sent = Instant::now();
+            client.send(&self.actions[self.half * part..(self.half + 1) * part])?;
+            match client.recv() {
+                Ok(batch) => self.half = batch.half(),
+                Err(RecvError::Terminated) => break,
+                Err(e) => return Err(e.into()),
+            }
+            let Some(start) = start else {
+                if warm.elapsed() >= warmup {
+                    start = Some(Instant::now());
+                }
+                continue;
+            };
+            latencies_us.push(sent.elapsed().as_secs_f64() * 1e6);
+            steps += 1;
+            if limit.is_some_and(|l| start.elapsed() >= l) || client.termination_requested() {
+                break;
+            }
+        }
+        let seconds = start.map_or(0.0, |s| s.elapsed().as_secs_f64());
+        if latencies_us.is_empty() {
+            anyhow::bail!("no step was timed: the server went away during the warm-up");
+        }
+        latencies_us.sort_by(f64::total_cmp);
+        let pct = |p: f64| latencies_us[((latencies_us.len() - 1) as f64 * p) as usize];
+        Ok(Measured {
+            steps,
+            seconds,
+            sps: (steps * part as u64) as f64 / seconds,
+            p50_us: pct(0.5),
+            p99_us: pct(0.99),
+        })
+    }
+}
+
 /// The measured client: decisions/s and round-trip latency.
 pub fn run_client(args: &ClientArgs) -> Result<()> {
     if !args.random {
@@ -197,19 +338,18 @@ pub fn run_client(args: &ClientArgs) -> Result<()> {
         builder = builder.protocol_version(v);
     }
     let mut client = builder.connect()?;
-    let n = client.shape().arenas;
+    let n = client.shape().arenas * client.halves();
     eprintln!(
-        "forage-sim client: connected to run {:?} ({} arenas, server pid {})",
+        "forage-sim client: connected to run {:?} ({} arenas in {} part(s), server pid {})",
         args.run,
         n,
+        client.halves(),
         client.server_pid()
     );
-    let mut walker = Wanderer::new(n, args.seed);
-    let first = client.recv()?;
-    drop(first);
     if args.send_nan {
-        let mut actions = walker.actions().to_vec();
-        actions[n - 1][0] = f32::NAN;
+        drop(client.recv()?);
+        let mut actions = vec![[0.0f32; 3]; client.shape().arenas];
+        actions[client.shape().arenas - 1][0] = f32::NAN;
         client.send_unchecked(&actions)?;
         let err = client
             .recv()
@@ -217,42 +357,173 @@ pub fn run_client(args: &ClientArgs) -> Result<()> {
             .context("the server took a NaN action")?;
         anyhow::bail!(err);
     }
-    let start = Instant::now();
     let limit = (args.seconds > 0.0).then(|| Duration::from_secs_f64(args.seconds));
-    let mut latencies_us = Vec::with_capacity(1 << 16);
-    let mut steps = 0u64;
-    loop {
-        let sent = Instant::now();
-        client.send(walker.actions())?;
-        match client.recv() {
-            Ok(batch) => drop(batch),
-            Err(RecvError::Terminated) => break,
-            Err(e) => return Err(e.into()),
-        }
-        latencies_us.push(sent.elapsed().as_secs_f64() * 1e6);
-        steps += 1;
-        if limit.is_some_and(|l| start.elapsed() >= l) || client.termination_requested() {
-            break;
-        }
-    }
-    let secs = start.elapsed().as_secs_f64();
-    latencies_us.sort_by(f64::total_cmp);
-    let pct = |p: f64| latencies_us[((latencies_us.len() - 1) as f64 * p) as usize];
-    let sps = (steps * n as u64) as f64 / secs;
+    let m = RandomDriver::new(&mut client, args.seed)?.run(&mut client, Duration::ZERO, limit)?;
     if args.json {
         println!(
             "{}",
             serde_json::json!({
-                "bench": "ipc", "envs": n, "sps": sps, "steps": steps,
-                "p50_us": pct(0.5), "p99_us": pct(0.99), "spin": args.spin,
+                "bench": "ipc", "envs": n, "sps": m.sps, "steps": m.steps,
+                "p50_us": m.p50_us, "p99_us": m.p99_us, "spin": args.spin,
+                "split": client.halves(),
             })
         );
     } else {
         println!(
-            "{n} arenas: {steps} steps in {secs:.2} s, {sps:.0} decisions/s; round trip p50 {:.0} us, p99 {:.0} us",
-            pct(0.5),
-            pct(0.99)
+            "{n} arenas: {} messages in {:.2} s, {:.0} decisions/s; round trip p50 {:.0} us, p99 {:.0} us",
+            m.steps, m.seconds, m.sps, m.p50_us, m.p99_us
         );
+    }
+    Ok(())
+}
+
+/// `forage-sim bench --ipc`: the server as a child process and a random client here, beside
+/// the in-process step (physics, render, readback) of the same arenas.
+pub struct IpcBench {
+    /// Arena counts.
+    pub envs: Vec<usize>,
+    /// Physics threads of the server and of the in-process step.
+    pub threads: usize,
+    /// Parts the server serves in (1: lock-step).
+    pub split: usize,
+    /// Both sides poll instead of sleeping.
+    pub spin: bool,
+    /// Adapter choice.
+    pub backend: BackendChoice,
+    /// Seconds timed per measurement.
+    pub seconds: f64,
+    /// JSON lines only.
+    pub json: bool,
+}
+
+/// Turns of in-process and IPC measurement per arena count.
+const ROUNDS: usize = 3;
+
+/// A server child, stopped when dropped.
+struct ServerChild(std::process::Child);
+
+impl Drop for ServerChild {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Runs [`IpcBench`], printing a table (or JSON lines `step` and `ipc`).
+pub fn run_ipc_bench(b: &IpcBench) -> Result<()> {
+    let duration = Duration::from_secs_f64(b.seconds);
+    let exe = std::env::current_exe().context("the path of this forage-sim")?;
+    if !b.json {
+        println!(
+            "simulator and a random client in two processes over shared memory{}{}, against \
+             the in-process step; {:.1} s each, {ROUNDS} turns of each, medians",
+            if b.split > 1 { ", split" } else { "" },
+            if b.spin { ", spinning" } else { "" },
+            b.seconds
+        );
+        println!(
+            "{:>6} {:>14} {:>14} {:>7} {:>10} {:>10}",
+            "envs", "in-process/s", "ipc/s", "ratio", "p50 us", "p99 us"
+        );
+    }
+    for &n in &b.envs {
+        let config = RenderConfig {
+            backend: b.backend,
+            ..RenderConfig::default()
+        };
+        let step = |config: RenderConfig| {
+            forage_sim::bench::render(
+                n,
+                b.threads,
+                forage_sim::bench::RenderWork::Scene(forage_sim::Condition::Normal),
+                true,
+                config,
+                duration,
+            )
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(|| format!("in-process step of {n} arenas"))
+        };
+        let run = format!("bench-{}-{n}", std::process::id());
+        let log = std::env::temp_dir().join(format!("forage-{run}.log"));
+        let server = ServerChild(
+            std::process::Command::new(&exe)
+                .args(["serve", "--quiet", "--run", &run])
+                .args([
+                    "--envs",
+                    &n.to_string(),
+                    "--threads",
+                    &b.threads.to_string(),
+                ])
+                .args(["--split", &b.split.to_string()])
+                .args([
+                    "--backend",
+                    clap::ValueEnum::to_possible_value(&b.backend)
+                        .context("the backend's name")?
+                        .get_name(),
+                ])
+                .args(b.spin.then_some("--spin"))
+                .stdout(std::process::Stdio::null())
+                .stderr(std::fs::File::create(&log).context("the server's log file")?)
+                .spawn()
+                .context("starting the server")?,
+        );
+        let in_log = || format!("(the server's log: {})", log.display());
+        let mut client = ClientBuilder::new(&run)
+            .spin(b.spin)
+            .expected_arenas(n)
+            .timeout(Duration::from_secs(120))
+            .connect()
+            .with_context(|| format!("connecting to the server of {n} arenas {}", in_log()))?;
+        let mut driver = RandomDriver::new(&mut client, 1)?;
+        // The machine's speed drifts by tens of percent over minutes: the two are measured in
+        // turns (the server idles, waiting for actions, while the in-process step runs) and
+        // the medians reported.
+        let mut rounds = Vec::with_capacity(ROUNDS);
+        for _ in 0..ROUNDS {
+            let alone = step(config.clone())?;
+            let ipc = driver
+                .run(&mut client, duration / 10, Some(duration))
+                .with_context(|| format!("serving {n} arenas {}", in_log()))?;
+            rounds.push((alone, ipc));
+        }
+        drop(client);
+        drop(server);
+        let _ = std::fs::remove_file(&log);
+        let median = |f: &dyn Fn(&(RenderBenchResult, Measured)) -> f64| {
+            let mut v: Vec<f64> = rounds.iter().map(f).collect();
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let in_process = median(&|r| r.0.sps);
+        let ratio = median(&|r| r.1.sps / r.0.sps);
+        let ipc = Measured {
+            steps: rounds.iter().map(|r| r.1.steps).sum(),
+            seconds: rounds.iter().map(|r| r.1.seconds).sum(),
+            sps: median(&|r| r.1.sps),
+            p50_us: median(&|r| r.1.p50_us),
+            p99_us: median(&|r| r.1.p99_us),
+        };
+        let before = &rounds[0].0;
+        if b.json {
+            let mut line = serde_json::to_value(before)?;
+            line["sps"] = in_process.into();
+            line["ms"] = (n as f64 * 1e3 / in_process).into();
+            println!("{line}");
+            println!(
+                "{}",
+                serde_json::json!({
+                    "bench": "ipc", "envs": n, "threads": b.threads, "sps": ipc.sps,
+                    "p50_us": ipc.p50_us, "p99_us": ipc.p99_us, "ratio": ratio,
+                    "split": b.split, "spin": b.spin, "steps": ipc.steps,
+                    "adapter": before.adapter,
+                })
+            );
+        } else {
+            println!(
+                "{n:>6} {in_process:>14.0} {:>14.0} {ratio:>7.2} {:>10.0} {:>10.0}",
+                ipc.sps, ipc.p50_us, ipc.p99_us
+            );
+        }
     }
     Ok(())
 }
