@@ -1,0 +1,262 @@
+//! The seed paper's networks (its appendix, tables "Track 1" and "Track 2"), each an encoder of
+//! the `[batch, 1, 86, 155]` frame, an optional GLU block, and a Gaussian policy head and a
+//! value head.
+
+mod glu;
+pub mod init;
+mod nature;
+mod norm;
+mod resnet;
+mod simple;
+
+use burn::module::{Module, Param};
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Initializer, Linear};
+use burn::prelude::*;
+use rand_pcg::Pcg64Mcg;
+use serde::{Deserialize, Serialize};
+
+pub use glu::{Glu, GluConfig};
+pub use nature::{NatureCnn, NatureCnnConfig};
+pub use norm::ObsNorm;
+pub use resnet::{ResNetGlu, ResNetGluConfig};
+pub use simple::{SimpleCnn, SimpleCnnConfig};
+
+/// Which network (`forage-train --model`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum ModelKind {
+    /// Conv 8×8/4 → 16, conv 4×4/2 → 32, LeakyReLU 0.2, FC 256.
+    Simple,
+    /// `simple` with running observation normalisation (phase 1 of the seed's recipe).
+    SimpleNorm,
+    /// `simple` with the GLU block.
+    SimpleGlu,
+    /// `simple`, GLU and normalisation: the seed's Track 1 model (the default).
+    SimpleGluNorm,
+    /// The 16-convolution residual network with GLU gating (Track 2), ~17.8M parameters.
+    ResnetGlu,
+    /// The ML-Agents starter kit's NatureCNN baseline.
+    Nature,
+}
+
+impl ModelKind {
+    /// Every model, in `forage-train models` order.
+    pub const ALL: [ModelKind; 6] = [
+        ModelKind::Simple,
+        ModelKind::SimpleNorm,
+        ModelKind::SimpleGlu,
+        ModelKind::SimpleGluNorm,
+        ModelKind::ResnetGlu,
+        ModelKind::Nature,
+    ];
+
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelKind::Simple => "simple",
+            ModelKind::SimpleNorm => "simple-norm",
+            ModelKind::SimpleGlu => "simple-glu",
+            ModelKind::SimpleGluNorm => "simple-glu-norm",
+            ModelKind::ResnetGlu => "resnet-glu",
+            ModelKind::Nature => "nature",
+        }
+    }
+
+    /// Whether frames go through running normalisation before the network.
+    pub fn normalises(self) -> bool {
+        matches!(self, ModelKind::SimpleNorm | ModelKind::SimpleGluNorm)
+    }
+
+    /// Whether the features pass the GLU block of the Track 1 table.
+    pub fn has_glu(self) -> bool {
+        matches!(self, ModelKind::SimpleGlu | ModelKind::SimpleGluNorm)
+    }
+}
+
+/// The policy network: what to build.
+#[derive(Config, Debug)]
+pub struct PolicyConfig {
+    /// The network.
+    pub kind: ModelKind,
+    /// Frame rows. Default 86.
+    #[config(default = 86)]
+    pub height: usize,
+    /// Frame columns. Default 155.
+    #[config(default = 155)]
+    pub width: usize,
+    /// Width of the feature vector the heads read. Default 256.
+    #[config(default = 256)]
+    pub hidden: usize,
+    /// Action dimensions (`[strafe, forward, yaw]`). Default 3.
+    #[config(default = 3)]
+    pub action_dims: usize,
+    /// Initial log standard deviation of the Gaussian policy. Default 0.
+    #[config(default = 0.0)]
+    pub init_log_std: f64,
+    /// Seed of the initial weights. Default 0.
+    #[config(default = 0)]
+    pub seed: u64,
+}
+
+/// The frame encoder of a [`ModelKind`].
+#[derive(Module, Debug)]
+pub enum Encoder<B: Backend> {
+    /// The Track 1 two-convolution network.
+    Simple(SimpleCnn<B>),
+    /// The Track 2 residual network (its GLU layers included).
+    Resnet(ResNetGlu<B>),
+    /// NatureCNN.
+    Nature(NatureCnn<B>),
+}
+
+/// Encoder, optional GLU block, policy mean and value heads, and the learned log-std.
+#[derive(Module, Debug)]
+pub struct Policy<B: Backend> {
+    encoder: Encoder<B>,
+    glu: Option<Glu<B>>,
+    policy_head: Linear<B>,
+    value_head: Linear<B>,
+    /// State-independent log standard deviation, one per action dimension.
+    pub log_std: Param<Tensor<B, 1>>,
+}
+
+/// A linear layer with orthogonal weights of `gain` and zero bias (CleanRL's `layer_init`).
+pub(crate) fn orthogonal<B: Backend>(
+    d_in: usize,
+    d_out: usize,
+    gain: f64,
+    device: &B::Device,
+    rng: &mut Pcg64Mcg,
+) -> Linear<B> {
+    // burn keeps the weight as [d_in, d_out]: the transpose of PyTorch's, as orthogonal.
+    let weight = init::orthogonal_matrix(d_in, d_out, gain, rng);
+    Linear {
+        weight: Param::from_tensor(Tensor::from_data(
+            TensorData::new(weight, [d_in, d_out]),
+            device,
+        )),
+        bias: Some(Param::from_tensor(Tensor::zeros([d_out], device))),
+    }
+}
+
+/// A convolution with orthogonal weights of gain √2 (over `[out, in·k·k]`) and zero bias.
+pub(crate) fn orthogonal_conv<B: Backend>(
+    config: Conv2dConfig,
+    device: &B::Device,
+    rng: &mut Pcg64Mcg,
+) -> Conv2d<B> {
+    let [c_in, c_out] = config.channels;
+    let [kh, kw] = config.kernel_size;
+    let mut conv = config
+        .with_bias(false)
+        .with_initializer(Initializer::Zeros)
+        .init(device);
+    let weight = init::orthogonal_matrix(c_out, c_in * kh * kw, RELU_GAIN, rng);
+    conv.weight = Param::from_tensor(Tensor::from_data(
+        TensorData::new(weight, [c_out, c_in, kh, kw]),
+        device,
+    ));
+    conv.bias = Some(Param::from_tensor(Tensor::zeros([c_out], device)));
+    conv
+}
+
+/// √2, the gain of layers followed by a (leaky) rectifier.
+pub(crate) const RELU_GAIN: f64 = std::f64::consts::SQRT_2;
+
+impl PolicyConfig {
+    /// Builds the network with orthogonal weights: policy head gain 0.01, value head 1.
+    pub fn init<B: Backend>(&self, device: &B::Device) -> Policy<B> {
+        let rng = &mut init::rng(self.seed);
+        let frame = [self.height, self.width];
+        let encoder = match self.kind {
+            ModelKind::ResnetGlu => {
+                Encoder::Resnet(ResNetGluConfig::new(frame, self.hidden).init(device, rng))
+            }
+            ModelKind::Nature => {
+                Encoder::Nature(NatureCnnConfig::new(frame, self.hidden).init(device, rng))
+            }
+            _ => Encoder::Simple(SimpleCnnConfig::new(frame, self.hidden).init(device, rng)),
+        };
+        let glu = self
+            .kind
+            .has_glu()
+            .then(|| GluConfig::new(self.hidden).init(device, rng));
+        let log_std = Tensor::full([self.action_dims], self.init_log_std, device);
+        Policy {
+            encoder,
+            glu,
+            policy_head: orthogonal(self.hidden, self.action_dims, 0.01, device, rng),
+            value_head: orthogonal(self.hidden, 1, 1.0, device, rng),
+            log_std: Param::from_tensor(log_std),
+        }
+    }
+}
+
+impl<B: Backend> Policy<B> {
+    /// Action means `[batch, 3]` and values `[batch]` of frames `[batch, 1, 86, 155]`
+    /// (already scaled or normalised).
+    pub fn forward(&self, frames: Tensor<B, 4>) -> (Tensor<B, 2>, Tensor<B, 1>) {
+        let features = match &self.encoder {
+            Encoder::Simple(e) => e.forward(frames),
+            Encoder::Resnet(e) => e.forward(frames),
+            Encoder::Nature(e) => e.forward(frames),
+        }; // [batch, hidden]
+        let features = match &self.glu {
+            Some(glu) => glu.forward(features),
+            None => features,
+        };
+        let mean = self.policy_head.forward(features.clone()); // [batch, 3]
+        let value = self.value_head.forward(features).squeeze_dim::<1>(1); // [batch]
+        (mean, value)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::backend::NdArray;
+
+    type B = NdArray;
+
+    #[test]
+    fn the_track_1_model_has_the_papers_layers_and_parameter_count() {
+        let device = Default::default();
+        let model = PolicyConfig::new(ModelKind::SimpleGluNorm).init::<B>(&device);
+        // The paper's rows: conv1 1,040, conv2 8,224, FC1 (32·9·18 → 256) 1,327,360, three
+        // GLU layers of 65,792, heads 771 + 257 (its stated total, 1,395,256, is not their
+        // sum). On 86×155 the map is 32·9·17, so FC1 has 4,896·256 + 256; the log-std adds 3.
+        let fc1 = 4896 * 256 + 256;
+        assert_eq!(
+            model.num_params(),
+            1_040 + 8_224 + fc1 + 3 * 65_792 + 771 + 257 + 3
+        );
+        let (mean, value) = model.forward(Tensor::zeros([2, 1, 86, 155], &device));
+        assert_eq!(mean.dims(), [2, 3]);
+        assert_eq!(value.dims(), [2]);
+    }
+
+    #[test]
+    fn every_model_runs_on_a_frame_batch() {
+        let device = Default::default();
+        for kind in ModelKind::ALL {
+            if kind == ModelKind::ResnetGlu {
+                continue; // its own test: large
+            }
+            let model = PolicyConfig::new(kind).init::<B>(&device);
+            let (mean, value) = model.forward(Tensor::zeros([3, 1, 86, 155], &device));
+            assert_eq!((mean.dims(), value.dims()), ([3, 3], [3]), "{kind:?}");
+        }
+    }
+
+    #[test]
+    fn the_track_2_model_is_about_17_8_million_parameters() {
+        let device = Default::default();
+        let model = PolicyConfig::new(ModelKind::ResnetGlu).init::<B>(&device);
+        let n = model.num_params();
+        // 17.0M by our reading of the table (see resnet.rs); the paper states 17.87M.
+        assert!((16_500_000..18_500_000).contains(&n), "{n}");
+        let (mean, _) = model.forward(Tensor::zeros([1, 1, 86, 155], &device));
+        assert_eq!(mean.dims(), [1, 3]);
+    }
+}

@@ -1,0 +1,60 @@
+//! NatureCNN (Mnih et al. 2015), the ML-Agents starter kit's `vis_encode_type: nature_cnn`.
+
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::Linear;
+use burn::prelude::*;
+use rand_pcg::Pcg64Mcg;
+use burn::tensor::activation::relu;
+
+use super::simple::conv_out;
+use super::{orthogonal, orthogonal_conv, RELU_GAIN};
+
+/// Conv 8×8/4 → 32, conv 4×4/2 → 64, conv 3×3/1 → 64, FC → `hidden`, ReLU throughout.
+#[derive(Config, Debug)]
+pub struct NatureCnnConfig {
+    /// Frame `[height, width]`.
+    pub frame: [usize; 2],
+    /// Output features.
+    pub hidden: usize,
+}
+
+/// The encoder itself.
+#[derive(Module, Debug)]
+pub struct NatureCnn<B: Backend> {
+    conv1: Conv2d<B>,
+    conv2: Conv2d<B>,
+    conv3: Conv2d<B>,
+    fc: Linear<B>,
+}
+
+impl NatureCnnConfig {
+    /// Builds it with orthogonal weights (gain √2).
+    pub fn init<B: Backend>(&self, device: &B::Device, rng: &mut Pcg64Mcg) -> NatureCnn<B> {
+        let mut conv = |c: [usize; 2], k: usize, s: usize| {
+            orthogonal_conv(Conv2dConfig::new(c, [k, k]).with_stride([s, s]), device, rng)
+        };
+        let [h, w] = self.frame;
+        let side = |x: usize| conv_out(conv_out(conv_out(x, 8, 4), 4, 2), 3, 1);
+        let (conv1, conv2, conv3) = (
+            conv([1, 32], 8, 4),
+            conv([32, 64], 4, 2),
+            conv([64, 64], 3, 1),
+        );
+        NatureCnn {
+            conv1,
+            conv2,
+            conv3,
+            fc: orthogonal(64 * side(h) * side(w), self.hidden, RELU_GAIN, device, rng),
+        }
+    }
+}
+
+impl<B: Backend> NatureCnn<B> {
+    /// Features `[batch, hidden]` of frames `[batch, 1, 86, 155]`.
+    pub fn forward(&self, x: Tensor<B, 4>) -> Tensor<B, 2> {
+        let x = relu(self.conv1.forward(x)); // [batch, 32, 20, 37]
+        let x = relu(self.conv2.forward(x)); // [batch, 64, 9, 17]
+        let x = relu(self.conv3.forward(x)); // [batch, 64, 7, 15]
+        relu(self.fc.forward(x.flatten::<2>(1, 3))) // [batch, 256]
+    }
+}

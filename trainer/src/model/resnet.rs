@@ -1,0 +1,134 @@
+//! The Track 2 network: a 4×4/4 stem, four residual stages (64, 128, 256, 512 channels, 16
+//! convolutions in all) and GLU gating.
+//!
+//! The seed's table lists the layers but its rows sum to 10.3M parameters, not the 17,870,417
+//! it states. We read "GLU gate layers" as the Track 1 GLU widened to 1024 (Swish feature path
+//! ⊙ sigmoid gate on the 4,096 flattened features, projected to 256), followed by the softmax
+//! gate of its equation and a dense projection: 17.0M parameters.
+
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Linear, PaddingConfig2d};
+use burn::prelude::*;
+use rand_pcg::Pcg64Mcg;
+use burn::tensor::activation::{leaky_relu, sigmoid, silu, softmax};
+
+use super::simple::LEAKY_SLOPE;
+use super::{orthogonal, orthogonal_conv, RELU_GAIN};
+
+/// Width of the first GLU layer.
+const GLU_WIDTH: usize = 1024;
+
+/// The Track 2 network.
+#[derive(Config, Debug)]
+pub struct ResNetGluConfig {
+    /// Frame `[height, width]`.
+    pub frame: [usize; 2],
+    /// Output features.
+    pub hidden: usize,
+}
+
+/// Two 3×3 convolutions and a skip connection.
+#[derive(Module, Debug)]
+pub struct ResidualBlock<B: Backend> {
+    conv1: Conv2d<B>,
+    conv2: Conv2d<B>,
+}
+
+impl<B: Backend> ResidualBlock<B> {
+    fn new(channels: usize, device: &B::Device, rng: &mut Pcg64Mcg) -> Self {
+        let config = Conv2dConfig::new([channels, channels], [3, 3])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1));
+        ResidualBlock {
+            conv1: orthogonal_conv(config.clone(), device, rng),
+            conv2: orthogonal_conv(config, device, rng),
+        }
+    }
+
+    fn forward(&self, x: Tensor<B, 4>) -> Tensor<B, 4> {
+        let y = leaky_relu(self.conv1.forward(x.clone()), LEAKY_SLOPE);
+        leaky_relu(self.conv2.forward(y) + x, LEAKY_SLOPE)
+    }
+}
+
+/// Stem, stages, downsampling convolutions and the GLU head.
+#[derive(Module, Debug)]
+pub struct ResNetGlu<B: Backend> {
+    stem: Conv2d<B>,
+    stage1: Vec<ResidualBlock<B>>,
+    down2: Conv2d<B>,
+    stage2: Vec<ResidualBlock<B>>,
+    down3: Conv2d<B>,
+    stage3: Vec<ResidualBlock<B>>,
+    down4: Conv2d<B>,
+    stage4: Vec<ResidualBlock<B>>,
+    glu_feature: Linear<B>,
+    glu_gate: Linear<B>,
+    glu_output: Linear<B>,
+    softmax_gate: Linear<B>,
+    projection: Linear<B>,
+}
+
+impl ResNetGluConfig {
+    /// Builds it with orthogonal weights.
+    pub fn init<B: Backend>(&self, device: &B::Device, rng: &mut Pcg64Mcg) -> ResNetGlu<B> {
+        fn strided<B: Backend>(
+            c: [usize; 2],
+            k: usize,
+            device: &B::Device,
+            rng: &mut Pcg64Mcg,
+        ) -> Conv2d<B> {
+            orthogonal_conv(Conv2dConfig::new(c, [k, k]).with_stride([k, k]), device, rng)
+        }
+        fn blocks<B: Backend>(
+            channels: usize,
+            n: usize,
+            device: &B::Device,
+            rng: &mut Pcg64Mcg,
+        ) -> Vec<ResidualBlock<B>> {
+            (0..n)
+                .map(|_| ResidualBlock::new(channels, device, rng))
+                .collect()
+        }
+        let [h, w] = self.frame;
+        let side = |x: usize| x / 4 / 2 / 2 / 2; // 86 → 2, 155 → 4
+        let flat = 512 * side(h) * side(w);
+        ResNetGlu {
+            stem: strided([1, 64], 4, device, rng),
+            stage1: blocks(64, 2, device, rng),
+            down2: strided([64, 128], 2, device, rng),
+            stage2: blocks(128, 1, device, rng),
+            down3: strided([128, 256], 2, device, rng),
+            stage3: blocks(256, 2, device, rng),
+            down4: strided([256, 512], 2, device, rng),
+            stage4: blocks(512, 1, device, rng),
+            glu_feature: orthogonal(flat, GLU_WIDTH, 1.0, device, rng),
+            glu_gate: orthogonal(flat, GLU_WIDTH, 1.0, device, rng),
+            glu_output: orthogonal(GLU_WIDTH, self.hidden, 1.0, device, rng),
+            softmax_gate: orthogonal(self.hidden, self.hidden, 1.0, device, rng),
+            projection: orthogonal(self.hidden, self.hidden, RELU_GAIN, device, rng),
+        }
+    }
+}
+
+impl<B: Backend> ResNetGlu<B> {
+    /// Features `[batch, hidden]` of frames `[batch, 1, 86, 155]`.
+    pub fn forward(&self, x: Tensor<B, 4>) -> Tensor<B, 2> {
+        let act = |x: Tensor<B, 4>| leaky_relu(x, LEAKY_SLOPE);
+        let stage = |blocks: &[ResidualBlock<B>], x| blocks.iter().fold(x, |x, b| b.forward(x));
+        let x = act(self.stem.forward(x)); // [batch, 64, 21, 38]
+        let x = stage(&self.stage1, x);
+        let x = act(self.down2.forward(x)); // [batch, 128, 10, 19]
+        let x = stage(&self.stage2, x);
+        let x = act(self.down3.forward(x)); // [batch, 256, 5, 9]
+        let x = stage(&self.stage3, x);
+        let x = act(self.down4.forward(x)); // [batch, 512, 2, 4]
+        let x = stage(&self.stage4, x).flatten::<2>(1, 3); // [batch, 4096]
+        let f = silu(self.glu_feature.forward(x.clone()));
+        let g = sigmoid(self.glu_gate.forward(x));
+        let h = self.glu_output.forward(f * g); // [batch, 256]
+        // h ⊙ softmax(W_g h), scaled by the width so that a uniform gate is the identity.
+        let width = h.dims()[1] as f64;
+        let gate = softmax(self.softmax_gate.forward(h.clone()), 1).mul_scalar(width);
+        leaky_relu(self.projection.forward(h * gate), LEAKY_SLOPE)
+    }
+}

@@ -1,0 +1,159 @@
+//! Every PPO setting, named; the defaults are the seed's Track 1 table.
+
+use burn::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// How the learning rate moves over the run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum LrSchedule {
+    /// Linearly from `learning_rate` at step 0 to 0 at `max_steps`.
+    Linear,
+    /// `learning_rate` throughout.
+    Constant,
+}
+
+/// PPO settings.
+#[derive(Config, Debug)]
+pub struct PpoConfig {
+    /// Adam's step size at the start. Default 9e-5.
+    #[config(default = 9e-5)]
+    pub learning_rate: f64,
+    /// Learning-rate schedule. Default linear to 0.
+    #[config(default = "LrSchedule::Linear")]
+    pub lr_schedule: LrSchedule,
+    /// Decisions (all arenas) of the run: the end of the schedule. Default 1,750,000.
+    #[config(default = 1_750_000)]
+    pub max_steps: u64,
+    /// Samples per gradient step. Default 128.
+    #[config(default = 128)]
+    pub batch_size: usize,
+    /// Samples collected per update (arenas × rollout length). Default 4096.
+    #[config(default = 4096)]
+    pub buffer_size: usize,
+    /// Passes over the buffer per update. Default 3.
+    #[config(default = 3)]
+    pub num_epoch: usize,
+    /// Entropy bonus β. Default 0.005.
+    #[config(default = 0.005)]
+    pub beta: f64,
+    /// Clip range ε of the ratio (and of the value change). Default 0.2.
+    #[config(default = 0.2)]
+    pub epsilon: f64,
+    /// GAE λ. Default 0.95.
+    #[config(default = 0.95)]
+    pub lambd: f64,
+    /// Discount γ. Default 0.99.
+    #[config(default = 0.99)]
+    pub gamma: f64,
+    /// Steps after which a trajectory is cut and bootstrapped with the value there
+    /// (ML-Agents' time_horizon). Default 64.
+    #[config(default = 64)]
+    pub time_horizon: usize,
+    /// Weight of the value loss. Default 0.5.
+    #[config(default = 0.5)]
+    pub value_coef: f64,
+    /// Global gradient-norm bound (over all parameters together); 0 turns clipping off.
+    /// Default 0.5.
+    #[config(default = 0.5)]
+    pub max_grad_norm: f64,
+    /// Adam's ε. Default 1e-5.
+    #[config(default = 1e-5)]
+    pub adam_epsilon: f64,
+    /// Normalise advantages per minibatch. Default on.
+    #[config(default = true)]
+    pub normalize_advantages: bool,
+    /// Clip the value loss around the rollout's values. Default on.
+    #[config(default = true)]
+    pub clip_value_loss: bool,
+    /// Scale of the extrinsic reward (ML-Agents' `strength`). Default 1.
+    #[config(default = 1.0)]
+    pub reward_scale: f64,
+}
+
+impl PpoConfig {
+    /// The learning rate after `step` decisions.
+    pub fn learning_rate_at(&self, step: u64) -> f64 {
+        match self.lr_schedule {
+            LrSchedule::Constant => self.learning_rate,
+            LrSchedule::Linear => {
+                let left = 1.0 - step as f64 / self.max_steps.max(1) as f64;
+                self.learning_rate * left.clamp(0.0, 1.0)
+            }
+        }
+    }
+
+    /// Checks the settings against `arenas`; the message names the field and what it needs.
+    pub fn validate(&self, arenas: usize) -> Result<(), String> {
+        let positive = [
+            ("learning_rate", self.learning_rate),
+            ("gamma", self.gamma),
+            ("adam_epsilon", self.adam_epsilon),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{name} = {v}: expected a number above 0"));
+            }
+        }
+        for (name, v) in [
+            ("lambd", self.lambd),
+            ("gamma", self.gamma),
+            ("epsilon", self.epsilon),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("{name} = {v}: expected a number in [0, 1]"));
+            }
+        }
+        for (name, v) in [
+            ("beta", self.beta),
+            ("value_coef", self.value_coef),
+            ("max_grad_norm", self.max_grad_norm),
+            ("reward_scale", self.reward_scale),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{name} = {v}: expected a number of 0 or more"));
+            }
+        }
+        if self.batch_size == 0 || self.num_epoch == 0 || self.time_horizon == 0 {
+            return Err("batch_size, num_epoch and time_horizon must be at least 1".into());
+        }
+        if self.buffer_size == 0 || !self.buffer_size.is_multiple_of(arenas) {
+            return Err(format!(
+                "buffer_size = {}: expected a multiple of the arena count ({arenas})",
+                self.buffer_size
+            ));
+        }
+        if self.batch_size > self.buffer_size {
+            return Err(format!(
+                "batch_size = {} exceeds buffer_size = {}",
+                self.batch_size, self.buffer_size
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_learning_rate_falls_linearly_to_zero_at_max_steps() {
+        let c = PpoConfig::new().with_max_steps(1000);
+        assert_eq!(c.learning_rate_at(0), 9e-5);
+        assert!((c.learning_rate_at(250) - 6.75e-5).abs() < 1e-12);
+        assert_eq!(c.learning_rate_at(1000), 0.0);
+        assert_eq!(c.learning_rate_at(5000), 0.0);
+        let constant = c.with_lr_schedule(LrSchedule::Constant);
+        assert_eq!(constant.learning_rate_at(900), 9e-5);
+    }
+
+    #[test]
+    fn bad_settings_name_the_field() {
+        let c = PpoConfig::new();
+        assert!(c.validate(64).is_ok());
+        assert!(c.validate(60).unwrap_err().contains("buffer_size = 4096"));
+        let e = PpoConfig::new().with_gamma(1.5).validate(64).unwrap_err();
+        assert!(e.contains("gamma = 1.5"), "{e}");
+    }
+}
