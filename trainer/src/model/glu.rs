@@ -2,8 +2,8 @@
 
 use burn::nn::Linear;
 use burn::prelude::*;
-use rand_pcg::Pcg64Mcg;
 use burn::tensor::activation::{sigmoid, silu};
+use rand_pcg::Pcg64Mcg;
 
 use super::orthogonal;
 

@@ -15,7 +15,11 @@ pub fn orthogonal_matrix(rows: usize, cols: usize, gain: f64, rng: &mut Pcg64Mcg
     // Orthonormalise the shorter side: `k` vectors of length `n`.
     let (k, n) = (rows.min(cols), rows.max(cols));
     let mut vectors: Vec<Vec<f64>> = (0..k)
-        .map(|_| (0..n).map(|_| rng.sample::<f64, _>(StandardNormal)).collect())
+        .map(|_| {
+            (0..n)
+                .map(|_| rng.sample::<f64, _>(StandardNormal))
+                .collect()
+        })
         .collect();
     for j in 0..k {
         let (done, rest) = vectors.split_at_mut(j);
@@ -35,7 +39,11 @@ pub fn orthogonal_matrix(rows: usize, cols: usize, gain: f64, rng: &mut Pcg64Mcg
     for (i, v) in vectors.iter().enumerate() {
         for (j, &x) in v.iter().enumerate() {
             // Vector i is row i when rows ≤ cols, else column i.
-            let at = if rows <= cols { i * cols + j } else { j * cols + i };
+            let at = if rows <= cols {
+                i * cols + j
+            } else {
+                j * cols + i
+            };
             out[at] = (x * gain) as f32;
         }
     }

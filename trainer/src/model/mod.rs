@@ -34,7 +34,8 @@ pub enum ModelKind {
     SimpleGlu,
     /// `simple`, GLU and normalisation: the seed's Track 1 model (the default).
     SimpleGluNorm,
-    /// The 16-convolution residual network with GLU gating (Track 2), ~17.8M parameters.
+    /// The 16-convolution residual network with GLU gating (Track 2): 17.0M parameters (the
+    /// seed states 17.8M; see `model/resnet.rs`).
     ResnetGlu,
     /// The ML-Agents starter kit's NatureCNN baseline.
     Nature,

@@ -3,8 +3,8 @@
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::Linear;
 use burn::prelude::*;
-use rand_pcg::Pcg64Mcg;
 use burn::tensor::activation::relu;
+use rand_pcg::Pcg64Mcg;
 
 use super::simple::conv_out;
 use super::{orthogonal, orthogonal_conv, RELU_GAIN};
@@ -31,7 +31,11 @@ impl NatureCnnConfig {
     /// Builds it with orthogonal weights (gain √2).
     pub fn init<B: Backend>(&self, device: &B::Device, rng: &mut Pcg64Mcg) -> NatureCnn<B> {
         let mut conv = |c: [usize; 2], k: usize, s: usize| {
-            orthogonal_conv(Conv2dConfig::new(c, [k, k]).with_stride([s, s]), device, rng)
+            orthogonal_conv(
+                Conv2dConfig::new(c, [k, k]).with_stride([s, s]),
+                device,
+                rng,
+            )
         };
         let [h, w] = self.frame;
         let side = |x: usize| conv_out(conv_out(conv_out(x, 8, 4), 4, 2), 3, 1);

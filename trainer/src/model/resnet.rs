@@ -9,8 +9,8 @@
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Linear, PaddingConfig2d};
 use burn::prelude::*;
-use rand_pcg::Pcg64Mcg;
 use burn::tensor::activation::{leaky_relu, sigmoid, silu, softmax};
+use rand_pcg::Pcg64Mcg;
 
 use super::simple::LEAKY_SLOPE;
 use super::{orthogonal, orthogonal_conv, RELU_GAIN};
@@ -77,7 +77,11 @@ impl ResNetGluConfig {
             device: &B::Device,
             rng: &mut Pcg64Mcg,
         ) -> Conv2d<B> {
-            orthogonal_conv(Conv2dConfig::new(c, [k, k]).with_stride([k, k]), device, rng)
+            orthogonal_conv(
+                Conv2dConfig::new(c, [k, k]).with_stride([k, k]),
+                device,
+                rng,
+            )
         }
         fn blocks<B: Backend>(
             channels: usize,
@@ -126,7 +130,7 @@ impl<B: Backend> ResNetGlu<B> {
         let f = silu(self.glu_feature.forward(x.clone()));
         let g = sigmoid(self.glu_gate.forward(x));
         let h = self.glu_output.forward(f * g); // [batch, 256]
-        // h ⊙ softmax(W_g h), scaled by the width so that a uniform gate is the identity.
+                                                // h ⊙ softmax(W_g h), scaled by the width so that a uniform gate is the identity.
         let width = h.dims()[1] as f64;
         let gate = softmax(self.softmax_gate.forward(h.clone()), 1).mul_scalar(width);
         leaky_relu(self.projection.forward(h * gate), LEAKY_SLOPE)

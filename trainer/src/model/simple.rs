@@ -4,8 +4,8 @@
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::Linear;
 use burn::prelude::*;
-use rand_pcg::Pcg64Mcg;
 use burn::tensor::activation::leaky_relu;
+use rand_pcg::Pcg64Mcg;
 
 use super::{orthogonal, orthogonal_conv, RELU_GAIN};
 
@@ -45,8 +45,16 @@ impl SimpleCnnConfig {
     /// Builds it with orthogonal weights (gain √2).
     pub fn init<B: Backend>(&self, device: &B::Device, rng: &mut Pcg64Mcg) -> SimpleCnn<B> {
         SimpleCnn {
-            conv1: orthogonal_conv(Conv2dConfig::new([1, 16], [8, 8]).with_stride([4, 4]), device, rng),
-            conv2: orthogonal_conv(Conv2dConfig::new([16, 32], [4, 4]).with_stride([2, 2]), device, rng),
+            conv1: orthogonal_conv(
+                Conv2dConfig::new([1, 16], [8, 8]).with_stride([4, 4]),
+                device,
+                rng,
+            ),
+            conv2: orthogonal_conv(
+                Conv2dConfig::new([16, 32], [4, 4]).with_stride([2, 2]),
+                device,
+                rng,
+            ),
             fc: orthogonal(self.flat(), self.hidden, RELU_GAIN, device, rng),
         }
     }

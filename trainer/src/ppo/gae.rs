@@ -76,7 +76,11 @@ mod tests {
     #[test]
     fn matches_a_hand_computed_example() {
         // One arena, three steps, the episode ends at the second; γ = 0.9, λ = 0.5.
-        let records = [rec(1.0, 0.5, false), rec(2.0, 1.0, true), rec(0.0, 0.2, false)];
+        let records = [
+            rec(1.0, 0.5, false),
+            rec(2.0, 1.0, true),
+            rec(0.0, 0.2, false),
+        ];
         let (mut adv, mut ret) = ([0.0; 3], [0.0; 3]);
         gae(&records, &[0.4], 1, 0.9, 0.5, 64, &mut adv, &mut ret);
         // t = 2: δ = 0 + 0.9·0.4 − 0.2 = 0.16.

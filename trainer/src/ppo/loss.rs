@@ -73,15 +73,14 @@ pub fn ppo_loss<B: Backend>(
     let policy = unclipped.min_pair(clipped).mean().neg();
     let value_error = (x.new_values.clone() - x.returns.clone()).powi_scalar(2);
     let value = if clip_value_loss {
-        let moved = x.old_values.clone()
-            + (x.new_values - x.old_values).clamp(-epsilon, epsilon);
+        let moved = x.old_values.clone() + (x.new_values - x.old_values).clamp(-epsilon, epsilon);
         let clipped_error = (moved - x.returns).powi_scalar(2);
         value_error.max_pair(clipped_error).mean().mul_scalar(0.5)
     } else {
         value_error.mean().mul_scalar(0.5)
     };
-    let total = policy.clone() + value.clone().mul_scalar(value_coef)
-        - x.entropy.clone().mul_scalar(beta);
+    let total =
+        policy.clone() + value.clone().mul_scalar(value_coef) - x.entropy.clone().mul_scalar(beta);
     let scalar = |t: Tensor<B, 1>| t.into_scalar().elem::<f64>();
     let approx_kl = scalar(((ratio.clone() - 1.0) - log_ratio).mean().detach());
     let clip_fraction = scalar(

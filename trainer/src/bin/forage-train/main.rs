@@ -1,11 +1,305 @@
+//! `forage-train`: PPO on the forage arenas, in this process (`--envs 64`) or against a
+//! running `forage-sim` over shared memory (`--ipc`). The backend is named here alone.
+
+mod bench;
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
 use burn::backend::{Autodiff, NdArray};
-use burn::nn::conv::Conv2dConfig;
-use burn::tensor::{Distribution, Tensor};
-type B = Autodiff<NdArray>;
-fn main() {
+use clap::{Parser, Subcommand};
+use forage_sim::render::{BackendChoice, RenderConfig};
+use forage_sim::{BatchConfig, Condition, ConditionSchedule};
+use forage_train::checkpoint;
+use forage_train::env::{InProcessEnv, IpcEnv, VecEnv};
+use forage_train::model::{ModelKind, PolicyConfig};
+use forage_train::ppo::PpoConfig;
+use forage_train::train::{IterationStats, Trainer};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// The training backend: burn's ndarray CPU backend under autodiff.
+type Backend = Autodiff<NdArray>;
+
+#[derive(Parser)]
+#[command(name = "forage-train", version, about = "PPO for the forage arenas")]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    #[command(flatten)]
+    train: TrainArgs,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Every model with its parameter count.
+    Models,
+    /// Speed: forward and train step per model, and the split of a PPO iteration.
+    Bench(bench::BenchArgs),
+}
+
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// Arenas, stepped in this process (ignored with --ipc, where the server decides).
+    #[arg(long, default_value_t = 64)]
+    envs: usize,
+    /// Train against a running `forage-sim` over shared memory.
+    #[arg(long)]
+    ipc: bool,
+    /// Run name of the server (with --ipc).
+    #[arg(long, default_value = "forage")]
+    run: String,
+    /// The network.
+    #[arg(long, value_enum, default_value_t = ModelKind::SimpleGluNorm)]
+    model: ModelKind,
+    /// Decisions to train for (all arenas together); the learning rate reaches 0 there.
+    #[arg(long, default_value_t = 1_750_000)]
+    steps: u64,
+    /// Seed of the weights, the action sampling and (in-process) the arenas.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Run folder: progress.csv, config.json, checkpoints/.
+    #[arg(long, default_value = "runs/forage")]
+    out: PathBuf,
+    /// Continue the run in this folder (or from this checkpoint file).
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Decisions between checkpoints.
+    #[arg(long, default_value_t = 20_000)]
+    checkpoint_interval: u64,
+    /// Checkpoints kept (0: all).
+    #[arg(long, default_value_t = 5)]
+    keep_checkpoints: usize,
+    /// Samples per PPO update (a multiple of the arena count).
+    #[arg(long)]
+    buffer_size: Option<usize>,
+    /// Samples per gradient step.
+    #[arg(long)]
+    batch_size: Option<usize>,
+    /// Passes over the buffer per update.
+    #[arg(long)]
+    num_epoch: Option<usize>,
+    /// Initial learning rate.
+    #[arg(long)]
+    learning_rate: Option<f64>,
+    /// Condition of the in-process arenas: normal, fog, clutter, contrast, rdk or mixed.
+    #[arg(long, default_value = "normal")]
+    condition: String,
+    /// Physics threads of the in-process arenas.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Adapter of the in-process renderer.
+    #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
+    backend: BackendChoice,
+    /// The 2-core CI mode: 8 arenas, small buffers, a short run, modest thread counts.
+    #[arg(long)]
+    ci: bool,
+    /// No progress bar (one line per iteration instead).
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Some(Command::Models) => models(),
+        Some(Command::Bench(args)) => bench::run::<Backend>(&args),
+        None => train(cli.train),
+    }
+}
+
+fn models() -> Result<()> {
+    use burn::module::Module;
     let device = Default::default();
-    let conv = Conv2dConfig::new([1, 16], [8, 8]).with_stride([4, 4]).init::<B>(&device);
-    let x = Tensor::<B, 4>::random([2, 1, 86, 155], Distribution::Default, &device);
-    let y = conv.forward(x);
-    println!("{:?}", y.dims());
+    println!("{:<16} {:>12}  description", "model", "parameters");
+    for kind in ModelKind::ALL {
+        let n = PolicyConfig::new(kind)
+            .init::<NdArray>(&device)
+            .num_params();
+        let about = clap::ValueEnum::to_possible_value(&kind)
+            .and_then(|v| v.get_help().map(|h| h.to_string()))
+            .unwrap_or_default();
+        println!("{:<16} {:>12}  {}", kind.name(), n, about);
+    }
+    Ok(())
+}
+
+fn schedule(name: &str) -> Result<ConditionSchedule> {
+    if name.eq_ignore_ascii_case("mixed") {
+        return Ok(ConditionSchedule::PerArena(Condition::ALL.to_vec()));
+    }
+    Condition::parse(name).map(ConditionSchedule::Fixed).with_context(|| {
+        format!("--condition {name} is unknown: expected normal, fog, clutter, contrast, rdk or mixed")
+    })
+}
+
+fn train(mut args: TrainArgs) -> Result<()> {
+    if args.ci {
+        // Two cores: few arenas, short rollouts, one epoch; Mesa gets one thread so that
+        // the trainer's pool and the rasteriser do not fight over the cores.
+        args.envs = args.envs.min(8);
+        args.buffer_size.get_or_insert(256);
+        args.batch_size.get_or_insert(64);
+        args.num_epoch.get_or_insert(1);
+        if args.steps == 1_750_000 {
+            args.steps = 1024;
+        }
+        args.checkpoint_interval = args.checkpoint_interval.min(512);
+        std::env::set_var("LP_NUM_THREADS", "1");
+    }
+    if args.envs == 0 {
+        bail!("--envs 0 is invalid: expected at least 1 arena");
+    }
+    let mut env: Box<dyn VecEnv> = if args.ipc {
+        let env = IpcEnv::connect(&args.run, 0, Duration::from_secs(60))
+            .with_context(|| format!("connecting to forage-sim on run {:?}", args.run))?;
+        Box::new(env)
+    } else {
+        let config = BatchConfig {
+            num_arenas: args.envs,
+            seed: args.seed,
+            threads: args.threads,
+            conditions: schedule(&args.condition)?,
+            ..BatchConfig::default()
+        };
+        let render = RenderConfig {
+            backend: args.backend,
+            ..RenderConfig::default()
+        };
+        Box::new(InProcessEnv::new(config, render).context("the in-process arenas")?)
+    };
+    let arenas = env.num_envs();
+    let frame = env.frame_size();
+    let device = Default::default();
+    let mut trainer = match &args.resume {
+        Some(from) => {
+            let path = checkpoint::resolve(from)?;
+            eprintln!("forage-train: resuming from {}", path.display());
+            Trainer::<Backend>::resume(&path, arenas, frame, &device)?
+        }
+        None => {
+            let mut ppo = PpoConfig::new().with_max_steps(args.steps);
+            let default_buffer = if arenas * 64 >= 4096 {
+                4096
+            } else {
+                arenas * 64
+            };
+            ppo.buffer_size = args.buffer_size.unwrap_or(default_buffer.max(arenas));
+            ppo.buffer_size -= ppo.buffer_size % arenas;
+            if let Some(b) = args.batch_size {
+                ppo.batch_size = b;
+            }
+            ppo.batch_size = ppo.batch_size.min(ppo.buffer_size);
+            if let Some(e) = args.num_epoch {
+                ppo.num_epoch = e;
+            }
+            if let Some(lr) = args.learning_rate {
+                ppo.learning_rate = lr;
+            }
+            Trainer::<Backend>::new(
+                PolicyConfig::new(args.model),
+                ppo,
+                arenas,
+                frame,
+                args.seed,
+                &device,
+            )?
+        }
+    };
+    let out = args.resume.as_ref().map_or(args.out.clone(), |r| {
+        if r.is_dir() {
+            r.clone()
+        } else {
+            r.parent()
+                .and_then(Path::parent)
+                .map_or(args.out.clone(), Path::to_path_buf)
+        }
+    });
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::write(
+        out.join("config.json"),
+        serde_json::to_string_pretty(&serde_json::json!({
+            "model": trainer.model_config, "ppo": trainer.ppo, "arenas": arenas,
+            "ipc": args.ipc, "seed": args.seed,
+        }))?,
+    )?;
+    let csv_path = out.join("progress.csv");
+    let append = args.resume.is_some() && csv_path.exists();
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(append)
+        .write(true)
+        .truncate(!append)
+        .open(&csv_path)
+        .with_context(|| format!("opening {}", csv_path.display()))?;
+    let mut csv = csv::WriterBuilder::new()
+        .has_headers(!append)
+        .from_writer(file);
+
+    let max_steps = trainer.ppo.max_steps;
+    eprintln!(
+        "forage-train: {} ({} parameters) on {} arenas {}, {} decisions, buffer {}, batch {}, run folder {}",
+        trainer.model_config.kind.name(),
+        burn::module::Module::num_params(&trainer.model),
+        arenas,
+        if args.ipc { format!("over shared memory (run {:?})", args.run) } else { "in-process".into() },
+        max_steps,
+        trainer.ppo.buffer_size,
+        trainer.ppo.batch_size,
+        out.display()
+    );
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(max_steps)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} {elapsed_precise} {msg}")
+            .expect("a valid template"),
+    );
+    bar.set_position(trainer.step);
+    let mut next_checkpoint =
+        (trainer.step / args.checkpoint_interval + 1) * args.checkpoint_interval;
+    while trainer.step < max_steps {
+        let stats = trainer.iterate(env.as_mut())?;
+        csv.serialize(&stats)?;
+        csv.flush()?;
+        let line = progress_line(&stats);
+        bar.set_position(stats.step.min(max_steps));
+        bar.set_message(line.clone());
+        if args.quiet {
+            eprintln!("forage-train: step {} {line}", stats.step);
+        }
+        let last = trainer.step >= max_steps || env.stop_requested();
+        if trainer.step >= next_checkpoint || last {
+            let path = checkpoint::path_for(&out, trainer.step);
+            trainer.save(&path)?;
+            checkpoint::prune(&out, args.keep_checkpoints);
+            next_checkpoint =
+                (trainer.step / args.checkpoint_interval + 1) * args.checkpoint_interval;
+        }
+        if env.stop_requested() {
+            bar.abandon_with_message("stopped by a signal; checkpoint written");
+            return Ok(());
+        }
+    }
+    bar.finish();
+    eprintln!(
+        "forage-train: done, {} decisions; checkpoints in {}",
+        trainer.step,
+        out.join("checkpoints").display()
+    );
+    Ok(())
+}
+
+fn progress_line(s: &IterationStats) -> String {
+    format!(
+        "{:.0} steps/s | return {:.2} | success {:.0}% | d {:.2} | kl {:.4} | ev {:.2}",
+        s.steps_per_second,
+        s.mean_return,
+        s.success_rate * 100.0,
+        s.curriculum_distance,
+        s.approx_kl,
+        s.explained_variance
+    )
 }

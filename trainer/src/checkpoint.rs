@@ -1,0 +1,296 @@
+//! Checkpoints: one file holding the run's state (weights, optimiser state, normalisation
+//! statistics, step count, sampling RNG, settings), written atomically, checked on load.
+//!
+//! Layout: `FORAGECK`, format version (u32), three lengths (u64: meta JSON, model record,
+//! optimiser record), an FNV-1a 64 checksum of everything after the header, then the three
+//! parts. Records are burn's named MessagePack, which reports bad bytes as errors.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::optim::Optimizer;
+use burn::record::{FullPrecisionSettings, NamedMpkBytesRecorder, Recorder};
+use burn::tensor::backend::AutodiffBackend;
+use rand_pcg::Pcg64Mcg;
+use serde::{Deserialize, Serialize};
+
+use crate::model::{ObsNorm, Policy, PolicyConfig};
+use crate::ppo::PpoConfig;
+
+const MAGIC: &[u8; 8] = b"FORAGECK";
+const FORMAT_VERSION: u32 = 1;
+const HEADER: usize = 8 + 4 + 3 * 8 + 8;
+
+/// Why a checkpoint could not be written or read.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    /// The file system failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        source: std::io::Error,
+    },
+    /// Not a forage checkpoint.
+    #[error("{path} is not a forage checkpoint (expected the bytes FORAGECK first)")]
+    Foreign {
+        /// The file.
+        path: PathBuf,
+    },
+    /// Written by another format version.
+    #[error("{path} has checkpoint format {found}, this build reads {FORMAT_VERSION}")]
+    Version {
+        /// The file.
+        path: PathBuf,
+        /// Its version.
+        found: u32,
+    },
+    /// Shorter than its header says, or its checksum does not match.
+    #[error("{path} is truncated or corrupt ({why})")]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// What did not match.
+        why: String,
+    },
+    /// Holds another network than the one asked for.
+    #[error("{path} holds a {found} model, expected {expected}")]
+    Model {
+        /// The file.
+        path: PathBuf,
+        /// Its model.
+        found: String,
+        /// The one asked for.
+        expected: String,
+    },
+    /// burn could not encode or decode a record.
+    #[error("{path}: the {part} record: {reason}")]
+    Record {
+        /// The file.
+        path: PathBuf,
+        /// Model or optimiser.
+        part: &'static str,
+        /// burn's report.
+        reason: String,
+    },
+    /// No checkpoint in a run folder.
+    #[error("no checkpoint in {0} (expected files checkpoints/step-*.ckpt)")]
+    Empty(PathBuf),
+}
+
+/// Everything of a run that is not a tensor.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CheckpointMeta {
+    /// The network.
+    pub model: PolicyConfig,
+    /// PPO settings.
+    pub ppo: PpoConfig,
+    /// Decisions taken so far (all arenas).
+    pub step: u64,
+    /// PPO updates so far.
+    pub iteration: u64,
+    /// Observation statistics.
+    pub norm: ObsNorm,
+    /// The action-sampling and shuffling RNG.
+    pub rng: Pcg64Mcg,
+    /// Seconds of training so far.
+    pub wall_seconds: f64,
+}
+
+/// A loaded checkpoint.
+pub struct Loaded<B: AutodiffBackend, O> {
+    /// Its settings and counters.
+    pub meta: CheckpointMeta,
+    /// The network with its weights.
+    pub model: Policy<B>,
+    /// The optimiser with its state, when one was given to load into.
+    pub optimizer: Option<O>,
+}
+
+fn fnv1a(parts: &[&[u8]]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for part in parts {
+        for &b in *part {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    h
+}
+
+type Rec = NamedMpkBytesRecorder<FullPrecisionSettings>;
+
+/// Writes `path` atomically (a temporary file in the same folder, then a rename).
+pub fn save<B: AutodiffBackend, O: Optimizer<Policy<B>, B>>(
+    path: &Path,
+    meta: &CheckpointMeta,
+    model: &Policy<B>,
+    optimizer: &O,
+) -> Result<(), CheckpointError> {
+    let io = |source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let record_err = |part, e: burn::record::RecorderError| CheckpointError::Record {
+        path: path.to_path_buf(),
+        part,
+        reason: e.to_string(),
+    };
+    let meta_bytes = serde_json::to_vec(meta).expect("checkpoint metadata serialises");
+    let model_bytes = Recorder::<B>::record(&Rec::default(), model.clone().into_record(), ())
+        .map_err(|e| record_err("model", e))?;
+    let optim_bytes = Recorder::<B>::record(&Rec::default(), optimizer.to_record(), ())
+        .map_err(|e| record_err("optimiser", e))?;
+    let parts: [&[u8]; 3] = [&meta_bytes, &model_bytes, &optim_bytes];
+    let mut header = Vec::with_capacity(HEADER);
+    header.extend_from_slice(MAGIC);
+    header.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    for p in parts {
+        header.extend_from_slice(&(p.len() as u64).to_le_bytes());
+    }
+    header.extend_from_slice(&fnv1a(&parts).to_le_bytes());
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(io)?;
+    }
+    let tmp = path.with_extension("ckpt.tmp");
+    let mut file = std::fs::File::create(&tmp).map_err(io)?;
+    file.write_all(&header).map_err(io)?;
+    for p in parts {
+        file.write_all(p).map_err(io)?;
+    }
+    file.sync_all().map_err(io)?;
+    drop(file);
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
+/// Reads `path`, checking magic, version, lengths, checksum and (if given) the model kind,
+/// and loads the optimiser state into `optimizer` if one is given.
+pub fn load<B: AutodiffBackend, O: Optimizer<Policy<B>, B>>(
+    path: &Path,
+    expected_model: Option<&PolicyConfig>,
+    optimizer: Option<O>,
+    device: &B::Device,
+) -> Result<Loaded<B, O>, CheckpointError> {
+    let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let corrupt = |why: String| CheckpointError::Corrupt {
+        path: path.to_path_buf(),
+        why,
+    };
+    if bytes.len() < 8 || &bytes[..8] != MAGIC {
+        return Err(CheckpointError::Foreign {
+            path: path.to_path_buf(),
+        });
+    }
+    if bytes.len() < HEADER {
+        return Err(corrupt(format!(
+            "{} bytes, shorter than the header",
+            bytes.len()
+        )));
+    }
+    let u32_at = |at: usize| u32::from_le_bytes(bytes[at..at + 4].try_into().unwrap());
+    let u64_at = |at: usize| u64::from_le_bytes(bytes[at..at + 8].try_into().unwrap());
+    let version = u32_at(8);
+    if version != FORMAT_VERSION {
+        return Err(CheckpointError::Version {
+            path: path.to_path_buf(),
+            found: version,
+        });
+    }
+    let lens = [u64_at(12), u64_at(20), u64_at(28)];
+    let total = lens
+        .iter()
+        .try_fold(HEADER as u64, |acc, &l| acc.checked_add(l))
+        .ok_or_else(|| corrupt("lengths overflow".into()))?;
+    if total != bytes.len() as u64 {
+        return Err(corrupt(format!(
+            "{} bytes, the header says {total}",
+            bytes.len()
+        )));
+    }
+    let (meta_bytes, rest) = bytes[HEADER..].split_at(lens[0] as usize);
+    let (model_bytes, optim_bytes) = rest.split_at(lens[1] as usize);
+    if fnv1a(&[meta_bytes, model_bytes, optim_bytes]) != u64_at(36) {
+        return Err(corrupt("checksum mismatch".into()));
+    }
+    let meta: CheckpointMeta =
+        serde_json::from_slice(meta_bytes).map_err(|e| corrupt(format!("metadata: {e}")))?;
+    if let Some(expected) = expected_model {
+        if expected.kind != meta.model.kind {
+            return Err(CheckpointError::Model {
+                path: path.to_path_buf(),
+                found: meta.model.kind.name().into(),
+                expected: expected.kind.name().into(),
+            });
+        }
+    }
+    let record_err = |part, e: burn::record::RecorderError| CheckpointError::Record {
+        path: path.to_path_buf(),
+        part,
+        reason: e.to_string(),
+    };
+    let record = Recorder::<B>::load(&Rec::default(), model_bytes.to_vec(), device)
+        .map_err(|e| record_err("model", e))?;
+    let model = meta.model.init::<B>(device).load_record(record);
+    let optimizer = match optimizer {
+        Some(o) => {
+            let record = Recorder::<B>::load(&Rec::default(), optim_bytes.to_vec(), device)
+                .map_err(|e| record_err("optimiser", e))?;
+            Some(o.load_record(record))
+        }
+        None => None,
+    };
+    Ok(Loaded {
+        meta,
+        model,
+        optimizer,
+    })
+}
+
+/// Where checkpoint `step` of run folder `run` goes.
+pub fn path_for(run: &Path, step: u64) -> PathBuf {
+    run.join("checkpoints")
+        .join(format!("step-{step:010}.ckpt"))
+}
+
+/// The run's checkpoints, oldest first.
+pub fn list(run: &Path) -> Vec<PathBuf> {
+    let mut found: Vec<PathBuf> = std::fs::read_dir(run.join("checkpoints"))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.extension().is_some_and(|e| e == "ckpt")
+                && p.file_name()
+                    .is_some_and(|n| n.to_string_lossy().starts_with("step-"))
+        })
+        .collect();
+    found.sort();
+    found
+}
+
+/// `path` itself if it is a file, else the newest checkpoint of the run folder `path`.
+pub fn resolve(path: &Path) -> Result<PathBuf, CheckpointError> {
+    if path.is_file() {
+        return Ok(path.to_path_buf());
+    }
+    list(path)
+        .pop()
+        .ok_or_else(|| CheckpointError::Empty(path.to_path_buf()))
+}
+
+/// Removes all but the newest `keep` checkpoints of `run` (0 keeps all).
+pub fn prune(run: &Path, keep: usize) {
+    if keep == 0 {
+        return;
+    }
+    let all = list(run);
+    for old in &all[..all.len().saturating_sub(keep)] {
+        let _ = std::fs::remove_file(old);
+    }
+}

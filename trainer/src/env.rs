@@ -1,0 +1,201 @@
+//! One environment interface over two transports: the arenas in this process
+//! ([`InProcessEnv`]) or a `forage-sim` server over shared memory ([`IpcEnv`]). Both give the
+//! same observations for the same seed and actions, so a run does not depend on which.
+
+use std::time::Duration;
+
+use forage_ipc::{Batch, Client, ClientBuilder};
+use forage_sim::render::{RenderConfig, Renderer};
+use forage_sim::{ArenaBatch, BatchConfig, StepBuffers};
+
+/// Why an environment failed.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    /// The arenas could not be built.
+    #[error("the arena batch: {0}")]
+    Batch(#[from] forage_sim::BatchError),
+    /// The renderer could not start or render.
+    #[error("the renderer: {0}")]
+    Render(#[from] forage_sim::render::RenderError),
+    /// The batch refused a step.
+    #[error("the step: {0}")]
+    Step(#[from] forage_sim::StepError),
+    /// No connection to the simulator.
+    #[error(transparent)]
+    Connect(#[from] forage_ipc::ConnectError),
+    /// The simulator went away or refused a message.
+    #[error(transparent)]
+    Recv(#[from] forage_ipc::RecvError),
+    /// Actions could not be sent.
+    #[error(transparent)]
+    Send(#[from] forage_ipc::SendError),
+    /// The server serves its arenas in parts; the trainer steps them all at once.
+    #[error(
+        "the simulator serves its arenas in {0} parts (--split); forage-train --ipc needs a \
+         lock-step server (forage-sim without --split)"
+    )]
+    Split(usize),
+}
+
+/// What the last step left: the new observation and the step's results, one per arena.
+/// On the first observation the results are zero.
+pub struct Observation<'a> {
+    /// `[arenas, height, width]` u8, frame-major.
+    pub frames: &'a [u8],
+    /// Rewards of the last decision.
+    pub rewards: &'a [f32],
+    /// 1 where the trial ended by the task (the frame is the next trial's first).
+    pub terminated: &'a [u8],
+    /// 1 where the episode was cut by its time limit.
+    pub truncated: &'a [u8],
+    /// 1 where the trial ended with the target reached.
+    pub success: &'a [u8],
+    /// Return of the episode that ended here (0 elsewhere).
+    pub episode_return: &'a [f32],
+}
+
+/// N arenas stepped together, EnvPool-style: auto-reset, seed = base + arena id.
+pub trait VecEnv {
+    /// Arenas.
+    fn num_envs(&self) -> usize;
+    /// Frame `[height, width]`.
+    fn frame_size(&self) -> [usize; 2];
+    /// The current observation (after the last [`VecEnv::step`]).
+    fn observe(&self) -> Observation<'_>;
+    /// One decision per arena: `[strafe, forward, yaw]`, each in [-1, 1].
+    fn step(&mut self, actions: &[[f32; 3]]) -> Result<(), EnvError>;
+    /// Mean curriculum distance over the arenas, where known (in-process only).
+    fn curriculum_distance(&self) -> Option<f32> {
+        None
+    }
+    /// Whether SIGINT or SIGTERM asked the run to stop (seen where a signal handler is
+    /// installed: over IPC, iceoryx2's).
+    fn stop_requested(&self) -> bool {
+        false
+    }
+}
+
+/// The arenas and their renderer in this process.
+pub struct InProcessEnv {
+    batch: ArenaBatch,
+    renderer: Renderer,
+    frames: Vec<u8>,
+    out: StepBuffers,
+}
+
+impl InProcessEnv {
+    /// Builds the batch and renders its first observation.
+    pub fn new(config: BatchConfig, render: RenderConfig) -> Result<Self, EnvError> {
+        let batch = ArenaBatch::new(config)?;
+        let mut renderer = Renderer::new(render, &batch)?;
+        let mut frames = vec![0u8; batch.len() * renderer.frame_bytes()];
+        renderer.render(&batch, &mut frames)?;
+        let out = StepBuffers::new(batch.len());
+        Ok(InProcessEnv {
+            batch,
+            renderer,
+            frames,
+            out,
+        })
+    }
+}
+
+impl VecEnv for InProcessEnv {
+    fn num_envs(&self) -> usize {
+        self.batch.len()
+    }
+
+    fn frame_size(&self) -> [usize; 2] {
+        let c = &self.batch.config().task.camera;
+        [c.height as usize, c.width as usize]
+    }
+
+    fn observe(&self) -> Observation<'_> {
+        Observation {
+            frames: &self.frames,
+            rewards: &self.out.rewards,
+            terminated: &self.out.terminated,
+            truncated: &self.out.truncated,
+            success: &self.out.success,
+            episode_return: &self.out.episode_return,
+        }
+    }
+
+    fn step(&mut self, actions: &[[f32; 3]]) -> Result<(), EnvError> {
+        self.batch.step(actions, &mut self.out.as_outputs())?;
+        self.renderer.render(&self.batch, &mut self.frames)?;
+        Ok(())
+    }
+
+    fn curriculum_distance(&self) -> Option<f32> {
+        let arenas = self.batch.arenas();
+        Some(
+            arenas
+                .iter()
+                .map(|a| a.curriculum().distance())
+                .sum::<f32>()
+                / arenas.len() as f32,
+        )
+    }
+}
+
+/// A running `forage-sim` over shared memory: observations are read in place from the
+/// loaned sample, actions written into one.
+pub struct IpcEnv {
+    client: Client,
+    current: Option<Batch>,
+}
+
+impl IpcEnv {
+    /// Connects to run `run` (waiting up to `timeout`), expecting `arenas` (0: any).
+    pub fn connect(run: &str, arenas: usize, timeout: Duration) -> Result<Self, EnvError> {
+        let mut client = ClientBuilder::new(run)
+            .expected_arenas(arenas)
+            .timeout(timeout)
+            .connect()?;
+        if client.halves() != 1 {
+            return Err(EnvError::Split(client.halves()));
+        }
+        let current = Some(client.recv()?);
+        Ok(IpcEnv { client, current })
+    }
+}
+
+impl VecEnv for IpcEnv {
+    fn num_envs(&self) -> usize {
+        self.client.shape().arenas
+    }
+
+    fn frame_size(&self) -> [usize; 2] {
+        let s = self.client.shape();
+        [s.height, s.width]
+    }
+
+    fn observe(&self) -> Observation<'_> {
+        let view = self
+            .current
+            .as_ref()
+            .expect("a batch is held between steps")
+            .view();
+        Observation {
+            frames: view.frames,
+            rewards: view.rewards,
+            terminated: view.terminated,
+            truncated: view.truncated,
+            success: view.success,
+            episode_return: view.episode_return,
+        }
+    }
+
+    fn step(&mut self, actions: &[[f32; 3]]) -> Result<(), EnvError> {
+        // The sample goes back to the simulator before it may render the next step into it.
+        self.current = None;
+        self.client.send(actions)?;
+        self.current = Some(self.client.recv()?);
+        Ok(())
+    }
+
+    fn stop_requested(&self) -> bool {
+        self.client.termination_requested()
+    }
+}

@@ -1,0 +1,461 @@
+//! The PPO loop, top to bottom: collect a rollout, compute advantages, update for a few
+//! epochs of shuffled minibatches, log, checkpoint.
+
+use std::time::Instant;
+
+use burn::module::AutodiffModule;
+use burn::optim::adaptor::OptimizerAdaptor;
+use burn::optim::{Adam, AdamConfig, GradientsParams, Optimizer};
+use burn::prelude::*;
+use burn::tensor::backend::AutodiffBackend;
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
+use rand_pcg::Pcg64Mcg;
+use serde::Serialize;
+
+use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
+use crate::env::{EnvError, VecEnv};
+use crate::model::{ObsNorm, Policy, PolicyConfig};
+use crate::ppo::clip::clip_global_norm;
+use crate::ppo::gae::{gae, StepRecord};
+use crate::ppo::loss::{gaussian_entropy, gaussian_log_prob, ppo_loss, LossInputs};
+use crate::ppo::PpoConfig;
+
+/// ln(2π), for the log-probability of sampled actions.
+const LN_2PI: f64 = 1.837_877_066_409_345_5;
+/// Episodes the mean return and success rate are taken over.
+const EPISODE_WINDOW: usize = 100;
+
+/// What one PPO iteration measured (a row of `progress.csv`).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct IterationStats {
+    /// Decisions so far.
+    pub step: u64,
+    /// Updates so far.
+    pub iteration: u64,
+    /// Seconds of training so far.
+    pub wall_seconds: f64,
+    /// Decisions per second of this iteration, end to end.
+    pub steps_per_second: f64,
+    /// Mean return of the last 100 episodes.
+    pub mean_return: f64,
+    /// Success rate of the last 100 episodes.
+    pub success_rate: f64,
+    /// Episodes finished so far.
+    pub episodes: u64,
+    /// Mean curriculum distance over the arenas (in-process only; NaN over IPC).
+    pub curriculum_distance: f64,
+    /// Learning rate used.
+    pub learning_rate: f64,
+    /// Mean clipped surrogate loss.
+    pub policy_loss: f64,
+    /// Mean value loss.
+    pub value_loss: f64,
+    /// Policy entropy.
+    pub entropy: f64,
+    /// Mean approximate KL to the rollout policy.
+    pub approx_kl: f64,
+    /// Mean share of clipped ratios.
+    pub clip_fraction: f64,
+    /// 1 − Var(returns − values) / Var(returns) over the rollout.
+    pub explained_variance: f64,
+    /// Mean global gradient norm before clipping.
+    pub grad_norm: f64,
+    /// Seconds stepping the environment.
+    pub env_seconds: f64,
+    /// Seconds of policy inference while collecting.
+    pub infer_seconds: f64,
+    /// Seconds of the update.
+    pub update_seconds: f64,
+}
+
+type Adapter<B> = OptimizerAdaptor<Adam, Policy<B>, B>;
+
+/// The learner: network, optimiser, observation statistics, RNG and the rollout storage.
+pub struct Trainer<B: AutodiffBackend> {
+    /// The network.
+    pub model: Policy<B>,
+    optimizer: Adapter<B>,
+    /// Observation statistics.
+    pub norm: ObsNorm,
+    rng: Pcg64Mcg,
+    /// The network's settings.
+    pub model_config: PolicyConfig,
+    /// PPO settings.
+    pub ppo: PpoConfig,
+    /// Decisions so far.
+    pub step: u64,
+    /// Updates so far.
+    pub iteration: u64,
+    wall_seconds: f64,
+    device: B::Device,
+    arenas: usize,
+    frame: [usize; 2],
+    // Rollout storage, time-major `[steps, arenas]`, reused every iteration.
+    frames: Vec<u8>,
+    actions: Vec<[f32; 3]>,
+    log_probs: Vec<f32>,
+    records: Vec<StepRecord>,
+    advantages: Vec<f32>,
+    returns: Vec<f32>,
+    /// The clipped actions sent to the environment (scratch).
+    env_actions: Vec<[f32; 3]>,
+    episodes: std::collections::VecDeque<(f32, bool)>,
+    episode_count: u64,
+}
+
+/// Why training stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// A setting is out of range.
+    #[error("bad setting: {0}")]
+    Config(String),
+    /// The environment failed.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// A checkpoint could not be written or read.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    /// The network produced a non-finite action mean.
+    #[error("the policy produced a non-finite action mean at step {0}: training diverged")]
+    Diverged(u64),
+}
+
+impl<B: AutodiffBackend> Trainer<B> {
+    /// A fresh learner for `arenas` arenas of `frame` frames, seeded by `seed`.
+    pub fn new(
+        model_config: PolicyConfig,
+        ppo: PpoConfig,
+        arenas: usize,
+        frame: [usize; 2],
+        seed: u64,
+        device: &B::Device,
+    ) -> Result<Self, TrainError> {
+        ppo.validate(arenas).map_err(TrainError::Config)?;
+        let model = model_config.clone().with_seed(seed).init::<B>(device);
+        let norm = ObsNorm::new(model_config.kind.normalises());
+        Ok(Self::assemble(
+            model,
+            Self::optimizer(&ppo),
+            norm,
+            Pcg64Mcg::seed_from_u64(seed),
+            model_config,
+            ppo,
+            arenas,
+            frame,
+            device,
+        ))
+    }
+
+    fn optimizer(ppo: &PpoConfig) -> Adapter<B> {
+        AdamConfig::new()
+            .with_epsilon(ppo.adam_epsilon as f32)
+            .init::<B, Policy<B>>()
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn assemble(
+        model: Policy<B>,
+        optimizer: Adapter<B>,
+        norm: ObsNorm,
+        rng: Pcg64Mcg,
+        model_config: PolicyConfig,
+        ppo: PpoConfig,
+        arenas: usize,
+        frame: [usize; 2],
+        device: &B::Device,
+    ) -> Self {
+        let n = ppo.buffer_size;
+        let pixels = frame[0] * frame[1];
+        Trainer {
+            model,
+            optimizer,
+            norm,
+            rng,
+            model_config,
+            step: 0,
+            iteration: 0,
+            wall_seconds: 0.0,
+            device: device.clone(),
+            arenas,
+            frame,
+            frames: vec![0; n * pixels],
+            actions: vec![[0.0; 3]; n],
+            log_probs: vec![0.0; n],
+            records: vec![StepRecord::default(); n],
+            advantages: vec![0.0; n],
+            returns: vec![0.0; n],
+            env_actions: Vec::with_capacity(arenas),
+            episodes: Default::default(),
+            episode_count: 0,
+            ppo,
+        }
+    }
+
+    /// Continues from a checkpoint (weights, optimiser state, statistics, counters, RNG).
+    pub fn resume(
+        path: &std::path::Path,
+        arenas: usize,
+        frame: [usize; 2],
+        device: &B::Device,
+    ) -> Result<Self, TrainError> {
+        let loaded = checkpoint::load::<B, Adapter<B>>(path, None, None, device)?;
+        let ppo = loaded.meta.ppo.clone();
+        ppo.validate(arenas).map_err(TrainError::Config)?;
+        let loaded = checkpoint::load::<B, Adapter<B>>(
+            path,
+            Some(&loaded.meta.model),
+            Some(Self::optimizer(&ppo)),
+            device,
+        )?;
+        let meta = loaded.meta;
+        let mut t = Self::assemble(
+            loaded.model,
+            loaded.optimizer.expect("an optimiser was given"),
+            meta.norm,
+            meta.rng,
+            meta.model,
+            ppo,
+            arenas,
+            frame,
+            device,
+        );
+        t.step = meta.step;
+        t.iteration = meta.iteration;
+        t.wall_seconds = meta.wall_seconds;
+        Ok(t)
+    }
+
+    /// Writes a checkpoint of the current state to `path`.
+    pub fn save(&self, path: &std::path::Path) -> Result<(), CheckpointError> {
+        let meta = CheckpointMeta {
+            model: self.model_config.clone(),
+            ppo: self.ppo.clone(),
+            step: self.step,
+            iteration: self.iteration,
+            norm: self.norm.clone(),
+            rng: self.rng.clone(),
+            wall_seconds: self.wall_seconds,
+        };
+        checkpoint::save(path, &meta, &self.model, &self.optimizer)
+    }
+
+    /// One PPO iteration: a rollout of `buffer_size` decisions from `env`, then the update.
+    pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<IterationStats, TrainError> {
+        let started = Instant::now();
+        let n = self.arenas;
+        let steps = self.ppo.buffer_size / n;
+        let pixels = self.frame[0] * self.frame[1];
+        let policy = self.model.valid();
+        let inner = self.device.clone();
+        let log_std: Vec<f32> = policy.log_std.val().into_data().to_vec().unwrap();
+        let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
+        let log_norm: f64 = log_std.iter().map(|&l| l as f64).sum::<f64>() + 1.5 * LN_2PI;
+        let (mut env_s, mut infer_s) = (0.0, 0.0);
+
+        // 1. Collect.
+        for t in 0..steps {
+            let at = t * n;
+            let infer_start = Instant::now();
+            let obs = env.observe();
+            // Read in place (shared memory over IPC): once into the input tensor, once into
+            // the rollout the update trains on.
+            let x = frames_tensor::<B::InnerBackend>(&self.norm, obs.frames, self.frame, &inner);
+            self.frames[at * pixels..(at + n) * pixels].copy_from_slice(obs.frames);
+            let (mean, value) = policy.forward(x);
+            let mean: Vec<f32> = mean.into_data().to_vec().unwrap();
+            let value: Vec<f32> = value.into_data().to_vec().unwrap();
+            if mean.iter().any(|m| !m.is_finite()) {
+                return Err(TrainError::Diverged(self.step));
+            }
+            self.env_actions.clear();
+            for i in 0..n {
+                let mut a = [0.0f32; 3];
+                let mut sq = 0.0f64;
+                for d in 0..3 {
+                    let z: f32 = self.rng.sample(StandardNormal);
+                    a[d] = mean[i * 3 + d] + std[d] * z;
+                    sq += (z as f64) * (z as f64);
+                }
+                self.actions[at + i] = a;
+                self.log_probs[at + i] = (-0.5 * sq - log_norm) as f32;
+                self.records[at + i].value = value[i];
+                // Clipped only at the environment's boundary.
+                self.env_actions.push(a.map(|v| v.clamp(-1.0, 1.0)));
+            }
+            infer_s += infer_start.elapsed().as_secs_f64();
+            let env_start = Instant::now();
+            env.step(&self.env_actions)?;
+            env_s += env_start.elapsed().as_secs_f64();
+            let obs = env.observe();
+            for i in 0..n {
+                let r = &mut self.records[at + i];
+                r.reward = obs.rewards[i] * self.ppo.reward_scale as f32;
+                r.truncated = obs.truncated[i] != 0;
+                r.done = obs.terminated[i] != 0 || r.truncated;
+                if r.done {
+                    self.episodes
+                        .push_back((obs.episode_return[i], obs.success[i] != 0));
+                    if self.episodes.len() > EPISODE_WINDOW {
+                        self.episodes.pop_front();
+                    }
+                    self.episode_count += 1;
+                }
+            }
+        }
+        self.step += (steps * n) as u64;
+
+        // 2. Advantages, bootstrapped from the values of the observations after the rollout.
+        let infer_start = Instant::now();
+        let x =
+            frames_tensor::<B::InnerBackend>(&self.norm, env.observe().frames, self.frame, &inner);
+        let last_values: Vec<f32> = policy.forward(x).1.into_data().to_vec().unwrap();
+        infer_s += infer_start.elapsed().as_secs_f64();
+        gae(
+            &self.records,
+            &last_values,
+            n,
+            self.ppo.gamma as f32,
+            self.ppo.lambd as f32,
+            self.ppo.time_horizon,
+            &mut self.advantages,
+            &mut self.returns,
+        );
+        let explained_variance = explained_variance(&self.records, &self.returns);
+
+        // 3. Update.
+        let update_start = Instant::now();
+        let lr = self.ppo.learning_rate_at(self.step);
+        let mut sums = [0.0f64; 6];
+        let mut minibatches = 0usize;
+        let total = steps * n;
+        let mut order: Vec<usize> = (0..total).collect();
+        let batch = self.ppo.batch_size;
+        let mut mb_frames = vec![0u8; batch * pixels];
+        for _ in 0..self.ppo.num_epoch {
+            order.shuffle(&mut self.rng);
+            for chunk in order.chunks_exact(batch) {
+                for (k, &i) in chunk.iter().enumerate() {
+                    mb_frames[k * pixels..(k + 1) * pixels]
+                        .copy_from_slice(&self.frames[i * pixels..(i + 1) * pixels]);
+                }
+                let device = self.device.clone();
+                let x = frames_tensor::<B>(&self.norm, &mb_frames, self.frame, &device);
+                let pick = |v: &dyn Fn(usize) -> f32| -> Vec<f32> {
+                    chunk.iter().map(|&i| v(i)).collect()
+                };
+                let mut adv = pick(&|i| self.advantages[i]);
+                if self.ppo.normalize_advantages {
+                    let m = adv.iter().sum::<f32>() / batch as f32;
+                    let s =
+                        (adv.iter().map(|a| (a - m).powi(2)).sum::<f32>() / batch as f32).sqrt();
+                    adv.iter_mut().for_each(|a| *a = (*a - m) / (s + 1e-8));
+                }
+                let t1 = |v: Vec<f32>| Tensor::<B, 1>::from_floats(v.as_slice(), &device);
+                let actions: Vec<f32> = chunk.iter().flat_map(|&i| self.actions[i]).collect();
+                let actions =
+                    Tensor::<B, 1>::from_floats(actions.as_slice(), &device).reshape([batch, 3]);
+                let (mean, values) = self.model.forward(x);
+                let log_std = self.model.log_std.val();
+                let loss = ppo_loss(
+                    LossInputs {
+                        new_log_prob: gaussian_log_prob(mean, log_std.clone(), actions),
+                        old_log_prob: t1(pick(&|i| self.log_probs[i])),
+                        advantages: t1(adv),
+                        new_values: values,
+                        old_values: t1(pick(&|i| self.records[i].value)),
+                        returns: t1(pick(&|i| self.returns[i])),
+                        entropy: gaussian_entropy(log_std),
+                    },
+                    self.ppo.epsilon,
+                    self.ppo.clip_value_loss,
+                    self.ppo.value_coef,
+                    self.ppo.beta,
+                );
+                let mut grads = GradientsParams::from_grads(loss.total.backward(), &self.model);
+                let norm = clip_global_norm(&self.model, &mut grads, self.ppo.max_grad_norm);
+                self.model = self.optimizer.step(lr, self.model.clone(), grads);
+                for (s, v) in sums.iter_mut().zip([
+                    loss.policy,
+                    loss.value,
+                    loss.entropy,
+                    loss.approx_kl,
+                    loss.clip_fraction,
+                    norm,
+                ]) {
+                    *s += v;
+                }
+                minibatches += 1;
+            }
+        }
+        // The statistics move after the update, so the update saw the rollout's own.
+        self.norm.update(&self.frames);
+        self.iteration += 1;
+        let update_s = update_start.elapsed().as_secs_f64();
+        let seconds = started.elapsed().as_secs_f64();
+        self.wall_seconds += seconds;
+        let m = minibatches.max(1) as f64;
+        let (ret, succ) = if self.episodes.is_empty() {
+            (f64::NAN, f64::NAN)
+        } else {
+            let k = self.episodes.len() as f64;
+            (
+                self.episodes.iter().map(|e| e.0 as f64).sum::<f64>() / k,
+                self.episodes.iter().filter(|e| e.1).count() as f64 / k,
+            )
+        };
+        Ok(IterationStats {
+            step: self.step,
+            iteration: self.iteration,
+            wall_seconds: self.wall_seconds,
+            steps_per_second: total as f64 / seconds,
+            mean_return: ret,
+            success_rate: succ,
+            episodes: self.episode_count,
+            curriculum_distance: env.curriculum_distance().map_or(f64::NAN, |d| d as f64),
+            learning_rate: lr,
+            policy_loss: sums[0] / m,
+            value_loss: sums[1] / m,
+            entropy: sums[2] / m,
+            approx_kl: sums[3] / m,
+            clip_fraction: sums[4] / m,
+            explained_variance,
+            grad_norm: sums[5] / m,
+            env_seconds: env_s,
+            infer_seconds: infer_s,
+            update_seconds: update_s,
+        })
+    }
+}
+
+/// `frames` (u8, `[batch, h, w]`) as a normalised `[batch, 1, h, w]` tensor, converted
+/// straight into the tensor's buffer: the one pass over the pixels.
+pub fn frames_tensor<B: Backend>(
+    norm: &ObsNorm,
+    frames: &[u8],
+    [h, w]: [usize; 2],
+    device: &B::Device,
+) -> Tensor<B, 4> {
+    let mut data = vec![0.0f32; frames.len()];
+    norm.convert(frames, &mut data);
+    Tensor::from_data(
+        TensorData::new(data, [frames.len() / (h * w), 1, h, w]),
+        device,
+    )
+}
+
+/// 1 − Var(R − V) / Var(R) (NaN when the returns do not vary).
+fn explained_variance(records: &[StepRecord], returns: &[f32]) -> f64 {
+    let n = returns.len() as f64;
+    let mean = |f: &dyn Fn(usize) -> f64| (0..returns.len()).map(f).sum::<f64>() / n;
+    let mr = mean(&|i| returns[i] as f64);
+    let var_r = mean(&|i| (returns[i] as f64 - mr).powi(2));
+    let md = mean(&|i| (returns[i] - records[i].value) as f64);
+    let var_d = mean(&|i| ((returns[i] - records[i].value) as f64 - md).powi(2));
+    if var_r == 0.0 {
+        f64::NAN
+    } else {
+        1.0 - var_d / var_r
+    }
+}
