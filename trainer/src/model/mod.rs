@@ -2,6 +2,7 @@
 //! the `[batch, 1, 86, 155]` frame, an optional GLU block, and a Gaussian policy head and a
 //! value head.
 
+mod conv;
 mod glu;
 pub mod init;
 mod nature;
@@ -16,6 +17,7 @@ use burn::prelude::*;
 use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
+pub use conv::{StridedConv, StridedConvConfig};
 pub use glu::{Glu, GluConfig};
 pub use nature::{NatureCnn, NatureCnnConfig};
 pub use norm::ObsNorm;

@@ -6,6 +6,7 @@ use burn::prelude::*;
 use burn::tensor::activation::relu;
 use rand_pcg::Pcg64Mcg;
 
+use super::conv::{StridedConv, StridedConvConfig};
 use super::simple::conv_out;
 use super::{orthogonal, orthogonal_conv, RELU_GAIN};
 
@@ -22,28 +23,23 @@ pub struct NatureCnnConfig {
 #[derive(Module, Debug)]
 pub struct NatureCnn<B: Backend> {
     conv1: Conv2d<B>,
-    conv2: Conv2d<B>,
-    conv3: Conv2d<B>,
+    conv2: StridedConv<B>,
+    conv3: StridedConv<B>,
     fc: Linear<B>,
 }
 
 impl NatureCnnConfig {
     /// Builds it with orthogonal weights (gain √2).
     pub fn init<B: Backend>(&self, device: &B::Device, rng: &mut Pcg64Mcg) -> NatureCnn<B> {
-        let mut conv = |c: [usize; 2], k: usize, s: usize| {
-            orthogonal_conv(
-                Conv2dConfig::new(c, [k, k]).with_stride([s, s]),
-                device,
-                rng,
-            )
-        };
         let [h, w] = self.frame;
         let side = |x: usize| conv_out(conv_out(conv_out(x, 8, 4), 4, 2), 3, 1);
-        let (conv1, conv2, conv3) = (
-            conv([1, 32], 8, 4),
-            conv([32, 64], 4, 2),
-            conv([64, 64], 3, 1),
+        let conv1 = orthogonal_conv(
+            Conv2dConfig::new([1, 32], [8, 8]).with_stride([4, 4]),
+            device,
+            rng,
         );
+        let conv2 = StridedConvConfig::new([32, 64], 4, 2).init(device, rng);
+        let conv3 = StridedConvConfig::new([64, 64], 3, 1).init(device, rng);
         NatureCnn {
             conv1,
             conv2,

@@ -7,6 +7,7 @@ use burn::prelude::*;
 use burn::tensor::activation::leaky_relu;
 use rand_pcg::Pcg64Mcg;
 
+use super::conv::{StridedConv, StridedConvConfig};
 use super::{orthogonal, orthogonal_conv, RELU_GAIN};
 
 /// Negative slope of the LeakyReLUs (the seed's α).
@@ -25,7 +26,8 @@ pub struct SimpleCnnConfig {
 #[derive(Module, Debug)]
 pub struct SimpleCnn<B: Backend> {
     conv1: Conv2d<B>,
-    conv2: Conv2d<B>,
+    /// The matrix formulation: burn's input gradient of this one is the slow part.
+    conv2: StridedConv<B>,
     fc: Linear<B>,
 }
 
@@ -45,16 +47,13 @@ impl SimpleCnnConfig {
     /// Builds it with orthogonal weights (gain √2).
     pub fn init<B: Backend>(&self, device: &B::Device, rng: &mut Pcg64Mcg) -> SimpleCnn<B> {
         SimpleCnn {
+            // Stock: its input needs no gradient, and burn's weight gradient is fast.
             conv1: orthogonal_conv(
                 Conv2dConfig::new([1, 16], [8, 8]).with_stride([4, 4]),
                 device,
                 rng,
             ),
-            conv2: orthogonal_conv(
-                Conv2dConfig::new([16, 32], [4, 4]).with_stride([2, 2]),
-                device,
-                rng,
-            ),
+            conv2: StridedConvConfig::new([16, 32], 4, 2).init(device, rng),
             fc: orthogonal(self.flat(), self.hidden, RELU_GAIN, device, rng),
         }
     }
