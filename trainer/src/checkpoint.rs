@@ -294,3 +294,89 @@ pub fn prune(run: &Path, keep: usize) {
         let _ = std::fs::remove_file(old);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::ModelKind;
+    use crate::train::Trainer;
+    use burn::backend::{Autodiff, NdArray};
+    use burn::module::Module;
+
+    type B = Autodiff<NdArray>;
+
+    fn trainer() -> Trainer<B> {
+        let ppo = PpoConfig::new().with_buffer_size(8).with_batch_size(4);
+        Trainer::new(
+            PolicyConfig::new(ModelKind::SimpleNorm),
+            ppo,
+            2,
+            [86, 155],
+            5,
+            &Default::default(),
+        )
+        .unwrap()
+    }
+
+    fn weights(model: &Policy<B>) -> Vec<f32> {
+        let mut all = Vec::new();
+        let record = model.clone().into_record();
+        let bytes = Recorder::<B>::record(&Rec::default(), record, ()).unwrap();
+        all.extend(bytes.iter().map(|&b| b as f32));
+        all
+    }
+
+    #[test]
+    fn a_round_trip_keeps_weights_and_counters_and_bad_files_are_named() {
+        let dir = std::env::temp_dir().join(format!("forage-ckpt-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut t = trainer();
+        t.step = 1234;
+        t.norm.update(&[0, 100, 200]);
+        let path = path_for(&dir, t.step);
+        t.save(&path).unwrap();
+        assert_eq!(resolve(&dir).unwrap(), path);
+        let back = Trainer::<B>::resume(&path, 2, [86, 155], &Default::default()).unwrap();
+        assert_eq!(back.step, 1234);
+        assert_eq!(back.norm, t.norm);
+        assert_eq!(weights(&back.model), weights(&t.model));
+        assert_eq!(back.model.num_params(), t.model.num_params());
+
+        let bytes = std::fs::read(&path).unwrap();
+        let bad = dir.join("bad.ckpt");
+        let refuse = |b: &[u8]| {
+            std::fs::write(&bad, b).unwrap();
+            load::<B, crate::train::Adapter<B>>(&bad, None, None, &Default::default())
+                .err()
+                .expect("refused")
+                .to_string()
+        };
+        let truncated = refuse(&bytes[..bytes.len() - 10]);
+        assert!(truncated.contains("truncated or corrupt"), "{truncated}");
+        let mut flipped = bytes.clone();
+        let at = flipped.len() - 100;
+        flipped[at] ^= 0xff;
+        assert!(refuse(&flipped).contains("checksum mismatch"));
+        assert!(refuse(b"PNG not a checkpoint").contains("not a forage checkpoint"));
+        let other = PolicyConfig::new(ModelKind::Nature);
+        let err =
+            load::<B, crate::train::Adapter<B>>(&path, Some(&other), None, &Default::default())
+                .err()
+                .unwrap()
+                .to_string();
+        assert!(
+            err.contains("holds a simple-norm model, expected nature"),
+            "{err}"
+        );
+
+        // Pruning keeps the newest.
+        for step in [1, 2, 3] {
+            t.step = step;
+            t.save(&path_for(&dir, step)).unwrap();
+        }
+        prune(&dir, 2);
+        let left: Vec<PathBuf> = list(&dir);
+        assert_eq!(left, [path_for(&dir, 3), path_for(&dir, 1234)]);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

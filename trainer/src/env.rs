@@ -144,6 +144,8 @@ impl VecEnv for InProcessEnv {
 pub struct IpcEnv {
     client: Client,
     current: Option<Batch>,
+    /// Latched: iceoryx2 reports a signal to one query only.
+    stop: std::cell::Cell<bool>,
 }
 
 impl IpcEnv {
@@ -157,7 +159,14 @@ impl IpcEnv {
             return Err(EnvError::Split(client.halves()));
         }
         let current = Some(client.recv()?);
-        Ok(IpcEnv { client, current })
+        let env = IpcEnv {
+            client,
+            current,
+            stop: Default::default(),
+        };
+        // The first query installs iceoryx2's SIGINT/SIGTERM handler.
+        env.stop_requested();
+        Ok(env)
     }
 }
 
@@ -196,6 +205,9 @@ impl VecEnv for IpcEnv {
     }
 
     fn stop_requested(&self) -> bool {
-        self.client.termination_requested()
+        if !self.stop.get() && self.client.termination_requested() {
+            self.stop.set(true);
+        }
+        self.stop.get()
     }
 }

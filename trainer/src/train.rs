@@ -70,7 +70,8 @@ pub struct IterationStats {
     pub update_seconds: f64,
 }
 
-type Adapter<B> = OptimizerAdaptor<Adam, Policy<B>, B>;
+/// The optimiser: Adam through burn's module adaptor.
+pub type Adapter<B> = OptimizerAdaptor<Adam, Policy<B>, B>;
 
 /// The learner: network, optimiser, observation statistics, RNG and the rollout storage.
 pub struct Trainer<B: AutodiffBackend> {

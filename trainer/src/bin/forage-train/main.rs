@@ -9,13 +9,14 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use burn::backend::{Autodiff, NdArray};
 use clap::{Parser, Subcommand};
+use forage_ipc::RecvError;
 use forage_sim::render::{BackendChoice, RenderConfig};
 use forage_sim::{BatchConfig, Condition, ConditionSchedule};
 use forage_train::checkpoint;
-use forage_train::env::{InProcessEnv, IpcEnv, VecEnv};
+use forage_train::env::{EnvError, InProcessEnv, IpcEnv, VecEnv};
 use forage_train::model::{ModelKind, PolicyConfig};
 use forage_train::ppo::PpoConfig;
-use forage_train::train::{IterationStats, Trainer};
+use forage_train::train::{IterationStats, TrainError, Trainer};
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// The training backend: burn's ndarray CPU backend under autodiff.
@@ -94,7 +95,7 @@ struct TrainArgs {
     /// The 2-core CI mode: 8 arenas, small buffers, a short run, modest thread counts.
     #[arg(long)]
     ci: bool,
-    /// No progress bar (one line per iteration instead).
+    /// No progress bar (one line per update instead; also without a terminal).
     #[arg(long)]
     quiet: bool,
 }
@@ -248,6 +249,8 @@ fn train(mut args: TrainArgs) -> Result<()> {
         trainer.ppo.batch_size,
         out.display()
     );
+    // Without a terminal (CI logs, pipes) a line per update instead of a bar.
+    args.quiet |= !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let bar = if args.quiet {
         ProgressBar::hidden()
     } else {
@@ -261,7 +264,21 @@ fn train(mut args: TrainArgs) -> Result<()> {
     let mut next_checkpoint =
         (trainer.step / args.checkpoint_interval + 1) * args.checkpoint_interval;
     while trainer.step < max_steps {
-        let stats = trainer.iterate(env.as_mut())?;
+        let stats = match trainer.iterate(env.as_mut()) {
+            Ok(stats) => stats,
+            // A signal during a wait on the simulator: the rollout so far is dropped, the
+            // state before it kept.
+            Err(TrainError::Env(EnvError::Recv(RecvError::Terminated))) => {
+                trainer.save(&checkpoint::path_for(&out, trainer.step))?;
+                bar.abandon();
+                eprintln!(
+                    "forage-train: stopped by a signal at step {}; checkpoint written",
+                    trainer.step
+                );
+                return Ok(());
+            }
+            Err(e) => return Err(e.into()),
+        };
         csv.serialize(&stats)?;
         csv.flush()?;
         let line = progress_line(&stats);
@@ -279,7 +296,11 @@ fn train(mut args: TrainArgs) -> Result<()> {
                 (trainer.step / args.checkpoint_interval + 1) * args.checkpoint_interval;
         }
         if env.stop_requested() {
-            bar.abandon_with_message("stopped by a signal; checkpoint written");
+            bar.abandon();
+            eprintln!(
+                "forage-train: stopped by a signal at step {}; checkpoint written",
+                trainer.step
+            );
             return Ok(());
         }
     }

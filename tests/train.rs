@@ -1,0 +1,111 @@
+//! `forage-train` as a real process: in-process and over shared memory against a real
+//! `forage-sim`, the same seed giving the same first iterations.
+
+use std::process::{Command, Stdio};
+
+fn binary(package: &str) -> std::path::PathBuf {
+    escargot::CargoBuild::new()
+        .package(package)
+        .bin(package)
+        .current_release()
+        .run()
+        .unwrap_or_else(|e| panic!("building {package}: {e}"))
+        .path()
+        .to_path_buf()
+}
+
+/// A small run: 4 arenas, 2 updates of 32 decisions.
+fn train(out: &std::path::Path, extra: &[&str]) {
+    let status = Command::new(binary("forage-train"))
+        .args(["--envs", "4", "--buffer-size", "32", "--batch-size", "16"])
+        .args([
+            "--num-epoch",
+            "2",
+            "--steps",
+            "64",
+            "--seed",
+            "3",
+            "--quiet",
+        ])
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .stdout(Stdio::null())
+        .status()
+        .expect("forage-train runs");
+    assert!(status.success(), "forage-train {extra:?}: {status}");
+}
+
+/// progress.csv without the columns that measure time.
+fn learning_columns(out: &std::path::Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(out.join("progress.csv")).expect("progress.csv");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("a header").split(',').collect();
+    let keep: Vec<usize> = header
+        .iter()
+        .enumerate()
+        .filter(|(_, h)| !h.contains("second") && !h.contains("curriculum"))
+        .map(|(i, _)| i)
+        .collect();
+    lines
+        .map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|&i| cells[i].to_string()).collect()
+        })
+        .collect()
+}
+
+#[test]
+fn in_process_and_ipc_runs_with_one_seed_learn_the_same() {
+    let base = std::env::temp_dir().join(format!("forage-train-test-{}", std::process::id()));
+    let (local, remote) = (base.join("local"), base.join("ipc"));
+    train(&local, &[]);
+
+    let run = format!("test-train-{}", std::process::id());
+    let mut server = Command::new(binary("forage-sim"))
+        .args(["--envs", "4", "--seed", "3", "--run", &run, "--quiet"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("forage-sim starts");
+    train(&remote, &["--ipc", "--run", &run]);
+    let _ = server.kill();
+    let _ = server.wait();
+
+    let (a, b) = (learning_columns(&local), learning_columns(&remote));
+    assert_eq!(a.len(), 2, "two updates");
+    assert_eq!(a, b, "in-process and IPC runs differ");
+    // Both wrote their last checkpoint.
+    for out in [&local, &remote] {
+        assert!(out.join("checkpoints/step-0000000064.ckpt").is_file());
+    }
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+#[test]
+fn a_corrupt_checkpoint_is_refused_with_a_message() {
+    let dir = std::env::temp_dir().join(format!("forage-train-corrupt-{}", std::process::id()));
+    std::fs::create_dir_all(dir.join("checkpoints")).unwrap();
+    std::fs::write(
+        dir.join("checkpoints/step-0000000010.ckpt"),
+        b"FORAGECK\x01\0\0\0short",
+    )
+    .unwrap();
+    let output = Command::new(binary("forage-train"))
+        .args([
+            "--envs",
+            "2",
+            "--buffer-size",
+            "4",
+            "--batch-size",
+            "2",
+            "--resume",
+        ])
+        .arg(&dir)
+        .output()
+        .expect("forage-train runs");
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("truncated or corrupt"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
