@@ -18,7 +18,7 @@ use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
 use crate::env::{EnvError, VecEnv};
 use crate::model::{ObsNorm, Policy, PolicyConfig};
 use crate::ppo::clip::clip_global_norm;
-use crate::ppo::gae::{gae, StepRecord};
+use crate::ppo::gae::{gae, Discount, StepRecord};
 use crate::ppo::loss::{gaussian_entropy, gaussian_log_prob, ppo_loss, LossInputs};
 use crate::ppo::PpoConfig;
 
@@ -317,9 +317,11 @@ impl<B: AutodiffBackend> Trainer<B> {
             &self.records,
             &last_values,
             n,
-            self.ppo.gamma as f32,
-            self.ppo.lambd as f32,
-            self.ppo.time_horizon,
+            Discount {
+                gamma: self.ppo.gamma as f32,
+                lambda: self.ppo.lambd as f32,
+                time_horizon: self.ppo.time_horizon,
+            },
             &mut self.advantages,
             &mut self.returns,
         );

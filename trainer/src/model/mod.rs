@@ -103,6 +103,8 @@ pub struct PolicyConfig {
 }
 
 /// The frame encoder of a [`ModelKind`].
+// The variants hold parameter handles, not weights: the size difference is a few KB, once.
+#[allow(clippy::large_enum_variant)]
 #[derive(Module, Debug)]
 pub enum Encoder<B: Backend> {
     /// The Track 1 two-convolution network.

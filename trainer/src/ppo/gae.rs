@@ -13,6 +13,17 @@ pub struct StepRecord {
     pub truncated: bool,
 }
 
+/// The discounting of [`gae`].
+#[derive(Clone, Copy, Debug)]
+pub struct Discount {
+    /// γ.
+    pub gamma: f32,
+    /// GAE's λ.
+    pub lambda: f32,
+    /// Steps after which a trajectory is cut (ML-Agents' time_horizon).
+    pub time_horizon: usize,
+}
+
 /// Advantages and returns (`advantage + value`) of a rollout.
 ///
 /// `records` is `[steps, arenas]` time-major; `last_values` the values of the observations
@@ -24,9 +35,7 @@ pub fn gae(
     records: &[StepRecord],
     last_values: &[f32],
     arenas: usize,
-    gamma: f32,
-    lambda: f32,
-    time_horizon: usize,
+    discount: Discount,
     advantages: &mut [f32],
     returns: &mut [f32],
 ) {
@@ -34,14 +43,19 @@ pub fn gae(
     assert_eq!(records.len(), steps * arenas, "records are steps × arenas");
     assert_eq!(advantages.len(), records.len());
     assert_eq!(returns.len(), records.len());
-    for a in 0..arenas {
+    let Discount {
+        gamma,
+        lambda,
+        time_horizon,
+    } = discount;
+    for (a, &last_value) in last_values.iter().enumerate().take(arenas) {
         let mut next_advantage = 0.0f32;
         for t in (0..steps).rev() {
             let i = t * arenas + a;
             let r = &records[i];
             let cut = (t + 1) % time_horizon == 0;
             let next_value = if t + 1 == steps {
-                last_values[a]
+                last_value
             } else {
                 records[i + arenas].value
             };
@@ -64,6 +78,14 @@ pub fn gae(
 mod tests {
     use super::*;
 
+    fn d(gamma: f32, lambda: f32, time_horizon: usize) -> Discount {
+        Discount {
+            gamma,
+            lambda,
+            time_horizon,
+        }
+    }
+
     fn rec(reward: f32, value: f32, done: bool) -> StepRecord {
         StepRecord {
             reward,
@@ -82,7 +104,7 @@ mod tests {
             rec(0.0, 0.2, false),
         ];
         let (mut adv, mut ret) = ([0.0; 3], [0.0; 3]);
-        gae(&records, &[0.4], 1, 0.9, 0.5, 64, &mut adv, &mut ret);
+        gae(&records, &[0.4], 1, d(0.9, 0.5, 64), &mut adv, &mut ret);
         // t = 2: δ = 0 + 0.9·0.4 − 0.2 = 0.16.
         // t = 1: done, δ = 2 − 1 = 1; nothing flows back from t = 2.
         // t = 0: δ = 1 + 0.9·1.0 − 0.5 = 1.4; A = 1.4 + 0.45·1 = 1.85.
@@ -98,14 +120,14 @@ mod tests {
         // Horizon 1: every step is cut; A = r + γ V(next) − V.
         let records = [rec(1.0, 0.5, false), rec(0.0, 2.0, false)];
         let (mut adv, mut ret) = ([0.0; 2], [0.0; 2]);
-        gae(&records, &[3.0], 1, 0.5, 1.0, 1, &mut adv, &mut ret);
+        gae(&records, &[3.0], 1, d(0.5, 1.0, 1), &mut adv, &mut ret);
         assert_eq!(adv, [1.0 + 0.5 * 2.0 - 0.5, 0.5 * 3.0 - 2.0]);
         let truncated = [StepRecord {
             truncated: true,
             ..rec(1.0, 4.0, true)
         }];
         let (mut adv, mut ret) = ([0.0; 1], [0.0; 1]);
-        gae(&truncated, &[100.0], 1, 0.5, 1.0, 64, &mut adv, &mut ret);
+        gae(&truncated, &[100.0], 1, d(0.5, 1.0, 64), &mut adv, &mut ret);
         assert_eq!(adv, [1.0 + 0.5 * 4.0 - 4.0]);
     }
 
@@ -113,7 +135,14 @@ mod tests {
     fn arenas_are_independent_in_time_major_order() {
         let records = [rec(1.0, 0.0, false), rec(0.0, 0.0, false)]; // 1 step, 2 arenas
         let (mut adv, mut ret) = ([0.0; 2], [0.0; 2]);
-        gae(&records, &[0.0, 10.0], 2, 0.5, 1.0, 64, &mut adv, &mut ret);
+        gae(
+            &records,
+            &[0.0, 10.0],
+            2,
+            d(0.5, 1.0, 64),
+            &mut adv,
+            &mut ret,
+        );
         assert_eq!(adv, [1.0, 5.0]);
     }
 }

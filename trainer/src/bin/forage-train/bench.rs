@@ -69,7 +69,7 @@ pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
         let mut optim = AdamConfig::new().with_epsilon(1e-5).init::<B, _>();
         let mut model = model;
         let mut step = Vec::new();
-        for rep in 0..=args.reps.min(3).max(1) {
+        for rep in 0..=args.reps.clamp(1, 3) {
             let t = Instant::now();
             let x = frames_tensor::<B>(&norm, &f128, [h, w], &device);
             let (mean, value) = model.forward(x);

@@ -11,7 +11,7 @@ use burn::backend::{Autodiff, NdArray};
 use clap::{Parser, Subcommand};
 use forage_ipc::RecvError;
 use forage_sim::render::{BackendChoice, RenderConfig};
-use forage_sim::{BatchConfig, Condition, ConditionSchedule};
+use forage_sim::{BatchConfig, Condition, ConditionSchedule, CurriculumMode};
 use forage_train::checkpoint;
 use forage_train::env::{EnvError, InProcessEnv, IpcEnv, VecEnv};
 use forage_train::model::{ModelKind, PolicyConfig};
@@ -86,6 +86,10 @@ struct TrainArgs {
     /// Condition of the in-process arenas: normal, fog, clutter, contrast, rdk or mixed.
     #[arg(long, default_value = "normal")]
     condition: String,
+    /// Fix the target distance of the in-process arenas (no curriculum), e.g. 1 for an easy
+    /// task or 5 as the competition scores.
+    #[arg(long)]
+    distance: Option<f32>,
     /// Physics threads of the in-process arenas.
     #[arg(long, default_value_t = 1)]
     threads: usize,
@@ -161,6 +165,10 @@ fn train(mut args: TrainArgs) -> Result<()> {
             seed: args.seed,
             threads: args.threads,
             conditions: schedule(&args.condition)?,
+            curriculum: match args.distance {
+                Some(distance) => CurriculumMode::Evaluation { distance },
+                None => CurriculumMode::default(),
+            },
             ..BatchConfig::default()
         };
         let render = RenderConfig {
