@@ -9,4 +9,5 @@ pub mod checkpoint;
 pub mod env;
 pub mod model;
 pub mod ppo;
+pub mod tensorboard;
 pub mod train;

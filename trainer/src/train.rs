@@ -70,6 +70,26 @@ pub struct IterationStats {
     pub update_seconds: f64,
 }
 
+impl IterationStats {
+    /// The learning scalars, tagged for TensorBoard (`forage/...`).
+    pub fn scalars(&self) -> [(&'static str, f64); 12] {
+        [
+            ("forage/steps_per_second", self.steps_per_second),
+            ("forage/mean_return", self.mean_return),
+            ("forage/success_rate", self.success_rate),
+            ("forage/curriculum_distance", self.curriculum_distance),
+            ("forage/learning_rate", self.learning_rate),
+            ("losses/policy", self.policy_loss),
+            ("losses/value", self.value_loss),
+            ("losses/entropy", self.entropy),
+            ("losses/approx_kl", self.approx_kl),
+            ("losses/clip_fraction", self.clip_fraction),
+            ("losses/explained_variance", self.explained_variance),
+            ("losses/grad_norm", self.grad_norm),
+        ]
+    }
+}
+
 /// The optimiser: Adam through burn's module adaptor.
 pub type Adapter<B> = OptimizerAdaptor<Adam, Policy<B>, B>;
 

@@ -1,5 +1,6 @@
-//! `forage-train bench`: forward of a batch of 64 and a train step (forward, backward, Adam)
-//! of a batch of 128 per model, and the split of one PPO iteration.
+//! `forage-train bench`: forward of a batch of 64 and a train step (forward, PPO loss,
+//! backward, global-norm clipping, Adam) of a batch of 128 per model, and the split of one
+//! PPO iteration.
 
 use std::time::Instant;
 
@@ -7,10 +8,13 @@ use anyhow::Result;
 use burn::module::AutodiffModule;
 use burn::optim::{AdamConfig, GradientsParams, Optimizer};
 use burn::tensor::backend::AutodiffBackend;
+use burn::tensor::Tensor;
 use forage_sim::render::RenderConfig;
 use forage_sim::BatchConfig;
 use forage_train::env::InProcessEnv;
 use forage_train::model::{ModelKind, ObsNorm, PolicyConfig};
+use forage_train::ppo::clip::clip_global_norm;
+use forage_train::ppo::loss::{gaussian_entropy, gaussian_log_prob, ppo_loss, LossInputs};
 use forage_train::ppo::PpoConfig;
 use forage_train::train::{frames_tensor, Trainer};
 
@@ -66,16 +70,36 @@ pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
             }
         }
         let f128 = frames(128);
+        let ppo = PpoConfig::new();
+        let actions = Tensor::<B, 2>::zeros([128, 3], &device);
         let mut optim = AdamConfig::new().with_epsilon(1e-5).init::<B, _>();
         let mut model = model;
         let mut step = Vec::new();
         for rep in 0..=args.reps.clamp(1, 3) {
             let t = Instant::now();
             let x = frames_tensor::<B>(&norm, &f128, [h, w], &device);
-            let (mean, value) = model.forward(x);
-            let loss = mean.powi_scalar(2).mean() + value.powi_scalar(2).mean();
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
-            model = optim.step(1e-5, model, grads);
+            // The PPO minibatch step as `Trainer::iterate` takes it, on made-up targets.
+            let (mean, values) = model.forward(x);
+            let log_std = model.log_std.val();
+            let column = |v: f32| Tensor::<B, 1>::full([128], v, &device);
+            let loss = ppo_loss(
+                LossInputs {
+                    new_log_prob: gaussian_log_prob(mean, log_std.clone(), actions.clone()),
+                    old_log_prob: column(-3.0),
+                    advantages: column(0.5),
+                    new_values: values,
+                    old_values: column(0.1),
+                    returns: column(1.0),
+                    entropy: gaussian_entropy(log_std),
+                },
+                ppo.epsilon,
+                ppo.clip_value_loss,
+                ppo.value_coef,
+                ppo.beta,
+            );
+            let mut grads = GradientsParams::from_grads(loss.total.backward(), &model);
+            clip_global_norm(&model, &mut grads, ppo.max_grad_norm);
+            model = optim.step(ppo.learning_rate, model, grads);
             let _ = model.log_std.val().into_data();
             if rep > 0 {
                 step.push(t.elapsed().as_secs_f64() * 1e3);

@@ -16,6 +16,7 @@ use forage_train::checkpoint;
 use forage_train::env::{EnvError, InProcessEnv, IpcEnv, VecEnv};
 use forage_train::model::{ModelKind, PolicyConfig};
 use forage_train::ppo::PpoConfig;
+use forage_train::tensorboard::EventWriter;
 use forage_train::train::{IterationStats, TrainError, Trainer};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -59,7 +60,7 @@ struct TrainArgs {
     /// Seed of the weights, the action sampling and (in-process) the arenas.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Run folder: progress.csv, config.json, checkpoints/.
+    /// Run folder: progress.csv, TensorBoard event files, config.json, checkpoints/.
     #[arg(long, default_value = "runs/forage")]
     out: PathBuf,
     /// Continue the run in this folder (or from this checkpoint file).
@@ -241,6 +242,8 @@ fn train(mut args: TrainArgs) -> Result<()> {
         .truncate(!append)
         .open(&csv_path)
         .with_context(|| format!("opening {}", csv_path.display()))?;
+    let mut events = EventWriter::create(&out)
+        .with_context(|| format!("a TensorBoard event file in {}", out.display()))?;
     let mut csv = csv::WriterBuilder::new()
         .has_headers(!append)
         .from_writer(file);
@@ -289,6 +292,7 @@ fn train(mut args: TrainArgs) -> Result<()> {
         };
         csv.serialize(&stats)?;
         csv.flush()?;
+        events.scalars(stats.step, &stats.scalars())?;
         let line = progress_line(&stats);
         bar.set_position(stats.step.min(max_steps));
         bar.set_message(line.clone());
