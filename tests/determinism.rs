@@ -112,3 +112,41 @@ fn reset_replays_the_same_run() {
         );
     }
 }
+
+#[test]
+fn a_saved_state_continues_exactly_through_json() {
+    let config = BatchConfig {
+        num_arenas: 6,
+        seed: 21,
+        ..BatchConfig::default()
+    };
+    let mut rng = Pcg64Mcg::seed_from_u64(4);
+    let actions: Vec<Vec<[f32; 3]>> = (0..120)
+        .map(|_| {
+            (0..6)
+                .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..=1.0)))
+                .collect()
+        })
+        .collect();
+    let mut a = batch(config.clone());
+    let mut out = StepBuffers::new(6);
+    for act in &actions[..60] {
+        step(&mut a, act, &mut out);
+    }
+    let saved = serde_json::to_string(&a.state()).unwrap();
+    let mut b = batch(config.clone());
+    b.restore(serde_json::from_str(&saved).unwrap()).unwrap();
+    let mut out_b = StepBuffers::new(6);
+    for act in &actions[60..] {
+        step(&mut a, act, &mut out);
+        step(&mut b, act, &mut out_b);
+        assert_eq!(snapshot(&a, &out), snapshot(&b, &out_b));
+    }
+    // A state of other seeds is refused, naming the arena.
+    let mut other = batch(BatchConfig { seed: 22, ..config });
+    let err = other
+        .restore(serde_json::from_str(&saved).unwrap())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("arena 0 was saved with seed 21"), "{err}");
+}

@@ -14,19 +14,17 @@ fn binary(package: &str) -> std::path::PathBuf {
         .to_path_buf()
 }
 
-/// A small run: 4 arenas, 2 updates of 32 decisions.
+/// A small run: 4 arenas, 2 updates of 32 decisions (`--steps` in `extra` changes that).
 fn train(out: &std::path::Path, extra: &[&str]) {
+    let steps: &[&str] = if extra.contains(&"--steps") {
+        &[]
+    } else {
+        &["--steps", "64"]
+    };
     let status = Command::new(binary("forage-train"))
         .args(["--envs", "4", "--buffer-size", "32", "--batch-size", "16"])
-        .args([
-            "--num-epoch",
-            "2",
-            "--steps",
-            "64",
-            "--seed",
-            "3",
-            "--quiet",
-        ])
+        .args(["--num-epoch", "2", "--seed", "3", "--quiet"])
+        .args(steps)
         .arg("--out")
         .arg(out)
         .args(extra)
@@ -79,6 +77,34 @@ fn in_process_and_ipc_runs_with_one_seed_learn_the_same() {
     for out in [&local, &remote] {
         assert!(out.join("checkpoints/step-0000000064.ckpt").is_file());
     }
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+#[test]
+fn a_resumed_run_continues_the_straight_one_exactly() {
+    let base = std::env::temp_dir().join(format!("forage-train-resume-{}", std::process::id()));
+    let (straight, resumed) = (base.join("straight"), base.join("resumed"));
+    train(
+        &straight,
+        &[
+            "--steps",
+            "128",
+            "--checkpoint-interval",
+            "64",
+            "--keep-checkpoints",
+            "0",
+        ],
+    );
+    let halfway = straight.join("checkpoints/step-0000000064.ckpt");
+    assert!(halfway.is_file());
+    train(&resumed, &["--resume", halfway.to_str().unwrap()]);
+    let (a, b) = (learning_columns(&straight), learning_columns(&resumed));
+    assert_eq!(a.len(), 4, "four updates");
+    assert_eq!(
+        &a[2..],
+        &b[..],
+        "the resumed updates differ from the straight run's"
+    );
     let _ = std::fs::remove_dir_all(&base);
 }
 

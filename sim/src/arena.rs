@@ -33,7 +33,7 @@ pub(crate) struct DecisionResult {
 
 /// The state of one arena. Read it through the accessors; only [`ArenaBatch`](crate::ArenaBatch)
 /// changes it.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Arena {
     index: usize,
     seed: u64,

@@ -12,6 +12,12 @@ use crate::scene::SceneLayout;
 /// Fewest arenas one pool task steps: finer splitting costs more in hand-offs than it gains.
 const MIN_ARENAS_PER_TASK: usize = 16;
 
+/// The changing part of an [`ArenaBatch`] ([`ArenaBatch::state`]), serialisable.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BatchState {
+    arenas: Vec<Arena>,
+}
+
 /// N arenas of the foraging task, stepped in parallel, auto-resetting.
 ///
 /// ```
@@ -90,6 +96,45 @@ impl ArenaBatch {
                 Arena::new(id, seed.wrapping_add(id as u64), layout_of(i), &ctx)
             })
             .collect();
+    }
+
+    /// Every arena's state (poses, targets, clocks, RNGs, curricula): with the config, all
+    /// a batch needs to continue exactly where it was.
+    pub fn state(&self) -> BatchState {
+        BatchState {
+            arenas: self.arenas.clone(),
+        }
+    }
+
+    /// Puts back a [`BatchState`] taken from a batch of the same config.
+    pub fn restore(&mut self, state: BatchState) -> Result<(), BatchError> {
+        if state.arenas.len() != self.arenas.len() {
+            return Err(BatchError::StateMismatch {
+                why: format!(
+                    "{} arenas saved, {} in the batch",
+                    state.arenas.len(),
+                    self.arenas.len()
+                ),
+            });
+        }
+        for (saved, ours) in state.arenas.iter().zip(&self.arenas) {
+            if (saved.index(), saved.seed(), saved.layout())
+                != (ours.index(), ours.seed(), ours.layout())
+            {
+                return Err(BatchError::StateMismatch {
+                    why: format!(
+                        "arena {} was saved with seed {} and map {}, here it has seed {} and map {}",
+                        ours.index(),
+                        saved.seed(),
+                        saved.layout(),
+                        ours.seed(),
+                        ours.layout()
+                    ),
+                });
+            }
+        }
+        self.arenas = state.arenas;
+        Ok(())
     }
 
     /// Number of arenas.

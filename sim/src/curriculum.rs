@@ -58,16 +58,38 @@ impl Default for CurriculumMode {
 /// The rule: after each trial, once the window holds `window` trials and their success mean is
 /// at least `threshold`, the distance grows by `step` (capped at `max_distance`) and the window
 /// is emptied, so the next growth is earned by `window` trials at the new distance.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Curriculum {
     distance: f32,
     /// Growth steps taken so far: the distance is recomputed from it, so that 80 steps of 0.05
     /// land on 5.0 exactly instead of accumulating rounding error.
     steps_taken: u32,
+    #[serde(with = "outcome_bits")]
     outcomes: [bool; MAX_WINDOW],
     len: usize,
     next: usize,
     successes: usize,
+}
+
+/// The window's outcomes as the bits of one u64 (serde's arrays stop at 32).
+mod outcome_bits {
+    use super::MAX_WINDOW;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    const _: () = assert!(MAX_WINDOW <= 64);
+
+    pub fn serialize<S: Serializer>(o: &[bool; MAX_WINDOW], s: S) -> Result<S::Ok, S::Error> {
+        let bits = o
+            .iter()
+            .enumerate()
+            .fold(0u64, |acc, (i, &b)| acc | ((b as u64) << i));
+        s.serialize_u64(bits)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[bool; MAX_WINDOW], D::Error> {
+        let bits = u64::deserialize(d)?;
+        Ok(std::array::from_fn(|i| bits >> i & 1 == 1))
+    }
 }
 
 impl Curriculum {

@@ -5,6 +5,12 @@ use thiserror::Error;
 /// Why a batch could not be built ([`ArenaBatch::new`](crate::ArenaBatch::new)).
 #[derive(Debug, Error, PartialEq)]
 pub enum BatchError {
+    /// A saved state does not belong to this batch.
+    #[error("the saved arena state does not fit this batch: {why}")]
+    StateMismatch {
+        /// What differs.
+        why: String,
+    },
     /// The arena count is outside 1..=max.
     #[error("arena count {requested} is out of range: expected 1 to {max} arenas")]
     ArenaCount {

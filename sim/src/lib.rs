@@ -21,7 +21,7 @@ pub mod scene;
 pub mod snapshot;
 
 pub use arena::Arena;
-pub use batch::ArenaBatch;
+pub use batch::{ArenaBatch, BatchState};
 pub use condition::{Condition, ConditionSchedule};
 pub use config::{BatchConfig, LayoutMode, TaskConfig, MAX_ARENAS};
 pub use curriculum::{CurriculumConfig, CurriculumMode};

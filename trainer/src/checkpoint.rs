@@ -97,6 +97,15 @@ pub struct CheckpointMeta {
     pub rng: Pcg64Mcg,
     /// Seconds of training so far.
     pub wall_seconds: f64,
+    /// The last episodes' (return, success), for the running means.
+    #[serde(default)]
+    pub episodes: Vec<(f32, bool)>,
+    /// Episodes finished so far.
+    #[serde(default)]
+    pub episode_count: u64,
+    /// The in-process arenas' state (`ArenaBatch::state` as JSON); none over IPC.
+    #[serde(default)]
+    pub env: Option<String>,
 }
 
 /// A loaded checkpoint.
@@ -334,9 +343,11 @@ mod tests {
         t.step = 1234;
         t.norm.update(&[0, 100, 200]);
         let path = path_for(&dir, t.step);
-        t.save(&path).unwrap();
+        t.save(&path, Some(r#"{"arenas":[]}"#.into())).unwrap();
         assert_eq!(resolve(&dir).unwrap(), path);
-        let back = Trainer::<B>::resume(&path, 2, [86, 155], &Default::default()).unwrap();
+        let (back, env) =
+            Trainer::<B>::from_checkpoint(&path, 2, [86, 155], &Default::default()).unwrap();
+        assert_eq!(env.as_deref(), Some("{\"arenas\":[]}"));
         assert_eq!(back.step, 1234);
         assert_eq!(back.norm, t.norm);
         assert_eq!(weights(&back.model), weights(&t.model));
@@ -372,7 +383,7 @@ mod tests {
         // Pruning keeps the newest.
         for step in [1, 2, 3] {
             t.step = step;
-            t.save(&path_for(&dir, step)).unwrap();
+            t.save(&path_for(&dir, step), None).unwrap();
         }
         prune(&dir, 2);
         let left: Vec<PathBuf> = list(&dir);

@@ -29,6 +29,9 @@ pub enum EnvError {
     /// Actions could not be sent.
     #[error(transparent)]
     Send(#[from] forage_ipc::SendError),
+    /// A checkpoint's arena state is unreadable.
+    #[error("the arena state in the checkpoint: {0}")]
+    State(String),
     /// The server serves its arenas in parts; the trainer steps them all at once.
     #[error(
         "the simulator serves its arenas in {0} parts (--split); forage-train --ipc needs a \
@@ -67,6 +70,15 @@ pub trait VecEnv {
     /// Mean curriculum distance over the arenas, where known (in-process only).
     fn curriculum_distance(&self) -> Option<f32> {
         None
+    }
+    /// The arenas' state as JSON, where this side owns it (in-process; over IPC the server
+    /// does), for checkpoints.
+    fn save_state(&self) -> Option<String> {
+        None
+    }
+    /// Puts back a [`VecEnv::save_state`] (nothing where there is none).
+    fn restore_state(&mut self, _state: &str) -> Result<(), EnvError> {
+        Ok(())
     }
     /// Whether SIGINT or SIGTERM asked the run to stop (seen where a signal handler is
     /// installed: over IPC, iceoryx2's).
@@ -123,6 +135,17 @@ impl VecEnv for InProcessEnv {
 
     fn step(&mut self, actions: &[[f32; 3]]) -> Result<(), EnvError> {
         self.batch.step(actions, &mut self.out.as_outputs())?;
+        self.renderer.render(&self.batch, &mut self.frames)?;
+        Ok(())
+    }
+
+    fn save_state(&self) -> Option<String> {
+        Some(serde_json::to_string(&self.batch.state()).expect("arena state serialises"))
+    }
+
+    fn restore_state(&mut self, state: &str) -> Result<(), EnvError> {
+        let state = serde_json::from_str(state).map_err(|e| EnvError::State(e.to_string()))?;
+        self.batch.restore(state)?;
         self.renderer.render(&self.batch, &mut self.frames)?;
         Ok(())
     }

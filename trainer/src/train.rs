@@ -214,13 +214,28 @@ impl<B: AutodiffBackend> Trainer<B> {
         }
     }
 
-    /// Continues from a checkpoint (weights, optimiser state, statistics, counters, RNG).
+    /// Continues from a checkpoint (weights, optimiser state, statistics, counters, RNG,
+    /// and the arenas' state where `env` owns it).
     pub fn resume(
+        path: &std::path::Path,
+        env: &mut dyn VecEnv,
+        device: &B::Device,
+    ) -> Result<Self, TrainError> {
+        let (trainer, state) =
+            Self::from_checkpoint(path, env.num_envs(), env.frame_size(), device)?;
+        if let Some(state) = &state {
+            env.restore_state(state)?;
+        }
+        Ok(trainer)
+    }
+
+    /// The learner of a checkpoint, and the arena state saved with it (if any).
+    pub fn from_checkpoint(
         path: &std::path::Path,
         arenas: usize,
         frame: [usize; 2],
         device: &B::Device,
-    ) -> Result<Self, TrainError> {
+    ) -> Result<(Self, Option<String>), TrainError> {
         let loaded = checkpoint::load::<B, Adapter<B>>(path, None, None, device)?;
         let ppo = loaded.meta.ppo.clone();
         ppo.validate(arenas).map_err(TrainError::Config)?;
@@ -245,11 +260,14 @@ impl<B: AutodiffBackend> Trainer<B> {
         t.step = meta.step;
         t.iteration = meta.iteration;
         t.wall_seconds = meta.wall_seconds;
-        Ok(t)
+        t.episodes = meta.episodes.into_iter().collect();
+        t.episode_count = meta.episode_count;
+        Ok((t, meta.env))
     }
 
-    /// Writes a checkpoint of the current state to `path`.
-    pub fn save(&self, path: &std::path::Path) -> Result<(), CheckpointError> {
+    /// Writes a checkpoint of the learner and of the arenas' state `env` (from
+    /// [`VecEnv::save_state`]) to `path`.
+    pub fn save(&self, path: &std::path::Path, env: Option<String>) -> Result<(), CheckpointError> {
         let meta = CheckpointMeta {
             model: self.model_config.clone(),
             ppo: self.ppo.clone(),
@@ -258,6 +276,9 @@ impl<B: AutodiffBackend> Trainer<B> {
             norm: self.norm.clone(),
             rng: self.rng.clone(),
             wall_seconds: self.wall_seconds,
+            episodes: self.episodes.iter().copied().collect(),
+            episode_count: self.episode_count,
+            env,
         };
         checkpoint::save(path, &meta, &self.model, &self.optimizer)
     }

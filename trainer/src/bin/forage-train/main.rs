@@ -60,9 +60,10 @@ struct TrainArgs {
     /// Seed of the weights, the action sampling and (in-process) the arenas.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Run folder: progress.csv, TensorBoard event files, config.json, checkpoints/.
-    #[arg(long, default_value = "runs/forage")]
-    out: PathBuf,
+    /// Run folder: progress.csv, TensorBoard event files, config.json, checkpoints/
+    /// [default: runs/forage; with --resume, the checkpoint's run folder].
+    #[arg(long)]
+    out: Option<PathBuf>,
     /// Continue the run in this folder (or from this checkpoint file).
     #[arg(long)]
     resume: Option<PathBuf>,
@@ -185,7 +186,7 @@ fn train(mut args: TrainArgs) -> Result<()> {
         Some(from) => {
             let path = checkpoint::resolve(from)?;
             eprintln!("forage-train: resuming from {}", path.display());
-            Trainer::<Backend>::resume(&path, arenas, frame, &device)?
+            Trainer::<Backend>::resume(&path, env.as_mut(), &device)?
         }
         None => {
             let mut ppo = PpoConfig::new().with_max_steps(args.steps);
@@ -216,15 +217,15 @@ fn train(mut args: TrainArgs) -> Result<()> {
             )?
         }
     };
-    let out = args.resume.as_ref().map_or(args.out.clone(), |r| {
-        if r.is_dir() {
-            r.clone()
-        } else {
-            r.parent()
-                .and_then(Path::parent)
-                .map_or(args.out.clone(), Path::to_path_buf)
-        }
-    });
+    let out = match (&args.out, &args.resume) {
+        (Some(out), _) => out.clone(),
+        (None, Some(r)) if r.is_dir() => r.clone(),
+        (None, Some(r)) => r
+            .parent()
+            .and_then(Path::parent)
+            .map_or_else(|| PathBuf::from("runs/forage"), Path::to_path_buf),
+        (None, None) => PathBuf::from("runs/forage"),
+    };
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     std::fs::write(
         out.join("config.json"),
@@ -280,7 +281,7 @@ fn train(mut args: TrainArgs) -> Result<()> {
             // A signal during a wait on the simulator: the rollout so far is dropped, the
             // state before it kept.
             Err(TrainError::Env(EnvError::Recv(RecvError::Terminated))) => {
-                trainer.save(&checkpoint::path_for(&out, trainer.step))?;
+                trainer.save(&checkpoint::path_for(&out, trainer.step), env.save_state())?;
                 bar.abandon();
                 eprintln!(
                     "forage-train: stopped by a signal at step {}; checkpoint written",
@@ -302,7 +303,7 @@ fn train(mut args: TrainArgs) -> Result<()> {
         let last = trainer.step >= max_steps || env.stop_requested();
         if trainer.step >= next_checkpoint || last {
             let path = checkpoint::path_for(&out, trainer.step);
-            trainer.save(&path)?;
+            trainer.save(&path, env.save_state())?;
             checkpoint::prune(&out, args.keep_checkpoints);
             next_checkpoint =
                 (trainer.step / args.checkpoint_interval + 1) * args.checkpoint_interval;
