@@ -12,7 +12,6 @@ fn main() {
     let json = std::env::args().any(|a| a == "--json");
     let seconds = std::env::var("FORAGE_BENCH_SECONDS").unwrap_or_else(|_| "3".into());
     let sim = escargot::CargoBuild::new()
-        .package("forage-sim")
         .bin("forage-sim")
         .release()
         .run()

@@ -7,7 +7,6 @@ use std::process::Command;
 fn main() {
     let json = std::env::args().any(|a| a == "--json");
     let train = escargot::CargoBuild::new()
-        .package("forage-train")
         .bin("forage-train")
         .release()
         .run()

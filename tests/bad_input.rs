@@ -143,7 +143,6 @@ fn out_of_range_actions_are_clipped_not_refused() {
 
 fn forage_sim() -> Command {
     let bin = escargot::CargoBuild::new()
-        .package("forage-sim")
         .bin("forage-sim")
         .current_release()
         .run()

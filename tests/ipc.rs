@@ -12,7 +12,6 @@ use forage_sim::{ArenaBatch, BatchConfig, StepBuffers};
 
 fn sim_binary() -> std::path::PathBuf {
     escargot::CargoBuild::new()
-        .package("forage-sim")
         .bin("forage-sim")
         .current_release()
         .run()

@@ -8,7 +8,6 @@ use std::process::{Command, Stdio};
 /// The success rate of the last 100 episodes of a seeded run at d = 1.
 fn success_after(steps: u64, learning_rate: f64, epochs: usize) -> f64 {
     let train = escargot::CargoBuild::new()
-        .package("forage-train")
         .bin("forage-train")
         .current_release()
         .run()

@@ -5,7 +5,6 @@ use std::process::{Command, Stdio};
 
 fn binary(package: &str) -> std::path::PathBuf {
     escargot::CargoBuild::new()
-        .package(package)
         .bin(package)
         .current_release()
         .run()
