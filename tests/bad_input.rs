@@ -169,7 +169,7 @@ fn the_command_line_refuses_bad_values_with_a_message_and_a_non_zero_exit() {
         ),
         (
             vec!["snapshot", "--condition", "smoke", "--out", "x.png"],
-            "--condition smoke is unknown",
+            "condition \"smoke\" is unknown: expected normal, fog",
         ),
     ] {
         let output = forage_sim().args(&args).output().expect("forage-sim runs");

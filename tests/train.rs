@@ -33,7 +33,8 @@ fn train(out: &std::path::Path, extra: &[&str]) {
     assert!(status.success(), "forage-train {extra:?}: {status}");
 }
 
-/// progress.csv without the columns that measure time.
+/// progress.csv without the columns that measure time (the curriculum distance included:
+/// over IPC it comes from the server).
 fn learning_columns(out: &std::path::Path) -> Vec<Vec<String>> {
     let text = std::fs::read_to_string(out.join("progress.csv")).expect("progress.csv");
     let mut lines = text.lines();
@@ -41,7 +42,7 @@ fn learning_columns(out: &std::path::Path) -> Vec<Vec<String>> {
     let keep: Vec<usize> = header
         .iter()
         .enumerate()
-        .filter(|(_, h)| !h.contains("second") && !h.contains("curriculum"))
+        .filter(|(_, h)| !h.contains("second"))
         .map(|(i, _)| i)
         .collect();
     lines

@@ -8,6 +8,7 @@
 //! | rewards | f32 | N |
 //! | episode returns (on the step an episode ends, else 0) | f32 | N |
 //! | episode lengths (likewise) | u32 | N |
+//! | curriculum distance of each arena's next trial | f32 | N |
 //! | terminated, truncated, success, condition code | u8 | N each |
 //! | frames, frame-major, row-major (an `[N, 1, height, width]` u8 tensor) | u8 | N·height·width |
 //!
@@ -20,7 +21,7 @@ use bytemuck::{Pod, Zeroable};
 /// First word of every message: "FRG2" little-endian.
 pub const MAGIC: u32 = u32::from_le_bytes(*b"FRG2");
 /// Bumped whenever a layout or the handshake changes.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 /// Floats of one arena's action: `[strafe, forward, yaw]`, as `ArenaBatch::step` takes them.
 pub const ACTION_DIMS: usize = 3;
 /// Every section of a message starts on this boundary.
@@ -162,6 +163,7 @@ pub struct StepLayout {
     rewards: usize,
     episode_return: usize,
     episode_length: usize,
+    distance: usize,
     terminated: usize,
     truncated: usize,
     success: usize,
@@ -178,7 +180,8 @@ impl StepLayout {
         let rewards = ALIGN;
         let episode_return = rewards + align(4 * n);
         let episode_length = episode_return + align(4 * n);
-        let terminated = episode_length + align(4 * n);
+        let distance = episode_length + align(4 * n);
+        let terminated = distance + align(4 * n);
         let truncated = terminated + align(n);
         let success = truncated + align(n);
         let condition = success + align(n);
@@ -189,6 +192,7 @@ impl StepLayout {
             rewards,
             episode_return,
             episode_length,
+            distance,
             terminated,
             truncated,
             success,
@@ -208,7 +212,8 @@ impl StepLayout {
         let (head, rest) = bytes.split_at_mut(self.rewards);
         let (rewards, rest) = rest.split_at_mut(self.episode_return - self.rewards);
         let (episode_return, rest) = rest.split_at_mut(self.episode_length - self.episode_return);
-        let (episode_length, rest) = rest.split_at_mut(self.terminated - self.episode_length);
+        let (episode_length, rest) = rest.split_at_mut(self.distance - self.episode_length);
+        let (distance, rest) = rest.split_at_mut(self.terminated - self.distance);
         let (terminated, rest) = rest.split_at_mut(self.truncated - self.terminated);
         let (truncated, rest) = rest.split_at_mut(self.success - self.truncated);
         let (success, rest) = rest.split_at_mut(self.condition - self.success);
@@ -218,6 +223,7 @@ impl StepLayout {
             rewards: &mut bytemuck::cast_slice_mut(rewards)[..n],
             episode_return: &mut bytemuck::cast_slice_mut(episode_return)[..n],
             episode_length: &mut bytemuck::cast_slice_mut(episode_length)[..n],
+            distance: &mut bytemuck::cast_slice_mut(distance)[..n],
             terminated: &mut terminated[..n],
             truncated: &mut truncated[..n],
             success: &mut success[..n],
@@ -238,6 +244,7 @@ impl StepLayout {
             episode_length: bytemuck::cast_slice(
                 &bytes[self.episode_length..self.episode_length + 4 * n],
             ),
+            distance: f32s(self.distance),
             terminated: &bytes[self.terminated..][..n],
             truncated: &bytes[self.truncated..][..n],
             success: &bytes[self.success..][..n],
@@ -257,6 +264,8 @@ pub struct StepSlots<'a> {
     pub episode_return: &'a mut [f32],
     /// Length in decisions of the episode that ended on this decision; 0 while it runs.
     pub episode_length: &'a mut [u32],
+    /// Target distance of each arena's next trial, as its curriculum stands.
+    pub distance: &'a mut [f32],
     /// 1 where the trial ended (target reached or timed out).
     pub terminated: &'a mut [u8],
     /// 1 where the episode hit its tick cap.
@@ -280,6 +289,8 @@ pub struct StepView<'a> {
     pub episode_return: &'a [f32],
     /// See [`StepSlots::episode_length`].
     pub episode_length: &'a [u32],
+    /// See [`StepSlots::distance`].
+    pub distance: &'a [f32],
     /// See [`StepSlots::terminated`].
     pub terminated: &'a [u8],
     /// See [`StepSlots::truncated`].
@@ -344,6 +355,7 @@ mod tests {
             layout.rewards,
             layout.episode_return,
             layout.episode_length,
+            layout.distance,
             layout.terminated,
             layout.truncated,
             layout.success,
@@ -362,6 +374,7 @@ mod tests {
         slots.rewards[4] = 20.0;
         slots.episode_return[0] = -1.5;
         slots.episode_length[2] = 77;
+        slots.distance[3] = 4.5;
         slots.terminated[1] = 1;
         slots.truncated[3] = 1;
         slots.success[4] = 1;
@@ -372,6 +385,7 @@ mod tests {
         assert_eq!(view.rewards, &[0.0, 0.0, 0.0, 0.0, 20.0]);
         assert_eq!(view.episode_return[0], -1.5);
         assert_eq!(view.episode_length, &[0, 0, 77, 0, 0]);
+        assert_eq!(view.distance, &[0.0, 0.0, 0.0, 4.5, 0.0]);
         assert_eq!(view.terminated, &[0, 1, 0, 0, 0]);
         assert_eq!(view.truncated, &[0, 0, 0, 1, 0]);
         assert_eq!(view.success, &[0, 0, 0, 0, 1]);

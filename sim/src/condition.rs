@@ -97,7 +97,23 @@ impl Default for ConditionSchedule {
     }
 }
 
+/// A `--condition` value that names no condition and no schedule.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("condition {0:?} is unknown: expected normal, fog, clutter, contrast, rdk or mixed")]
+pub struct UnknownCondition(pub String);
+
 impl ConditionSchedule {
+    /// The schedule a command line names: one condition for every arena (by name or code),
+    /// or `mixed`, every condition in turn over the arenas.
+    pub fn parse(name: &str) -> Result<ConditionSchedule, UnknownCondition> {
+        if name.trim().eq_ignore_ascii_case("mixed") {
+            return Ok(ConditionSchedule::PerArena(Condition::ALL.to_vec()));
+        }
+        Condition::parse(name)
+            .map(ConditionSchedule::Fixed)
+            .ok_or_else(|| UnknownCondition(name.to_string()))
+    }
+
     /// The list behind the schedule (one element for `Fixed`).
     pub fn conditions(&self) -> &[Condition] {
         match self {

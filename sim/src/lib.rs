@@ -22,7 +22,7 @@ pub mod snapshot;
 
 pub use arena::Arena;
 pub use batch::{ArenaBatch, BatchState};
-pub use condition::{Condition, ConditionSchedule};
+pub use condition::{Condition, ConditionSchedule, UnknownCondition};
 pub use config::{BatchConfig, LayoutMode, TaskConfig, MAX_ARENAS};
 pub use curriculum::{CurriculumConfig, CurriculumMode};
 pub use error::{BatchError, StepError};

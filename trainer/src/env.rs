@@ -227,6 +227,11 @@ impl VecEnv for IpcEnv {
         Ok(())
     }
 
+    fn curriculum_distance(&self) -> Option<f32> {
+        let distance = self.current.as_ref()?.view().distance;
+        Some(distance.iter().sum::<f32>() / distance.len().max(1) as f32)
+    }
+
     fn stop_requested(&self) -> bool {
         if !self.stop.get() && self.client.termination_requested() {
             self.stop.set(true);

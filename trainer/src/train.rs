@@ -376,16 +376,12 @@ impl<B: AutodiffBackend> Trainer<B> {
         let total = steps * n;
         let mut order: Vec<usize> = (0..total).collect();
         let batch = self.ppo.batch_size;
-        let mut mb_frames = vec![0u8; batch * pixels];
         for _ in 0..self.ppo.num_epoch {
             order.shuffle(&mut self.rng);
             for chunk in order.chunks_exact(batch) {
-                for (k, &i) in chunk.iter().enumerate() {
-                    mb_frames[k * pixels..(k + 1) * pixels]
-                        .copy_from_slice(&self.frames[i * pixels..(i + 1) * pixels]);
-                }
                 let device = self.device.clone();
-                let x = frames_tensor::<B>(&self.norm, &mb_frames, self.frame, &device);
+                let x =
+                    picked_frames_tensor::<B>(&self.norm, &self.frames, chunk, self.frame, &device);
                 let pick = |v: &dyn Fn(usize) -> f32| -> Vec<f32> {
                     chunk.iter().map(|&i| v(i)).collect()
                 };
@@ -487,6 +483,24 @@ pub fn frames_tensor<B: Backend>(
         TensorData::new(data, [frames.len() / (h * w), 1, h, w]),
         device,
     )
+}
+
+/// The frames of rollout samples `picks` (each `h·w` bytes at its index in `store`) as one
+/// normalised `[picks, 1, h, w]` tensor, converted from the rollout straight into the
+/// tensor's buffer (no gathered copy of the bytes first).
+pub fn picked_frames_tensor<B: Backend>(
+    norm: &ObsNorm,
+    store: &[u8],
+    picks: &[usize],
+    [h, w]: [usize; 2],
+    device: &B::Device,
+) -> Tensor<B, 4> {
+    let pixels = h * w;
+    let mut data = vec![0.0f32; picks.len() * pixels];
+    for (out, &i) in data.chunks_exact_mut(pixels).zip(picks) {
+        norm.convert(&store[i * pixels..(i + 1) * pixels], out);
+    }
+    Tensor::from_data(TensorData::new(data, [picks.len(), 1, h, w]), device)
 }
 
 /// 1 − Var(R − V) / Var(R) (NaN when the returns do not vary).

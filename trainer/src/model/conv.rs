@@ -1,33 +1,48 @@
-//! A strided convolution written as space-to-depth, shifted slices and one matrix product.
+//! The valid strided convolution of the encoders, with a fast CPU path for training.
 //!
 //! burn-ndarray computes the input gradient of a strided convolution as a transposed
-//! convolution that takes ~680 ms of a 750 ms train step (shared/STACK.md). When the kernel
-//! is a multiple of the stride (8×8/4, 4×4/2, 3×3/1 here), the same convolution is:
+//! convolution that takes ~680 ms of a 750 ms train step (shared/STACK.md). On the ndarray
+//! backends (`NdArray`, and `Autodiff<NdArray>` for training) [`StridedConv`] runs
+//! [`conv_kernel`](super::conv_kernel) instead: im2col and matrix products, forward and
+//! backward, registered with burn's autodiff graph as one operation with its own backward.
 //!
+//! On any other backend it falls back to a formulation in burn's tensor ops, which needs the
+//! kernel to be a multiple of the stride:
 //! 1. space-to-depth by the stride: `[B, C, H, W]` → `[B, C·s², H/s, W/s]`;
 //! 2. the `m × m` (m = k/s) shifted windows of that, side by side on the channel axis
 //!    (im2col with unit-step slices): `[B, C·k², OH, OW]`;
 //! 3. a product with the weight as a `[C·k², O]` matrix.
 //!
-//! Every step is a reshape, a permutation, a unit-step slice, a concatenation or a matrix
-//! product, whose gradients burn has in fast forms. The weight keeps the stock layout
-//! `[O, C, k, k]`, so checkpoints and tests compare with [`burn::nn::conv::Conv2d`] directly.
+//! The weight keeps the stock layout `[O, C, k, k]`, so checkpoints and tests compare with
+//! [`burn::nn::conv::Conv2d`] directly.
 
+use std::any::{Any, TypeId};
+use std::borrow::Cow;
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::NodeId;
+use burn::backend::ndarray::{NdArrayTensor, SharedArray};
+use burn::backend::{Autodiff, NdArray};
 use burn::module::Param;
 use burn::prelude::*;
-use burn::tensor::ops::ConvOptions;
+use burn::tensor::{TensorMetadata, TensorPrimitive};
+use ndarray::{ArrayViewD, Dimension, Ix1, Ix4};
 use rand_pcg::Pcg64Mcg;
 
+use super::conv_kernel::{self, ConvShape};
 use super::{init, RELU_GAIN};
 
-/// A valid (unpadded) convolution with a kernel that is a multiple of its stride.
+/// A valid (unpadded) convolution with a square kernel and stride.
 #[derive(Config, Debug)]
 pub struct StridedConvConfig {
     /// `[in, out]` channels.
     pub channels: [usize; 2],
     /// Kernel side `k`.
     pub kernel: usize,
-    /// Stride `s` (`k` must be a multiple of it).
+    /// Stride `s` (on backends other than ndarray, `k` must be a multiple of it).
     pub stride: usize,
 }
 
@@ -46,13 +61,13 @@ impl StridedConvConfig {
     /// Orthogonal weights of gain √2 over `[out, in·k·k]`, zero bias.
     ///
     /// # Panics
-    /// If the kernel is not a multiple of the stride.
+    /// If the kernel or the stride is 0.
     pub fn init<B: Backend>(&self, device: &B::Device, rng: &mut Pcg64Mcg) -> StridedConv<B> {
         let [c_in, c_out] = self.channels;
         let k = self.kernel;
         assert!(
-            self.stride > 0 && k.is_multiple_of(self.stride),
-            "kernel {k} is not a multiple of stride {}",
+            self.stride > 0 && k > 0,
+            "kernel {k} and stride {} must be positive",
             self.stride
         );
         let weight = init::orthogonal_matrix(c_out, c_in * k * k, RELU_GAIN, rng);
@@ -68,27 +83,53 @@ impl StridedConvConfig {
     }
 }
 
+/// The training backend of `forage-train`.
+type TrainCpu = Autodiff<NdArray>;
+
+/// Moves `value` into type `U` when it is that type. burn has no specialisation: this is how
+/// the CPU kernel is picked for the ndarray backends while the module stays generic.
+fn same_type<T: 'static, U: 'static>(value: T) -> Result<U, T> {
+    if TypeId::of::<T>() != TypeId::of::<U>() {
+        return Err(value);
+    }
+    let boxed: Box<dyn Any> = Box::new(value);
+    Ok(*boxed.downcast::<U>().expect("the type ids are equal"))
+}
+
 impl<B: Backend> StridedConv<B> {
     /// `[batch, in, h, w]` → `[batch, out, (h − k)/s + 1, (w − k)/s + 1]`.
-    ///
-    /// Without autodiff (inference on the inner backend) the stock convolution is faster
-    /// and is used; with it, the matrix formulation, whose backward is.
     pub fn forward(&self, x: Tensor<B, 4>) -> Tensor<B, 4> {
-        if !B::ad_enabled(&x.device()) {
-            let s = self.stride;
-            return burn::tensor::module::conv2d(
-                x,
-                self.weight.val(),
-                Some(self.bias.val()),
-                ConvOptions::new([s, s], [0, 0], [1, 1], 1),
-            );
+        let (weight, bias) = (self.weight.val(), self.bias.val());
+        let x = match same_type::<_, Tensor<TrainCpu, 4>>(x) {
+            Ok(x) => {
+                let weight = same_type(weight).expect("weight on the input's backend");
+                let bias = same_type(bias).expect("bias on the input's backend");
+                let y = cpu_autodiff(x, weight, bias, self.stride);
+                return same_type(y).expect("the output goes back to the input's backend");
+            }
+            Err(x) => x,
+        };
+        match same_type::<_, Tensor<NdArray, 4>>(x) {
+            Ok(x) => {
+                let weight = same_type(weight).expect("weight on the input's backend");
+                let bias = same_type(bias).expect("bias on the input's backend");
+                let y = cpu_inference(x, weight, bias, self.stride);
+                same_type(y).expect("the output goes back to the input's backend")
+            }
+            Err(x) => self.forward_as_matmul(x),
         }
-        self.forward_as_matmul(x)
     }
 
-    /// The matrix formulation (what training runs), whatever the backend.
+    /// The formulation in burn's tensor ops (what backends other than ndarray run).
+    ///
+    /// # Panics
+    /// If the kernel is not a multiple of the stride.
     pub fn forward_as_matmul(&self, x: Tensor<B, 4>) -> Tensor<B, 4> {
         let (k, s) = (self.kernel, self.stride);
+        assert!(
+            k.is_multiple_of(s),
+            "kernel {k} is not a multiple of stride {s}"
+        );
         let m = k / s;
         let [batch, c, h, w] = x.dims();
         let [c_out, ..] = self.weight.dims();
@@ -121,6 +162,157 @@ impl<B: Backend> StridedConv<B> {
         let y = weight.matmul(patches) + self.bias.val().reshape([1, c_out, 1]);
         y.reshape([batch, c_out, oh, ow])
     }
+}
+
+fn conv_shape(x: &[usize], weight: &[usize], stride: usize) -> ConvShape {
+    assert_eq!(
+        x[1], weight[1],
+        "input channels {} do not match the weight's {}",
+        x[1], weight[1]
+    );
+    ConvShape {
+        batch: x[0],
+        channels: x[1],
+        height: x[2],
+        width: x[3],
+        out: weight[0],
+        kernel: weight[2],
+        stride,
+    }
+}
+
+/// The `f32` values of a tensor in row-major order, in place when they already lie so.
+fn values(tensor: &NdArrayTensor) -> Cow<'_, [f32]> {
+    let NdArrayTensor::F32(storage) = tensor else {
+        panic!(
+            "the convolution runs on f32 tensors, got {:?}",
+            tensor.dtype()
+        );
+    };
+    let view = storage.view();
+    if let Some(slice) = view.to_slice() {
+        return Cow::Borrowed(slice);
+    }
+    // A broadcast or permuted gradient: copy it through a fixed-rank view, whose iterator is
+    // many times faster than the dynamic-rank one.
+    Cow::Owned(match view.ndim() {
+        1 => fixed::<Ix1>(view),
+        4 => fixed::<Ix4>(view),
+        _ => view.iter().copied().collect(),
+    })
+}
+
+fn fixed<D: Dimension>(view: ArrayViewD<'_, f32>) -> Vec<f32> {
+    let view = view
+        .into_dimensionality::<D>()
+        .expect("the rank was checked");
+    view.iter().copied().collect()
+}
+
+fn tensor(values: Vec<f32>, dims: &[usize]) -> NdArrayTensor {
+    let array = SharedArray::from_shape_vec(dims, values).expect("values match the dims");
+    NdArrayTensor::from(array)
+}
+
+fn forward_kernel(
+    x: &NdArrayTensor,
+    weight: &NdArrayTensor,
+    bias: &NdArrayTensor,
+    stride: usize,
+) -> NdArrayTensor {
+    use burn::tensor::TensorMetadata;
+    let shape = conv_shape(&x.shape(), &weight.shape(), stride);
+    let dims = shape.out_dims();
+    let mut y = vec![0.0; dims.iter().product()];
+    conv_kernel::forward(&shape, &values(x), &values(weight), &values(bias), &mut y);
+    tensor(y, &dims)
+}
+
+fn cpu_inference(
+    x: Tensor<NdArray, 4>,
+    weight: Tensor<NdArray, 4>,
+    bias: Tensor<NdArray, 1>,
+    stride: usize,
+) -> Tensor<NdArray, 4> {
+    let y = forward_kernel(
+        &x.into_primitive().tensor(),
+        &weight.into_primitive().tensor(),
+        &bias.into_primitive().tensor(),
+        stride,
+    );
+    Tensor::from_primitive(TensorPrimitive::Float(y))
+}
+
+/// The backward of the convolution in burn's autodiff graph.
+#[derive(Debug)]
+struct ConvBackward;
+
+impl Backward<NdArray, 3> for ConvBackward {
+    /// The input's and the weight's nodes, and the stride.
+    type State = (NodeId, NodeId, usize);
+
+    fn backward(
+        self,
+        ops: Ops<Self::State, 3>,
+        grads: &mut Gradients,
+        checkpointer: &mut Checkpointer,
+    ) {
+        let [node_x, node_weight, node_bias] = ops.parents;
+        let dy = grads.consume::<NdArray>(&ops.node);
+        let (x_state, weight_state, stride) = ops.state;
+        let x = checkpointer.retrieve_node_output::<NdArrayTensor>(x_state);
+        let weight = checkpointer.retrieve_node_output::<NdArrayTensor>(weight_state);
+        let (x_dims, weight_dims) = (x.shape().to_vec(), weight.shape().to_vec());
+        let shape = conv_shape(&x_dims, &weight_dims, stride);
+        let g = conv_kernel::backward(
+            &shape,
+            &values(&x),
+            &values(&weight),
+            &values(&dy),
+            node_x.is_some(),
+        );
+        if let (Some(node), Some(dx)) = (node_x, g.x) {
+            grads.register::<NdArray>(node.id, tensor(dx, &x_dims));
+        }
+        if let Some(node) = node_weight {
+            grads.register::<NdArray>(node.id, tensor(g.weight, &weight_dims));
+        }
+        if let Some(node) = node_bias {
+            grads.register::<NdArray>(node.id, tensor(g.bias, &[shape.out]));
+        }
+    }
+}
+
+fn cpu_autodiff(
+    x: Tensor<TrainCpu, 4>,
+    weight: Tensor<TrainCpu, 4>,
+    bias: Tensor<TrainCpu, 1>,
+    stride: usize,
+) -> Tensor<TrainCpu, 4> {
+    let (x, weight, bias) = (
+        x.into_primitive().tensor(),
+        weight.into_primitive().tensor(),
+        bias.into_primitive().tensor(),
+    );
+    let prepared = ConvBackward
+        .prepare::<NoCheckpointing>([x.node.clone(), weight.node.clone(), bias.node.clone()])
+        .compute_bound()
+        .stateful();
+    let y = match prepared {
+        OpsKind::Tracked(mut prep) => {
+            let x_state = prep.checkpoint(&x);
+            let weight_state = prep.checkpoint(&weight);
+            let y = forward_kernel(&x.primitive, &weight.primitive, &bias.primitive, stride);
+            prep.finish((x_state, weight_state, stride), y)
+        }
+        OpsKind::UnTracked(prep) => prep.finish(forward_kernel(
+            &x.primitive,
+            &weight.primitive,
+            &bias.primitive,
+            stride,
+        )),
+    };
+    Tensor::from_primitive(TensorPrimitive::Float(y))
 }
 
 #[cfg(test)]

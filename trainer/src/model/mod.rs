@@ -3,6 +3,7 @@
 //! value head.
 
 mod conv;
+mod conv_kernel;
 mod glu;
 pub mod init;
 mod nature;

@@ -1,6 +1,5 @@
 //! NatureCNN (Mnih et al. 2015), the ML-Agents starter kit's `vis_encode_type: nature_cnn`.
 
-use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::Linear;
 use burn::prelude::*;
 use burn::tensor::activation::relu;
@@ -8,7 +7,7 @@ use rand_pcg::Pcg64Mcg;
 
 use super::conv::{StridedConv, StridedConvConfig};
 use super::simple::conv_out;
-use super::{orthogonal, orthogonal_conv, RELU_GAIN};
+use super::{orthogonal, RELU_GAIN};
 
 /// Conv 8×8/4 → 32, conv 4×4/2 → 64, conv 3×3/1 → 64, FC → `hidden`, ReLU throughout.
 #[derive(Config, Debug)]
@@ -22,7 +21,7 @@ pub struct NatureCnnConfig {
 /// The encoder itself.
 #[derive(Module, Debug)]
 pub struct NatureCnn<B: Backend> {
-    conv1: Conv2d<B>,
+    conv1: StridedConv<B>,
     conv2: StridedConv<B>,
     conv3: StridedConv<B>,
     fc: Linear<B>,
@@ -33,11 +32,7 @@ impl NatureCnnConfig {
     pub fn init<B: Backend>(&self, device: &B::Device, rng: &mut Pcg64Mcg) -> NatureCnn<B> {
         let [h, w] = self.frame;
         let side = |x: usize| conv_out(conv_out(conv_out(x, 8, 4), 4, 2), 3, 1);
-        let conv1 = orthogonal_conv(
-            Conv2dConfig::new([1, 32], [8, 8]).with_stride([4, 4]),
-            device,
-            rng,
-        );
+        let conv1 = StridedConvConfig::new([1, 32], 8, 4).init(device, rng);
         let conv2 = StridedConvConfig::new([32, 64], 4, 2).init(device, rng);
         let conv3 = StridedConvConfig::new([64, 64], 3, 1).init(device, rng);
         NatureCnn {

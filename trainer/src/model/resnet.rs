@@ -12,6 +12,7 @@ use burn::prelude::*;
 use burn::tensor::activation::{leaky_relu, sigmoid, silu, softmax};
 use rand_pcg::Pcg64Mcg;
 
+use super::conv::{StridedConv, StridedConvConfig};
 use super::simple::LEAKY_SLOPE;
 use super::{orthogonal, orthogonal_conv, RELU_GAIN};
 
@@ -53,13 +54,13 @@ impl<B: Backend> ResidualBlock<B> {
 /// Stem, stages, downsampling convolutions and the GLU head.
 #[derive(Module, Debug)]
 pub struct ResNetGlu<B: Backend> {
-    stem: Conv2d<B>,
+    stem: StridedConv<B>,
     stage1: Vec<ResidualBlock<B>>,
-    down2: Conv2d<B>,
+    down2: StridedConv<B>,
     stage2: Vec<ResidualBlock<B>>,
-    down3: Conv2d<B>,
+    down3: StridedConv<B>,
     stage3: Vec<ResidualBlock<B>>,
-    down4: Conv2d<B>,
+    down4: StridedConv<B>,
     stage4: Vec<ResidualBlock<B>>,
     glu_feature: Linear<B>,
     glu_gate: Linear<B>,
@@ -76,12 +77,8 @@ impl ResNetGluConfig {
             k: usize,
             device: &B::Device,
             rng: &mut Pcg64Mcg,
-        ) -> Conv2d<B> {
-            orthogonal_conv(
-                Conv2dConfig::new(c, [k, k]).with_stride([k, k]),
-                device,
-                rng,
-            )
+        ) -> StridedConv<B> {
+            StridedConvConfig::new(c, k, k).init(device, rng)
         }
         fn blocks<B: Backend>(
             channels: usize,
@@ -129,8 +126,9 @@ impl<B: Backend> ResNetGlu<B> {
         let x = stage(&self.stage4, x).flatten::<2>(1, 3); // [batch, 4096]
         let f = silu(self.glu_feature.forward(x.clone()));
         let g = sigmoid(self.glu_gate.forward(x));
-        let h = self.glu_output.forward(f * g); // [batch, 256]
-                                                // h ⊙ softmax(W_g h), scaled by the width so that a uniform gate is the identity.
+        // [batch, 256]
+        let h = self.glu_output.forward(f * g);
+        // h ⊙ softmax(W_g h), scaled by the width so that a uniform gate is the identity.
         let width = h.dims()[1] as f64;
         let gate = softmax(self.softmax_gate.forward(h.clone()), 1).mul_scalar(width);
         leaky_relu(self.projection.forward(h * gate), LEAKY_SLOPE)

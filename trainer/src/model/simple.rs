@@ -1,14 +1,13 @@
 //! SimpleCNN, the Track 1 encoder: two convolutions with aggressive downsampling and one
 //! fully connected layer.
 
-use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::Linear;
 use burn::prelude::*;
 use burn::tensor::activation::leaky_relu;
 use rand_pcg::Pcg64Mcg;
 
 use super::conv::{StridedConv, StridedConvConfig};
-use super::{orthogonal, orthogonal_conv, RELU_GAIN};
+use super::{orthogonal, RELU_GAIN};
 
 /// Negative slope of the LeakyReLUs (the seed's α).
 pub const LEAKY_SLOPE: f64 = 0.2;
@@ -25,8 +24,7 @@ pub struct SimpleCnnConfig {
 /// The encoder itself.
 #[derive(Module, Debug)]
 pub struct SimpleCnn<B: Backend> {
-    conv1: Conv2d<B>,
-    /// The matrix formulation: burn's input gradient of this one is the slow part.
+    conv1: StridedConv<B>,
     conv2: StridedConv<B>,
     fc: Linear<B>,
 }
@@ -47,12 +45,7 @@ impl SimpleCnnConfig {
     /// Builds it with orthogonal weights (gain √2).
     pub fn init<B: Backend>(&self, device: &B::Device, rng: &mut Pcg64Mcg) -> SimpleCnn<B> {
         SimpleCnn {
-            // Stock: its input needs no gradient, and burn's weight gradient is fast.
-            conv1: orthogonal_conv(
-                Conv2dConfig::new([1, 16], [8, 8]).with_stride([4, 4]),
-                device,
-                rng,
-            ),
+            conv1: StridedConvConfig::new([1, 16], 8, 4).init(device, rng),
             conv2: StridedConvConfig::new([16, 32], 4, 2).init(device, rng),
             fc: orthogonal(self.flat(), self.hidden, RELU_GAIN, device, rng),
         }

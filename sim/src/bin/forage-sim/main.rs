@@ -184,15 +184,6 @@ fn duration(seconds: f64) -> Result<Duration> {
     Ok(Duration::from_secs_f64(seconds))
 }
 
-fn schedule(name: &str) -> Result<ConditionSchedule> {
-    if name.eq_ignore_ascii_case("mixed") {
-        return Ok(ConditionSchedule::PerArena(Condition::ALL.to_vec()));
-    }
-    Condition::parse(name).map(ConditionSchedule::Fixed).with_context(|| {
-        format!("--condition {name} is unknown: expected normal, fog, clutter, contrast, rdk or mixed")
-    })
-}
-
 fn run_physics_bench(args: &BenchArgs) -> Result<()> {
     let duration = duration(args.seconds)?;
     let envs = args
@@ -332,7 +323,7 @@ fn run_snapshot(args: &SnapshotArgs) -> Result<()> {
     let mut batch = ArenaBatch::new(BatchConfig {
         num_arenas: args.envs,
         seed: args.seed,
-        conditions: schedule(&args.condition)?,
+        conditions: ConditionSchedule::parse(&args.condition).context("--condition")?,
         curriculum: match args.distance {
             Some(distance) => CurriculumMode::Evaluation { distance },
             None => CurriculumMode::default(),
@@ -374,7 +365,7 @@ fn run_record(args: &RecordArgs) -> Result<()> {
     let mut batch = ArenaBatch::new(BatchConfig {
         num_arenas: 1,
         seed: args.seed,
-        conditions: schedule(&args.condition)?,
+        conditions: ConditionSchedule::parse(&args.condition).context("--condition")?,
         ..BatchConfig::default()
     })?;
     let mut renderer = renderer_for(&batch, args.backend)?;

@@ -8,7 +8,7 @@ use forage_ipc::{ClientBuilder, RecvError, ServeError, ServerBuilder, Shape, Ste
 use forage_sim::bench::RenderBenchResult;
 use forage_sim::render::{BackendChoice, RenderConfig, Renderer};
 use forage_sim::snapshot::Wanderer;
-use forage_sim::{ArenaBatch, BatchConfig, StepError, StepOutputs};
+use forage_sim::{ArenaBatch, BatchConfig, ConditionSchedule, StepError, StepOutputs};
 
 /// What `forage-sim` serves.
 #[derive(clap::Args, Clone)]
@@ -59,8 +59,16 @@ impl Part {
         for (slot, arena) in slots.condition.iter_mut().zip(self.batch.arenas()) {
             *slot = arena.condition().code();
         }
+        self.write_distances(slots.distance);
         self.renderer.render(&self.batch, slots.frames)?;
         Ok(())
+    }
+
+    /// Each arena's curriculum distance, which the step outputs do not carry.
+    fn write_distances(&self, distance: &mut [f32]) {
+        for (slot, arena) in distance.iter_mut().zip(self.batch.arenas()) {
+            *slot = arena.curriculum().distance();
+        }
     }
 
     /// Steps the part with `actions` and renders the result, all straight into `slots`.
@@ -75,6 +83,7 @@ impl Part {
             episode_length: slots.episode_length,
         };
         self.batch.step(actions, &mut out)?;
+        self.write_distances(slots.distance);
         self.renderer.render(&self.batch, slots.frames)?;
         Ok(())
     }
@@ -98,7 +107,7 @@ fn parts(args: &ServeArgs) -> Result<Vec<Part>> {
             num_arenas: size,
             first_arena: h * size,
             seed: args.seed,
-            conditions: super::schedule(&args.condition)?,
+            conditions: ConditionSchedule::parse(&args.condition).context("--condition")?,
             threads: args.threads,
             ..BatchConfig::default()
         })

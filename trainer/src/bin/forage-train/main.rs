@@ -11,7 +11,7 @@ use burn::backend::{Autodiff, NdArray};
 use clap::{Parser, Subcommand};
 use forage_ipc::RecvError;
 use forage_sim::render::{BackendChoice, RenderConfig};
-use forage_sim::{BatchConfig, Condition, ConditionSchedule, CurriculumMode};
+use forage_sim::{BatchConfig, ConditionSchedule, CurriculumMode};
 use forage_train::checkpoint;
 use forage_train::env::{EnvError, InProcessEnv, IpcEnv, VecEnv};
 use forage_train::model::{ModelKind, PolicyConfig};
@@ -22,6 +22,13 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 /// The training backend: burn's ndarray CPU backend under autodiff.
 type Backend = Autodiff<NdArray>;
+
+/// burn allocates every intermediate tensor afresh. glibc hands blocks of this size out as new
+/// mappings and unmaps them on free, so each forward page-faults through megabytes; mimalloc
+/// keeps and reuses them (`forage-train bench`: forward of 64 ~12 → ~8 ms, train step ~78 →
+/// ~67 ms on 2 cores).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 #[derive(Parser)]
 #[command(name = "forage-train", version, about = "PPO for the forage arenas")]
@@ -108,10 +115,21 @@ struct TrainArgs {
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
+    single_threaded_matrix_products();
     match cli.command {
         Some(Command::Models) => models(),
         Some(Command::Bench(args)) => bench::run::<Backend>(&args),
         None => train(cli.train),
+    }
+}
+
+/// matrixmultiply (under burn-ndarray and our convolution kernel) starts its own threads for
+/// large products, on top of rayon's pool that already runs the samples in parallel: on two
+/// cores the two pools only preempt each other (train step ~108 → ~89 ms with one thread
+/// each). Read once, at the first product; a value the user set is kept.
+fn single_threaded_matrix_products() {
+    if std::env::var_os("MATMUL_NUM_THREADS").is_none() {
+        std::env::set_var("MATMUL_NUM_THREADS", "1");
     }
 }
 
@@ -129,15 +147,6 @@ fn models() -> Result<()> {
         println!("{:<16} {:>12}  {}", kind.name(), n, about);
     }
     Ok(())
-}
-
-fn schedule(name: &str) -> Result<ConditionSchedule> {
-    if name.eq_ignore_ascii_case("mixed") {
-        return Ok(ConditionSchedule::PerArena(Condition::ALL.to_vec()));
-    }
-    Condition::parse(name).map(ConditionSchedule::Fixed).with_context(|| {
-        format!("--condition {name} is unknown: expected normal, fog, clutter, contrast, rdk or mixed")
-    })
 }
 
 fn train(mut args: TrainArgs) -> Result<()> {
@@ -166,7 +175,7 @@ fn train(mut args: TrainArgs) -> Result<()> {
             num_arenas: args.envs,
             seed: args.seed,
             threads: args.threads,
-            conditions: schedule(&args.condition)?,
+            conditions: ConditionSchedule::parse(&args.condition).context("--condition")?,
             curriculum: match args.distance {
                 Some(distance) => CurriculumMode::Evaluation { distance },
                 None => CurriculumMode::default(),
