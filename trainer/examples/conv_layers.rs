@@ -19,6 +19,8 @@ fn time(label: &str, mut f: impl FnMut()) {
     );
 }
 fn main() {
+    // As `forage-train` runs them: samples in parallel on rayon, each product on one thread.
+    std::env::set_var("MATMUL_NUM_THREADS", "1");
     let device = Default::default();
     for (c, k, s, hw, grad_x) in [
         ([1, 16], 8, 4, [86, 155], false),
