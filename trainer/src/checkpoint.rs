@@ -8,7 +8,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use burn::module::Module;
+use burn::module::{AutodiffModule, Module};
 use burn::optim::Optimizer;
 use burn::record::{FullPrecisionSettings, NamedMpkBytesRecorder, Recorder};
 use burn::tensor::backend::AutodiffBackend;
@@ -172,6 +172,16 @@ pub fn save<B: AutodiffBackend, O: Optimizer<Policy<B>, B>>(
     file.sync_all().map_err(io)?;
     drop(file);
     std::fs::rename(&tmp, path).map_err(io)
+}
+
+/// The network of a checkpoint for inference (its normalisation statistics are in the
+/// returned metadata's `norm`), whatever its model.
+pub fn load_policy<B: AutodiffBackend>(
+    path: &Path,
+    device: &B::Device,
+) -> Result<(Policy<B::InnerBackend>, CheckpointMeta), CheckpointError> {
+    let loaded = load::<B, crate::train::Adapter<B>>(path, None, None, device)?;
+    Ok((loaded.model.valid(), loaded.meta))
 }
 
 /// Reads `path`, checking magic, version, lengths, checksum and (if given) the model kind,

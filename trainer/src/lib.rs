@@ -7,6 +7,7 @@
 
 pub mod checkpoint;
 pub mod env;
+pub mod eval;
 pub mod model;
 pub mod ppo;
 pub mod tensorboard;

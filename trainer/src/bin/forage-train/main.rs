@@ -2,6 +2,7 @@
 //! running `forage-sim` over shared memory (`--ipc`). The backend is named here alone.
 
 mod bench;
+mod eval;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -45,6 +46,8 @@ enum Command {
     Models,
     /// Speed: forward and train step per model, and the split of a PPO iteration.
     Bench(bench::BenchArgs),
+    /// Track 1 evaluation of a checkpoint (or of every checkpoint of a run) at d = 5.
+    Eval(eval::EvalArgs),
 }
 
 #[derive(clap::Args)]
@@ -119,6 +122,7 @@ fn main() -> Result<()> {
     match cli.command {
         Some(Command::Models) => models(),
         Some(Command::Bench(args)) => bench::run::<Backend>(&args),
+        Some(Command::Eval(args)) => eval::run::<Backend>(&args),
         None => train(cli.train),
     }
 }
