@@ -135,3 +135,58 @@ fn a_corrupt_checkpoint_is_refused_with_a_message() {
     assert!(stderr.contains("truncated or corrupt"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn phase_two_starts_from_a_phase_one_checkpoint() {
+    let base = std::env::temp_dir().join(format!("forage-train-phases-{}", std::process::id()));
+    let (phase1, phase2) = (base.join("phase1"), base.join("phase2"));
+    train(&phase1, &["--model", "simple-norm", "--steps", "32"]);
+    let output = Command::new(binary("forage-train"))
+        .args([
+            "--envs",
+            "4",
+            "--buffer-size",
+            "32",
+            "--batch-size",
+            "16",
+            "--quiet",
+        ])
+        .args(["--steps", "32", "--model", "simple-glu-norm", "--init-from"])
+        .arg(&phase1)
+        .arg("--out")
+        .arg(&phase2)
+        .output()
+        .expect("forage-train runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("simple-glu-norm starts from")
+            && stderr.contains("encoder, policy head, value head, log-std, normalisation"),
+        "{stderr}"
+    );
+    // Another encoder family: refused, with both models named.
+    let output = Command::new(binary("forage-train"))
+        .args([
+            "--envs",
+            "4",
+            "--buffer-size",
+            "32",
+            "--steps",
+            "32",
+            "--model",
+            "nature",
+        ])
+        .arg("--init-from")
+        .arg(&phase1)
+        .arg("--out")
+        .arg(base.join("refused"))
+        .output()
+        .expect("forage-train runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(
+        stderr.contains("nature cannot start from simple-norm"),
+        "{stderr}"
+    );
+    let _ = std::fs::remove_dir_all(&base);
+}

@@ -265,6 +265,24 @@ impl<B: AutodiffBackend> Trainer<B> {
         Ok((t, meta.env))
     }
 
+    /// Starts this (fresh) learner from the weights of checkpoint `path` where the networks
+    /// share parts ([`Policy::adopt`]), and from its normalisation statistics when both
+    /// models normalise. Optimiser state, counters and the learning-rate schedule start anew.
+    /// Returns the parts taken.
+    pub fn init_from(&mut self, path: &std::path::Path) -> Result<Vec<&'static str>, TrainError> {
+        let loaded = checkpoint::load::<B, Adapter<B>>(path, None, None, &self.device)?;
+        let fresh = self.model.clone();
+        let (model, mut taken) = fresh
+            .adopt(&self.model_config, loaded.model, &loaded.meta.model)
+            .map_err(|e| TrainError::Config(format!("--init-from {}: {e}", path.display())))?;
+        self.model = model;
+        if self.model_config.kind.normalises() && loaded.meta.model.kind.normalises() {
+            self.norm = loaded.meta.norm;
+            taken.push("normalisation statistics");
+        }
+        Ok(taken)
+    }
+
     /// Writes a checkpoint of the learner and of the arenas' state `env` (from
     /// [`VecEnv::save_state`]) to `path`.
     pub fn save(&self, path: &std::path::Path, env: Option<String>) -> Result<(), CheckpointError> {

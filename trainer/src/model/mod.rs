@@ -200,6 +200,52 @@ impl PolicyConfig {
 }
 
 impl<B: Backend> Policy<B> {
+    /// This network with the weights of `from` wherever the two have the same part: the
+    /// encoder, the GLU block (when both have one), both heads and the log-std. Phase 2 of
+    /// the seed's Track 1 recipe: `simple-norm` trained first, then `simple-glu-norm` from it
+    /// with a new GLU block. Returns the network and the names of the parts taken.
+    ///
+    /// # Errors
+    /// When the encoders differ (another family, frame size or width): nothing would carry.
+    pub fn adopt(
+        self,
+        mine: &PolicyConfig,
+        from: Policy<B>,
+        theirs: &PolicyConfig,
+    ) -> Result<(Policy<B>, Vec<&'static str>), String> {
+        let family = |k: ModelKind| match k {
+            ModelKind::ResnetGlu => "resnet",
+            ModelKind::Nature => "nature",
+            _ => "simple",
+        };
+        let shape = |c: &PolicyConfig| (family(c.kind), c.height, c.width, c.hidden, c.action_dims);
+        if shape(mine) != shape(theirs) {
+            return Err(format!(
+                "{} cannot start from {}: expected the same encoder (family, frame, width,                  actions), got {:?} and {:?}",
+                mine.kind.name(),
+                theirs.kind.name(),
+                shape(mine),
+                shape(theirs)
+            ));
+        }
+        let mut taken = vec!["encoder", "policy head", "value head", "log-std"];
+        let glu = match (self.glu, from.glu) {
+            (Some(_), Some(theirs)) => {
+                taken.insert(1, "GLU block");
+                Some(theirs)
+            }
+            (mine, _) => mine,
+        };
+        let policy = Policy {
+            encoder: from.encoder,
+            glu,
+            policy_head: from.policy_head,
+            value_head: from.value_head,
+            log_std: from.log_std,
+        };
+        Ok((policy, taken))
+    }
+
     /// Action means `[batch, 3]` and values `[batch]` of frames `[batch, 1, 86, 155]`
     /// (already scaled or normalised).
     pub fn forward(&self, frames: Tensor<B, 4>) -> (Tensor<B, 2>, Tensor<B, 1>) {
@@ -224,6 +270,54 @@ mod tests {
     use burn::backend::NdArray;
 
     type B = NdArray;
+
+    fn values(t: Tensor<B, 1>) -> Vec<f32> {
+        t.into_data().to_vec().unwrap()
+    }
+
+    #[test]
+    fn phase_two_takes_the_shared_parts_and_keeps_its_new_glu() {
+        let device = Default::default();
+        let (c1, c2) = (
+            PolicyConfig::new(ModelKind::SimpleNorm).with_seed(1),
+            PolicyConfig::new(ModelKind::SimpleGluNorm).with_seed(2),
+        );
+        let (phase1, phase2) = (c1.init::<B>(&device), c2.init::<B>(&device));
+        let z = Tensor::<B, 2>::ones([1, 256], &device);
+        let glu_out =
+            |p: &Policy<B>| values(p.glu.as_ref().unwrap().forward(z.clone()).flatten(0, 1));
+        let glu_before = glu_out(&phase2);
+        let head = values(phase1.policy_head.weight.val().flatten(0, 1));
+        let x = Tensor::<B, 4>::ones([2, 1, 86, 155], &device);
+        let features = match &phase1.encoder {
+            Encoder::Simple(e) => e.forward(x.clone()),
+            _ => unreachable!(),
+        };
+        let (adopted, taken) = phase2.adopt(&c2, phase1, &c1).unwrap();
+        assert_eq!(
+            taken,
+            ["encoder", "policy head", "value head", "log-std"],
+            "no GLU in phase 1"
+        );
+        let Encoder::Simple(e) = &adopted.encoder else {
+            unreachable!()
+        };
+        let same = (e.forward(x) - features).abs().max().into_scalar();
+        assert_eq!(same, 0.0, "the encoder is phase 1's");
+        assert_eq!(values(adopted.policy_head.weight.val().flatten(0, 1)), head);
+        assert_eq!(
+            glu_out(&adopted),
+            glu_before,
+            "the GLU block is phase 2's own"
+        );
+
+        let resnet = PolicyConfig::new(ModelKind::ResnetGlu);
+        let err = resnet
+            .init::<B>(&device)
+            .adopt(&resnet, c1.init::<B>(&device), &c1)
+            .unwrap_err();
+        assert!(err.contains("cannot start from simple-norm"), "{err}");
+    }
 
     #[test]
     fn the_track_1_model_has_the_papers_layers_and_parameter_count() {

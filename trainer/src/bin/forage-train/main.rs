@@ -77,6 +77,12 @@ struct TrainArgs {
     /// Continue the run in this folder (or from this checkpoint file).
     #[arg(long)]
     resume: Option<PathBuf>,
+    /// Start a new run from the weights of this checkpoint (file or run folder) where the
+    /// networks share parts: phase 2 of the seed's recipe, e.g. `--model simple-glu-norm
+    /// --init-from runs/phase1` after a `simple-norm` run. Counters, Adam and the learning
+    /// rate start anew.
+    #[arg(long, conflicts_with = "resume")]
+    init_from: Option<PathBuf>,
     /// Decisions between checkpoints.
     #[arg(long, default_value_t = 20_000)]
     checkpoint_interval: u64,
@@ -220,14 +226,25 @@ fn train(mut args: TrainArgs) -> Result<()> {
             if let Some(lr) = args.learning_rate {
                 ppo.learning_rate = lr;
             }
-            Trainer::<Backend>::new(
+            let mut trainer = Trainer::<Backend>::new(
                 PolicyConfig::new(args.model),
                 ppo,
                 arenas,
                 frame,
                 args.seed,
                 &device,
-            )?
+            )?;
+            if let Some(from) = &args.init_from {
+                let path = checkpoint::resolve(from)?;
+                let taken = trainer.init_from(&path)?;
+                eprintln!(
+                    "forage-train: {} starts from {}: {}",
+                    args.model.name(),
+                    path.display(),
+                    taken.join(", ")
+                );
+            }
+            trainer
         }
     };
     let out = match (&args.out, &args.resume) {
