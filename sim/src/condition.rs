@@ -99,19 +99,28 @@ impl Default for ConditionSchedule {
 
 /// A `--condition` value that names no condition and no schedule.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
-#[error("condition {0:?} is unknown: expected normal, fog, clutter, contrast, rdk or mixed")]
+#[error(
+    "condition {0:?} is unknown: expected normal, fog, clutter, contrast, rdk, a comma-separated \
+     list of them, or mixed"
+)]
 pub struct UnknownCondition(pub String);
 
 impl ConditionSchedule {
-    /// The schedule a command line names: one condition for every arena (by name or code),
-    /// or `mixed`, every condition in turn over the arenas.
+    /// The schedule a command line names: one condition for every arena (by name or code);
+    /// a comma-separated list, taken in turn over the arenas (`normal,fog`: the Track 1
+    /// training conditions, half the arenas each); or `mixed`, all five in turn.
     pub fn parse(name: &str) -> Result<ConditionSchedule, UnknownCondition> {
         if name.trim().eq_ignore_ascii_case("mixed") {
             return Ok(ConditionSchedule::PerArena(Condition::ALL.to_vec()));
         }
-        Condition::parse(name)
-            .map(ConditionSchedule::Fixed)
-            .ok_or_else(|| UnknownCondition(name.to_string()))
+        let list = name
+            .split(',')
+            .map(|part| Condition::parse(part).ok_or_else(|| UnknownCondition(part.to_string())))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(match list.as_slice() {
+            [one] => ConditionSchedule::Fixed(*one),
+            _ => ConditionSchedule::PerArena(list),
+        })
     }
 
     /// The list behind the schedule (one element for `Fixed`).
@@ -140,6 +149,24 @@ impl ConditionSchedule {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn schedules_parse_from_names_lists_and_mixed() {
+        use ConditionSchedule::*;
+        assert_eq!(ConditionSchedule::parse("fog"), Ok(Fixed(Condition::Fog)));
+        assert_eq!(
+            ConditionSchedule::parse("normal, fog"),
+            Ok(PerArena(vec![Condition::Normal, Condition::Fog]))
+        );
+        assert_eq!(
+            ConditionSchedule::parse("MIXED"),
+            Ok(PerArena(Condition::ALL.to_vec()))
+        );
+        assert_eq!(
+            ConditionSchedule::parse("normal,smoke"),
+            Err(UnknownCondition("smoke".into()))
+        );
+    }
 
     #[test]
     fn codes_round_trip_and_gap_at_three() {

@@ -100,7 +100,8 @@ struct SnapshotArgs {
     /// Number of arenas (tiles).
     #[arg(long, default_value_t = 16)]
     envs: usize,
-    /// normal, fog, clutter, contrast, rdk, or mixed (arena i gets the i-th of all five).
+    /// normal, fog, clutter, contrast, rdk, a comma-separated list (arena i gets the i-th, in
+    /// turn), or mixed (all five).
     #[arg(long, default_value = "normal")]
     condition: String,
     /// Batch seed.

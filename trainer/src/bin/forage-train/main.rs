@@ -101,7 +101,8 @@ struct TrainArgs {
     /// Initial learning rate.
     #[arg(long)]
     learning_rate: Option<f64>,
-    /// Condition of the in-process arenas: normal, fog, clutter, contrast, rdk or mixed.
+    /// Condition of the in-process arenas: normal, fog, clutter, contrast, rdk, a list taken
+    /// in turn over the arenas (normal,fog: the Track 1 training pair), or mixed (all five).
     #[arg(long, default_value = "normal")]
     condition: String,
     /// Fix the target distance of the in-process arenas (no curriculum), e.g. 1 for an easy
