@@ -190,3 +190,62 @@ fn phase_two_starts_from_a_phase_one_checkpoint() {
     );
     let _ = std::fs::remove_dir_all(&base);
 }
+
+#[test]
+fn an_ml_agents_config_sets_the_run_and_flags_win() {
+    let base = std::env::temp_dir().join(format!("forage-train-config-{}", std::process::id()));
+    std::fs::create_dir_all(&base).unwrap();
+    let config = base.join("starter.yaml");
+    std::fs::write(
+        &config,
+        "behaviors:\n  Mouse:\n    trainer_type: ppo\n    hyperparameters:\n      \
+         batch_size: 8\n      buffer_size: 32\n      beta: 0.01\n      num_epoch: 1\n    \
+         network_settings:\n      normalize: true\n      vis_encode_type: simple\n    \
+         max_steps: 64\n    time_horizon: 16\n    threaded: true\n",
+    )
+    .unwrap();
+    let run = base.join("run");
+    let output = Command::new(binary("forage-train"))
+        .args(["--envs", "4", "--quiet", "--batch-size", "16", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .expect("forage-train runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    assert!(stderr.contains("threaded: ignored"), "{stderr}");
+    let written: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+    assert_eq!(written["model"]["kind"], "simple-norm");
+    let ppo = &written["ppo"];
+    assert_eq!(
+        (ppo["buffer_size"].as_u64(), ppo["max_steps"].as_u64()),
+        (Some(32), Some(64))
+    );
+    assert_eq!(
+        (ppo["time_horizon"].as_u64(), ppo["beta"].as_f64()),
+        (Some(16), Some(0.01))
+    );
+    assert_eq!(ppo["batch_size"], 16, "the flag beats the file");
+
+    std::fs::write(
+        &config,
+        "behaviors:\n  Mouse:\n    trainer_type: ppo\n    max_steps: -5\n",
+    )
+    .unwrap();
+    let output = Command::new(binary("forage-train"))
+        .args(["--envs", "4", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .expect("forage-train runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(
+        stderr.contains("behaviors.Mouse.max_steps: -5 is invalid"),
+        "{stderr}"
+    );
+    let _ = std::fs::remove_dir_all(&base);
+}

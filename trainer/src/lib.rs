@@ -8,6 +8,7 @@
 pub mod checkpoint;
 pub mod env;
 pub mod eval;
+pub mod mlagents;
 pub mod model;
 pub mod ppo;
 pub mod tensorboard;

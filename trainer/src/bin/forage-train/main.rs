@@ -15,6 +15,7 @@ use forage_sim::render::{BackendChoice, RenderConfig};
 use forage_sim::{BatchConfig, ConditionSchedule, CurriculumMode};
 use forage_train::checkpoint;
 use forage_train::env::{EnvError, InProcessEnv, IpcEnv, VecEnv};
+use forage_train::mlagents::{self, TrainerSettings};
 use forage_train::model::{ModelKind, PolicyConfig};
 use forage_train::ppo::PpoConfig;
 use forage_train::tensorboard::EventWriter;
@@ -77,6 +78,10 @@ struct TrainArgs {
     /// Continue the run in this folder (or from this checkpoint file).
     #[arg(long)]
     resume: Option<PathBuf>,
+    /// An ML-Agents trainer config (YAML): its behavior's hyperparameters, network settings,
+    /// reward signal, max_steps, time_horizon and checkpoint keys; flags given here win.
+    #[arg(long, conflicts_with = "resume")]
+    config: Option<PathBuf>,
     /// Start a new run from the weights of this checkpoint (file or run folder) where the
     /// networks share parts: phase 2 of the seed's recipe, e.g. `--model simple-glu-norm
     /// --init-from runs/phase1` after a `simple-norm` run. Counters, Adam and the learning
@@ -124,13 +129,17 @@ struct TrainArgs {
 }
 
 fn main() -> Result<()> {
-    let cli = Cli::parse();
+    let matches = <Cli as clap::CommandFactory>::command().get_matches();
+    let cli =
+        <Cli as clap::FromArgMatches>::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     single_threaded_matrix_products();
+    // A flag on the command line beats the --config file; a default does not.
+    let given = |id: &str| matches.value_source(id) == Some(clap::parser::ValueSource::CommandLine);
     match cli.command {
         Some(Command::Models) => models(),
         Some(Command::Bench(args)) => bench::run::<Backend>(&args),
         Some(Command::Eval(args)) => eval::run::<Backend>(&args),
-        None => train(cli.train),
+        None => train(cli.train, &given),
     }
 }
 
@@ -160,7 +169,62 @@ fn models() -> Result<()> {
     Ok(())
 }
 
-fn train(mut args: TrainArgs) -> Result<()> {
+/// The trainer settings of an ML-Agents config; `args` keeps what the command line gave.
+fn apply_config(
+    path: &Path,
+    args: &mut TrainArgs,
+    given: &dyn Fn(&str) -> bool,
+) -> Result<TrainerSettings> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading --config {}", path.display()))?;
+    let s = mlagents::parse(&text).with_context(|| format!("--config {}", path.display()))?;
+    for w in &s.warnings {
+        eprintln!("forage-train: {}: {w}", path.display());
+    }
+    if let (Some(model), false) = (s.model, given("model")) {
+        args.model = model;
+    }
+    if let (Some(steps), false) = (s.max_steps, given("steps")) {
+        args.steps = steps;
+    }
+    if let (Some(every), false) = (s.checkpoint_interval, given("checkpoint_interval")) {
+        args.checkpoint_interval = every;
+    }
+    if let (Some(keep), false) = (s.keep_checkpoints, given("keep_checkpoints")) {
+        args.keep_checkpoints = keep;
+    }
+    args.buffer_size = args.buffer_size.or(s.buffer_size);
+    args.batch_size = args.batch_size.or(s.batch_size);
+    args.num_epoch = args.num_epoch.or(s.num_epoch);
+    args.learning_rate = args.learning_rate.or(s.learning_rate);
+    eprintln!(
+        "forage-train: {}: behavior {:?}, model {}",
+        path.display(),
+        s.behavior,
+        args.model.name()
+    );
+    Ok(s)
+}
+
+/// The PPO settings only a config sets (no flag of their own).
+fn config_ppo(mut ppo: PpoConfig, s: &TrainerSettings) -> PpoConfig {
+    if let Some(v) = s.lr_schedule {
+        ppo.lr_schedule = v;
+    }
+    ppo.beta = s.beta.unwrap_or(ppo.beta);
+    ppo.epsilon = s.epsilon.unwrap_or(ppo.epsilon);
+    ppo.lambd = s.lambd.unwrap_or(ppo.lambd);
+    ppo.gamma = s.gamma.unwrap_or(ppo.gamma);
+    ppo.reward_scale = s.reward_scale.unwrap_or(ppo.reward_scale);
+    ppo.time_horizon = s.time_horizon.unwrap_or(ppo.time_horizon);
+    ppo
+}
+
+fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
+    let settings = match &args.config.clone() {
+        Some(path) => Some(apply_config(path, &mut args, given)?),
+        None => None,
+    };
     if args.ci {
         // Two cores: few arenas, short rollouts, one epoch; Mesa gets one thread so that
         // the trainer's pool and the rasteriser do not fight over the cores.
@@ -210,6 +274,9 @@ fn train(mut args: TrainArgs) -> Result<()> {
         }
         None => {
             let mut ppo = PpoConfig::new().with_max_steps(args.steps);
+            if let Some(s) = &settings {
+                ppo = config_ppo(ppo, s);
+            }
             let default_buffer = if arenas * 64 >= 4096 {
                 4096
             } else {
@@ -228,7 +295,12 @@ fn train(mut args: TrainArgs) -> Result<()> {
                 ppo.learning_rate = lr;
             }
             let mut trainer = Trainer::<Backend>::new(
-                PolicyConfig::new(args.model),
+                PolicyConfig::new(args.model).with_hidden(
+                    settings
+                        .as_ref()
+                        .and_then(|s| s.hidden_units)
+                        .unwrap_or(256),
+                ),
                 ppo,
                 arenas,
                 frame,

@@ -1,0 +1,30 @@
+# Track 1, phase 1 (the seed's appendix, table "PPO training hyperparameters"): the SimpleCNN
+# backbone with observation normalisation, 1.4M decisions.
+#   forage-train --config trainer/configs/track1-phase1.yaml --condition normal,fog --out runs/phase1
+# An ML-Agents trainer config; `forage_model` is forage's own key (ML-Agents has no GLU model).
+behaviors:
+  Mouse:
+    trainer_type: ppo
+    hyperparameters:
+      batch_size: 128
+      buffer_size: 4096
+      learning_rate: 9.0e-5
+      learning_rate_schedule: linear
+      beta: 0.005
+      epsilon: 0.2
+      lambd: 0.95
+      num_epoch: 3
+    network_settings:
+      normalize: true
+      hidden_units: 256
+      num_layers: 1
+      vis_encode_type: simple
+      forage_model: simple-norm
+    reward_signals:
+      extrinsic:
+        gamma: 0.99
+        strength: 1.0
+    max_steps: 1400000
+    time_horizon: 64
+    checkpoint_interval: 20000
+    keep_checkpoints: 0

@@ -1,0 +1,30 @@
+# Track 1, phase 2: the GLU block added to the best phase-1 checkpoint, 350,000 more decisions.
+#   forage-train --config trainer/configs/track1-phase2.yaml --condition normal,fog \
+#       --init-from runs/phase1/checkpoints/step-NNNNNNNNNN.ckpt --out runs/phase2
+# (pick the checkpoint with `forage-train eval --checkpoint runs/phase1 --all-checkpoints`).
+behaviors:
+  Mouse:
+    trainer_type: ppo
+    hyperparameters:
+      batch_size: 128
+      buffer_size: 4096
+      learning_rate: 9.0e-5
+      learning_rate_schedule: linear
+      beta: 0.005
+      epsilon: 0.2
+      lambd: 0.95
+      num_epoch: 3
+    network_settings:
+      normalize: true
+      hidden_units: 256
+      num_layers: 1
+      vis_encode_type: simple
+      forage_model: simple-glu-norm
+    reward_signals:
+      extrinsic:
+        gamma: 0.99
+        strength: 1.0
+    max_steps: 350000
+    time_horizon: 64
+    checkpoint_interval: 20000
+    keep_checkpoints: 0
