@@ -10,6 +10,7 @@ pub mod env;
 pub mod eval;
 pub mod mlagents;
 pub mod model;
+pub mod plot;
 pub mod ppo;
 pub mod tensorboard;
 pub mod train;

@@ -49,6 +49,39 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Track 1 evaluation of a checkpoint (or of every checkpoint of a run) at d = 5.
     Eval(eval::EvalArgs),
+    /// Learning curves of a run (success, return, curriculum distance, decisions/s) as a PNG.
+    Plot(PlotArgs),
+}
+
+#[derive(clap::Args)]
+struct PlotArgs {
+    /// A run folder (its progress.csv) or a progress.csv file.
+    run: PathBuf,
+    /// The PNG [default: curves.png in the run folder].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// A TrueType font for the labels [default: DejaVu Sans or another common one].
+    #[arg(long)]
+    font: Option<PathBuf>,
+}
+
+fn plot(args: &PlotArgs) -> Result<()> {
+    let csv = if args.run.is_dir() {
+        args.run.join("progress.csv")
+    } else {
+        args.run.clone()
+    };
+    let folder = csv
+        .parent()
+        .map_or_else(|| PathBuf::from("."), Path::to_path_buf);
+    let png = args
+        .out
+        .clone()
+        .unwrap_or_else(|| folder.join("curves.png"));
+    let title = format!("forage-train: {}", folder.display());
+    forage_train::plot::plot(&csv, &png, &title, args.font.as_deref())?;
+    println!("{}", png.display());
+    Ok(())
 }
 
 #[derive(clap::Args)]
@@ -139,6 +172,7 @@ fn main() -> Result<()> {
         Some(Command::Models) => models(),
         Some(Command::Bench(args)) => bench::run::<Backend>(&args),
         Some(Command::Eval(args)) => eval::run::<Backend>(&args),
+        Some(Command::Plot(args)) => plot(&args),
         None => train(cli.train, &given),
     }
 }
