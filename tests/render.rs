@@ -1,9 +1,12 @@
-//! The renderer, judged on its pixels. Needs a graphics adapter (lavapipe on CI).
+//! The renderer, judged on its pixels: every test runs on both backends (`mod cpu`, `mod wgpu`
+//! at the end). The wgpu half needs a graphics adapter (lavapipe on CI).
 
 mod common;
 
 use common::batch;
-use forage_sim::render::{PerturbationStrength, RenderConfig, RenderError, Renderer};
+use forage_sim::render::{
+    PerturbationStrength, RenderConfig, RenderError, Renderer, RendererChoice,
+};
 use forage_sim::{
     ArenaBatch, BatchConfig, Condition, ConditionSchedule, CurriculumMode, StepBuffers,
 };
@@ -21,9 +24,21 @@ fn eval_batch(n: usize, seed: u64, distance: f32, conditions: ConditionSchedule)
     })
 }
 
+/// The default settings on `renderer`.
+fn on(renderer: RendererChoice) -> RenderConfig {
+    RenderConfig {
+        renderer,
+        ..RenderConfig::default()
+    }
+}
+
+fn renderer(b: &ArenaBatch, config: RenderConfig) -> Renderer {
+    Renderer::new(config, b)
+        .expect("a graphics adapter (apt-get install mesa-vulkan-drivers libvulkan1)")
+}
+
 fn render(b: &ArenaBatch, config: RenderConfig) -> Vec<u8> {
-    let mut r = Renderer::new(config, b)
-        .expect("a graphics adapter (apt-get install mesa-vulkan-drivers libvulkan1)");
+    let mut r = renderer(b, config);
     let mut frames = vec![0u8; b.len() * W * H];
     r.render(b, &mut frames).unwrap();
     frames
@@ -50,7 +65,11 @@ fn face_targets(b: &mut ArenaBatch) {
 /// Two arenas of one batch posed alike, facing the first one's target, whose targets lie far
 /// apart (more than the half field of view of 28 degrees): the second cannot see its own
 /// target, so where the two frames differ is exactly the first one's target.
-fn posed_pair(condition: Condition, distance: f32) -> (ArenaBatch, Vec<u8>, usize, usize) {
+fn posed_pair(
+    on: RenderConfig,
+    condition: Condition,
+    distance: f32,
+) -> (ArenaBatch, Vec<u8>, usize, usize) {
     let n = 16;
     let mut b = eval_batch(n, 21, distance, ConditionSchedule::Fixed(condition));
     let bearing = |i: usize| b.arenas()[i].target().z.atan2(b.arenas()[i].target().x);
@@ -61,7 +80,7 @@ fn posed_pair(condition: Condition, distance: f32) -> (ArenaBatch, Vec<u8>, usiz
     let yaw = bearing(a);
     b.place_agent(a, 0.0, 0.0, yaw);
     b.place_agent(other, 0.0, 0.0, yaw);
-    let frames = render(&b, RenderConfig::default());
+    let frames = render(&b, on);
     (b, frames, a, other)
 }
 
@@ -80,9 +99,8 @@ fn target_pixels(frames: &[u8], a: usize, other: usize) -> (Vec<(usize, usize)>,
     (mask, mean)
 }
 
-#[test]
-fn the_target_sits_at_the_centre_when_faced_and_is_gone_when_not() {
-    let (mut b, frames, a, other) = posed_pair(Condition::Normal, 3.0);
+fn the_target_sits_at_the_centre_when_faced_and_is_gone_when_not(r: RendererChoice) {
+    let (mut b, frames, a, other) = posed_pair(on(r), Condition::Normal, 3.0);
     let (mask, contrast) = target_pixels(&frames, a, other);
     // A sphere of 0.3 at 3 units: about 14.6 pixels of radius, ~670 pixels.
     assert!(
@@ -103,7 +121,7 @@ fn the_target_sits_at_the_centre_when_faced_and_is_gone_when_not() {
     for i in 0..b.len() {
         b.place_agent(i, 0.0, 0.0, std::f32::consts::PI);
     }
-    let away = render(&b, RenderConfig::default());
+    let away = render(&b, on(r));
     for i in 1..b.len() {
         assert!(
             frame(&away, i) == frame(&away, 0),
@@ -112,26 +130,21 @@ fn the_target_sits_at_the_centre_when_faced_and_is_gone_when_not() {
     }
 }
 
-#[test]
-fn a_pose_renders_the_same_tile_whatever_the_batch_size_or_slot() {
+fn a_pose_renders_the_same_tile_whatever_the_batch_size_or_slot(r: RendererChoice) {
     // Arena 3 of seed 7 has seed 10, like arena 0 of seed 10: same target.
     let mut big = eval_batch(5, 7, 2.0, ConditionSchedule::Fixed(Condition::Normal));
     let mut one = eval_batch(1, 10, 2.0, ConditionSchedule::Fixed(Condition::Normal));
     big.place_agent(3, 0.4, -0.3, 0.2);
     one.place_agent(0, 0.4, -0.3, 0.2);
-    let (fb, fo) = (
-        render(&big, RenderConfig::default()),
-        render(&one, RenderConfig::default()),
-    );
+    let (fb, fo) = (render(&big, on(r)), render(&one, on(r)));
     assert!(frame(&fb, 3) == frame(&fo, 0), "same pose, different tile");
     // Different poses differ.
     big.place_agent(2, 0.4, -0.3, 1.2);
-    let fb = render(&big, RenderConfig::default());
+    let fb = render(&big, on(r));
     assert!(frame(&fb, 2) != frame(&fb, 3));
 }
 
-#[test]
-fn rendering_is_deterministic_byte_for_byte() {
+fn rendering_is_deterministic_byte_for_byte(r: RendererChoice) {
     let make = || {
         let mut b = eval_batch(
             6,
@@ -147,25 +160,21 @@ fn rendering_is_deterministic_byte_for_byte() {
         b
     };
     let (a, b) = (make(), make());
-    let mut r = Renderer::new(RenderConfig::default(), &a).unwrap();
+    let mut first = renderer(&a, on(r));
     let mut f1 = vec![0u8; 6 * W * H];
     let mut f2 = vec![0u8; 6 * W * H];
-    r.render(&a, &mut f1).unwrap();
-    r.render(&b, &mut f2).unwrap();
+    first.render(&a, &mut f1).unwrap();
+    first.render(&b, &mut f2).unwrap();
     assert!(f1 == f2);
-    assert!(
-        f1 == render(&a, RenderConfig::default()),
-        "a second renderer disagrees"
-    );
+    assert!(f1 == render(&a, on(r)), "a second renderer disagrees");
 }
 
-#[test]
-fn fog_lowers_the_targets_contrast() {
+fn fog_lowers_the_targets_contrast(r: RendererChoice) {
     // From 3 units on (5 is the evaluation's distance): nearer, the target stands in thin fog
     // and far hills behind it, fogged brighter, keep 70% of its contrast.
     for distance in [3.0, 5.0] {
-        let (_, clear, a, other) = posed_pair(Condition::Normal, distance);
-        let (_, foggy, fa, fother) = posed_pair(Condition::Fog, distance);
+        let (_, clear, a, other) = posed_pair(on(r), Condition::Normal, distance);
+        let (_, foggy, fa, fother) = posed_pair(on(r), Condition::Fog, distance);
         assert_eq!((a, other), (fa, fother), "same seeds pick the same pair");
         let (_, clear) = target_pixels(&clear, a, other);
         let (_, foggy) = target_pixels(&foggy, a, other);
@@ -176,14 +185,13 @@ fn fog_lowers_the_targets_contrast() {
     }
 }
 
-#[test]
-fn contrast_mode_hides_the_terrain() {
+fn contrast_mode_hides_the_terrain(r: RendererChoice) {
     let bare = RenderConfig {
         strength: PerturbationStrength {
             contrast: 0.0,
             ..PerturbationStrength::default()
         },
-        ..RenderConfig::default()
+        ..on(r)
     };
     let mut normal = eval_batch(1, 2, 4.0, ConditionSchedule::Fixed(Condition::Normal));
     let mut hidden = eval_batch(1, 2, 4.0, ConditionSchedule::Fixed(Condition::Contrast));
@@ -214,23 +222,22 @@ fn contrast_mode_hides_the_terrain() {
     // At full strength the animated noise modulates the frame.
     let mut full = eval_batch(1, 2, 4.0, ConditionSchedule::Fixed(Condition::Contrast));
     full.place_agent(0, 0.0, 0.0, 2.0);
-    let f = render(&full, RenderConfig::default());
+    let f = render(&full, on(r));
     assert!(spread(&f, 60..86) > 10);
 }
 
-#[test]
-fn rdk_dots_move_from_step_to_step_and_normal_frames_do_not() {
+fn rdk_dots_move_from_step_to_step_and_normal_frames_do_not(r: RendererChoice) {
     for (condition, should_change) in [(Condition::Rdk, true), (Condition::Normal, false)] {
         let mut b = eval_batch(1, 8, 4.0, ConditionSchedule::Fixed(condition));
         b.place_agent(0, 0.0, 0.0, 2.0);
-        let mut r = Renderer::new(RenderConfig::default(), &b).unwrap();
+        let mut drawer = renderer(&b, on(r));
         let mut before = vec![0u8; W * H];
         let mut after = vec![0u8; W * H];
-        r.render(&b, &mut before).unwrap();
+        drawer.render(&b, &mut before).unwrap();
         // Standing still: only the perturbation can change the frame.
         b.step(&[[0.0, 0.0, 0.0]], &mut StepBuffers::new(1).as_outputs())
             .unwrap();
-        r.render(&b, &mut after).unwrap();
+        drawer.render(&b, &mut after).unwrap();
         let changed = before.iter().zip(&after).filter(|(x, y)| x != y).count();
         if should_change {
             assert!(changed > 100, "{changed} pixels changed under RDK");
@@ -246,8 +253,7 @@ fn rdk_dots_move_from_step_to_step_and_normal_frames_do_not() {
     }
 }
 
-#[test]
-fn conditions_never_leak_into_neighbouring_tiles() {
+fn conditions_never_leak_into_neighbouring_tiles(r: RendererChoice) {
     let n = Condition::ALL.len();
     let mut mixed = eval_batch(
         n,
@@ -256,11 +262,11 @@ fn conditions_never_leak_into_neighbouring_tiles() {
         ConditionSchedule::PerArena(Condition::ALL.to_vec()),
     );
     face_targets(&mut mixed);
-    let all = render(&mixed, RenderConfig::default());
+    let all = render(&mixed, on(r));
     for (i, c) in Condition::ALL.into_iter().enumerate() {
         let mut alone = eval_batch(1, 40 + i as u64, 3.0, ConditionSchedule::Fixed(c));
         face_targets(&mut alone);
-        let f = render(&alone, RenderConfig::default());
+        let f = render(&alone, on(r));
         assert!(
             frame(&all, i) == frame(&f, 0),
             "{c} tile differs inside a mixed batch"
@@ -268,20 +274,25 @@ fn conditions_never_leak_into_neighbouring_tiles() {
     }
 }
 
-#[test]
-fn a_wrong_frame_buffer_is_refused() {
+fn a_wrong_frame_buffer_or_batch_is_refused(r: RendererChoice) {
     let b = eval_batch(2, 1, 1.0, ConditionSchedule::default());
-    let mut r = Renderer::new(RenderConfig::default(), &b).unwrap();
+    let mut drawer = renderer(&b, on(r));
     let mut short = vec![0u8; 2 * W * H - 1];
-    let err = r.render(&b, &mut short).unwrap_err();
+    let err = drawer.render(&b, &mut short).unwrap_err();
     assert!(
         matches!(err, RenderError::FrameBuffer { got, expected } if got == 2 * W * H - 1 && expected == 2 * W * H)
     );
     assert!(err.to_string().contains("26659"), "{err}");
+    let three = eval_batch(3, 1, 1.0, ConditionSchedule::default());
+    let mut frames = vec![0u8; 3 * W * H];
+    let err = drawer.render(&three, &mut frames).unwrap_err();
+    assert!(
+        matches!(err, RenderError::ArenaCount { got: 3, expected: 2 }),
+        "{err}"
+    );
 }
 
-#[test]
-fn hills_rise_above_the_horizon_and_the_clearing_stays_flat() {
+fn hills_rise_above_the_horizon_and_the_clearing_stays_flat(r: RendererChoice) {
     // No trees, the target out of sight: only ground, hills, walls and sky.
     let looking_out = |relief_amplitude: f32| {
         let mut config = BatchConfig {
@@ -295,7 +306,7 @@ fn hills_rise_above_the_horizon_and_the_clearing_stays_flat() {
         for (i, yaw) in [0.0f32, 1.6, 3.1, -1.6].into_iter().enumerate() {
             b.place_agent(i, 2.0, 0.0, yaw);
         }
-        render(&b, RenderConfig::default())
+        render(&b, on(r))
     };
     let (flat, hilly) = (looking_out(0.0), looking_out(3.0));
     // Rows from the horizon (row 43 looks down a little) up: hills seen where sky was.
@@ -322,3 +333,27 @@ fn hills_rise_above_the_horizon_and_the_clearing_stays_flat() {
         );
     }
 }
+
+/// Each test above, once on each backend.
+macro_rules! on_both_backends {
+    ($($name:ident),* $(,)?) => {
+        mod cpu {
+            $(#[test] fn $name() { super::$name(forage_sim::render::RendererChoice::Cpu) })*
+        }
+        mod wgpu {
+            $(#[test] fn $name() { super::$name(forage_sim::render::RendererChoice::Wgpu) })*
+        }
+    };
+}
+
+on_both_backends!(
+    the_target_sits_at_the_centre_when_faced_and_is_gone_when_not,
+    a_pose_renders_the_same_tile_whatever_the_batch_size_or_slot,
+    rendering_is_deterministic_byte_for_byte,
+    fog_lowers_the_targets_contrast,
+    contrast_mode_hides_the_terrain,
+    rdk_dots_move_from_step_to_step_and_normal_frames_do_not,
+    conditions_never_leak_into_neighbouring_tiles,
+    a_wrong_frame_buffer_or_batch_is_refused,
+    hills_rise_above_the_horizon_and_the_clearing_stays_flat,
+);

@@ -122,9 +122,11 @@ pub struct RenderBenchResult {
     pub sps: f64,
     /// Milliseconds per batch.
     pub ms: f64,
-    /// `Vulkan` or `Gl`.
+    /// `cpu` or `wgpu`.
+    pub renderer: &'static str,
+    /// `native` (the CPU renderer), `Vulkan` or `Gl`.
     pub backend: String,
-    /// Adapter name.
+    /// Adapter name (the CPU renderer: its threads).
     pub adapter: String,
 }
 
@@ -179,7 +181,7 @@ pub fn render(
         batches += 1;
     }
     let seconds = start.elapsed().as_secs_f64();
-    let info = renderer.adapter().clone();
+    let info = renderer.info().clone();
     Ok(RenderBenchResult {
         bench: match (work, with_physics) {
             (_, true) => "step",
@@ -194,7 +196,8 @@ pub fn render(
         },
         sps: (batches * envs as u64) as f64 / seconds,
         ms: seconds * 1e3 / batches as f64,
-        backend: format!("{:?}", info.backend),
-        adapter: info.name,
+        renderer: info.renderer,
+        backend: info.backend,
+        adapter: info.adapter,
     })
 }

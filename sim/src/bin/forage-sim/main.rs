@@ -9,7 +9,9 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use forage_sim::bench::{self, RenderWork};
-use forage_sim::render::{list_adapters, AdapterSummary, BackendChoice, RenderConfig, Renderer};
+use forage_sim::render::{
+    list_adapters, resolve, AdapterSummary, BackendChoice, RenderConfig, Renderer, RendererChoice,
+};
 use forage_sim::snapshot::{contact_sheet, write_gif, Wanderer};
 use forage_sim::{
     ArenaBatch, BatchConfig, Condition, ConditionSchedule, CurriculumMode, StepBuffers,
@@ -23,8 +25,9 @@ use forage_sim::{
              over shared memory"
 )]
 struct Cli {
-    /// Threads Mesa's CPU rasteriser may use (sets LP_NUM_THREADS; default: every core), so that
-    /// simulator and trainer can share a small machine. No effect on a GPU.
+    /// Threads the renderer may use (default: every core): the CPU renderer's pool, and Mesa's
+    /// rasteriser under wgpu (LP_NUM_THREADS), so that simulator and trainer can share a small
+    /// machine. No effect on a GPU's own threads.
     #[arg(long, global = true)]
     render_threads: Option<usize>,
     #[command(subcommand)]
@@ -37,7 +40,7 @@ struct Cli {
 enum Command {
     /// Throughput: physics and rules alone, or (--render) the renderer and the whole step.
     Bench(BenchArgs),
-    /// The graphics adapters found, and the one `--backend` picks.
+    /// The graphics adapters found, the one `--backend` picks, and the renderer `auto` takes.
     Info {
         /// Adapter choice.
         #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
@@ -84,7 +87,11 @@ struct BenchArgs {
         default_value = "normal,fog,clutter,contrast,rdk"
     )]
     conditions: Vec<String>,
-    /// Adapter choice for --render.
+    /// Renderers for --render and --ipc, comma-separated (auto, cpu, wgpu): with several,
+    /// each measurement is made on each, side by side.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "auto")]
+    renderer: Vec<RendererChoice>,
+    /// Adapter choice of the wgpu renderer.
     #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
     backend: BackendChoice,
     /// Seconds timed per measurement (plus a tenth as warm-up).
@@ -116,7 +123,10 @@ struct SnapshotArgs {
     /// Output PNG.
     #[arg(long)]
     out: PathBuf,
-    /// Adapter choice.
+    /// Renderer.
+    #[arg(long, value_enum, default_value_t = RendererChoice::Auto)]
+    renderer: RendererChoice,
+    /// Adapter choice of the wgpu renderer.
     #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
     backend: BackendChoice,
 }
@@ -135,7 +145,10 @@ struct RecordArgs {
     /// Output GIF.
     #[arg(long)]
     out: PathBuf,
-    /// Adapter choice.
+    /// Renderer.
+    #[arg(long, value_enum, default_value_t = RendererChoice::Auto)]
+    renderer: RendererChoice,
+    /// Adapter choice of the wgpu renderer.
     #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
     backend: BackendChoice,
 }
@@ -150,31 +163,41 @@ fn main() -> Result<()> {
         }
     }
     let cli = Cli::parse();
-    if let Some(threads) = cli.render_threads {
-        if threads == 0 {
-            bail!("--render-threads 0 is invalid: expected at least 1 thread");
+    let threads = match cli.render_threads {
+        Some(0) => bail!("--render-threads 0 is invalid: expected at least 1 thread"),
+        Some(threads) => {
+            // Read by Mesa when the first device opens; no other thread runs yet.
+            std::env::set_var("LP_NUM_THREADS", threads.to_string());
+            threads
         }
-        // Read by Mesa when the first device opens; no other thread runs yet.
-        std::env::set_var("LP_NUM_THREADS", threads.to_string());
-    }
+        None => RenderConfig::default().threads,
+    };
+    let render = |renderer: RendererChoice, backend: BackendChoice| RenderConfig {
+        renderer,
+        backend,
+        threads,
+        ..RenderConfig::default()
+    };
     match cli.command {
-        None => serve::run_serve(&cli.serve),
-        Some(Command::Serve(args)) => serve::run_serve(&args),
+        None => serve::run_serve(&cli.serve, threads),
+        Some(Command::Serve(args)) => serve::run_serve(&args, threads),
         Some(Command::Client(args)) => serve::run_client(&args),
-        Some(Command::Bench(args)) if args.render => run_render_bench(&args),
+        Some(Command::Bench(args)) if args.render => run_render_bench(&args, threads),
         Some(Command::Bench(args)) if args.ipc => serve::run_ipc_bench(&serve::IpcBench {
             envs: args.envs.clone().unwrap_or_else(|| vec![16, 64, 256]),
             threads: *args.threads.first().context("--threads needs a value")?,
+            render_threads: cli.render_threads,
             split: args.split,
             spin: args.spin,
+            renderers: args.renderer.clone(),
             backend: args.backend,
             seconds: duration(args.seconds)?.as_secs_f64(),
             json: args.json,
         }),
         Some(Command::Bench(args)) => run_physics_bench(&args),
         Some(Command::Info { backend, json }) => run_info(backend, json),
-        Some(Command::Snapshot(args)) => run_snapshot(&args),
-        Some(Command::Record(args)) => run_record(&args),
+        Some(Command::Snapshot(args)) => run_snapshot(&args, render(args.renderer, args.backend)),
+        Some(Command::Record(args)) => run_record(&args, render(args.renderer, args.backend)),
     }
 }
 
@@ -218,7 +241,7 @@ fn run_physics_bench(args: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
-fn run_render_bench(args: &BenchArgs) -> Result<()> {
+fn run_render_bench(args: &BenchArgs, render_threads: usize) -> Result<()> {
     let duration = duration(args.seconds)?;
     let envs = args.envs.clone().unwrap_or_else(|| vec![1, 16, 64, 256]);
     let conditions = args
@@ -233,54 +256,71 @@ fn run_render_bench(args: &BenchArgs) -> Result<()> {
         })
         .collect::<Result<Vec<_>>>()?;
     let threads = *args.threads.first().context("--threads needs a value")?;
-    let config = || RenderConfig {
-        backend: args.backend,
-        ..RenderConfig::default()
-    };
-    let run = |n: usize, work: RenderWork, physics: bool| {
-        bench::render(n, threads, work, physics, config(), duration)
+    let run = |n: usize, renderer: RendererChoice, work: RenderWork, physics: bool| {
+        let config = RenderConfig {
+            renderer,
+            backend: args.backend,
+            threads: render_threads,
+            ..RenderConfig::default()
+        };
+        bench::render(n, threads, work, physics, config, duration)
             .map_err(|e| anyhow::anyhow!("{e}"))
-            .with_context(|| format!("render benchmark of {n} arenas"))
+            .with_context(|| format!("{} render benchmark of {n} arenas", renderer.name()))
     };
+    let renderers = &args.renderer;
     let mut header_done = false;
     for &n in &envs {
-        let empty = run(n, RenderWork::Empty, false)?;
+        // One row per measurement, one column per renderer.
+        let mut rows: Vec<(String, Vec<f64>)> = Vec::new();
+        let mut names = Vec::new();
+        for (k, &renderer) in renderers.iter().enumerate() {
+            let mut record = |label: String, r: &bench::RenderBenchResult| -> Result<()> {
+                if args.json {
+                    println!("{}", serde_json::to_string(r)?);
+                }
+                match rows.iter_mut().find(|(l, _)| *l == label) {
+                    Some((_, v)) => v.push(r.sps),
+                    None => rows.push((label, vec![r.sps])),
+                }
+                Ok(())
+            };
+            let empty = run(n, renderer, RenderWork::Empty, false)?;
+            record("empty".into(), &empty)?;
+            if names.len() == k {
+                names.push(format!("{} ({})", empty.renderer, empty.adapter));
+            }
+            for &c in &conditions {
+                let r = run(n, renderer, RenderWork::Scene(c), false)?;
+                record(c.name().into(), &r)?;
+            }
+            let step = run(n, renderer, RenderWork::Scene(Condition::Normal), true)?;
+            record("step".into(), &step)?;
+        }
         if args.json {
-            println!("{}", serde_json::to_string(&empty)?);
-        } else if !header_done {
+            continue;
+        }
+        if !header_done {
             println!(
-                "renderer on {} ({}), {:.1} s each; ratio = frames/s over the empty pass",
-                empty.adapter, empty.backend, args.seconds
+                "frames/s by renderer, {:.1} s each; step = decisions/s of physics ({threads} \
+                 thr) + render into the frame buffer",
+                args.seconds
             );
-            println!(
-                "{:>6} {:>10} {:>12} {:>12} {:>7}",
-                "envs", "condition", "frames/s", "empty fps", "ratio"
-            );
+            for (name, choice) in names.iter().zip(renderers) {
+                println!("  {:>5}: {name}", choice.name());
+            }
+            print!("{:>6} {:>10}", "envs", "condition");
+            for choice in renderers {
+                print!(" {:>12}", choice.name());
+            }
+            println!();
             header_done = true;
         }
-        for &c in &conditions {
-            let r = run(n, RenderWork::Scene(c), false)?;
-            if args.json {
-                println!("{}", serde_json::to_string(&r)?);
-            } else {
-                println!(
-                    "{:>6} {:>10} {:>12.0} {:>12.0} {:>7.2}",
-                    n,
-                    c.name(),
-                    r.sps,
-                    empty.sps,
-                    r.sps / empty.sps
-                );
+        for (label, values) in &rows {
+            print!("{n:>6} {label:>10}");
+            for v in values {
+                print!(" {v:>12.0}");
             }
-        }
-        let step = run(n, RenderWork::Scene(Condition::Normal), true)?;
-        if args.json {
-            println!("{}", serde_json::to_string(&step)?);
-        } else {
-            println!(
-                "{:>6} {:>10} {:>12.0}   decisions/s: physics ({threads} thr) + render + readback",
-                n, "step", step.sps
-            );
+            println!();
         }
     }
     Ok(())
@@ -292,35 +332,45 @@ fn run_info(backend: BackendChoice, json: bool) -> Result<()> {
         .map(AdapterSummary::from)
         .collect();
     let chosen = list_adapters(backend).first().map(AdapterSummary::from);
+    let auto = resolve(RendererChoice::Auto, backend);
     if json {
         println!(
             "{}",
-            serde_json::json!({ "adapters": adapters, "chosen": chosen, "backend": backend })
+            serde_json::json!({
+                "adapters": adapters, "chosen": chosen, "backend": backend, "auto": auto,
+            })
         );
-    } else {
-        println!("adapters found:");
-        for a in &adapters {
-            println!(
-                "  {:<44} {:<7} {:<14} {}",
-                a.name, a.backend, a.device_type, a.driver
-            );
-        }
-        if adapters.is_empty() {
-            println!("  (none)");
-        }
+        return Ok(());
+    }
+    println!("adapters found:");
+    for a in &adapters {
+        println!(
+            "  {:<44} {:<7} {:<14} {}",
+            a.name, a.backend, a.device_type, a.driver
+        );
+    }
+    if adapters.is_empty() {
+        println!("  (none)");
     }
     match chosen {
-        Some(a) if !json => println!(
-            "--backend {backend:?} renders on: {} ({})",
+        Some(a) => println!(
+            "--renderer wgpu --backend {backend:?} renders on: {} ({})",
             a.name, a.backend
         ),
-        Some(_) => {}
-        None => bail!("{}", forage_sim::render::RenderError::NoAdapter { backend }),
+        None => println!(
+            "--renderer wgpu: {}",
+            forage_sim::render::RenderError::NoAdapter { backend }
+        ),
     }
+    println!(
+        "--renderer auto takes {}: {}",
+        auto.renderer.name(),
+        auto.reason
+    );
     Ok(())
 }
 
-fn run_snapshot(args: &SnapshotArgs) -> Result<()> {
+fn run_snapshot(args: &SnapshotArgs, render: RenderConfig) -> Result<()> {
     let mut batch = ArenaBatch::new(BatchConfig {
         num_arenas: args.envs,
         seed: args.seed,
@@ -331,7 +381,7 @@ fn run_snapshot(args: &SnapshotArgs) -> Result<()> {
         },
         ..BatchConfig::default()
     })?;
-    let mut renderer = renderer_for(&batch, args.backend)?;
+    let mut renderer = Renderer::new(render, &batch)?;
     let mut out = StepBuffers::new(args.envs);
     let mut walker = Wanderer::new(args.envs, args.seed);
     for _ in 0..args.steps {
@@ -348,20 +398,12 @@ fn run_snapshot(args: &SnapshotArgs) -> Result<()> {
         args.out.display(),
         args.envs,
         args.condition,
-        renderer.adapter().name
+        renderer.info().adapter
     );
     Ok(())
 }
 
-fn renderer_for(batch: &ArenaBatch, backend: BackendChoice) -> Result<Renderer> {
-    let config = RenderConfig {
-        backend,
-        ..RenderConfig::default()
-    };
-    Ok(Renderer::new(config, batch)?)
-}
-
-fn run_record(args: &RecordArgs) -> Result<()> {
+fn run_record(args: &RecordArgs, render: RenderConfig) -> Result<()> {
     let steps = (duration(args.seconds)?.as_secs_f64() * 10.0).round() as usize;
     let mut batch = ArenaBatch::new(BatchConfig {
         num_arenas: 1,
@@ -369,7 +411,7 @@ fn run_record(args: &RecordArgs) -> Result<()> {
         conditions: ConditionSchedule::parse(&args.condition).context("--condition")?,
         ..BatchConfig::default()
     })?;
-    let mut renderer = renderer_for(&batch, args.backend)?;
+    let mut renderer = Renderer::new(render, &batch)?;
     let mut out = StepBuffers::new(1);
     let mut walker = Wanderer::new(1, args.seed);
     let mut frames = Vec::with_capacity(steps);

@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use forage_ipc::{ClientBuilder, RecvError, ServeError, ServerBuilder, Shape, StepSlots};
 use forage_sim::bench::RenderBenchResult;
-use forage_sim::render::{BackendChoice, RenderConfig, Renderer};
+use forage_sim::render::{BackendChoice, RenderConfig, Renderer, RendererChoice};
 use forage_sim::snapshot::Wanderer;
 use forage_sim::{ArenaBatch, BatchConfig, ConditionSchedule, StepError, StepOutputs};
 
@@ -31,7 +31,10 @@ pub struct ServeArgs {
     /// Poll instead of sleeping on events (lowest latency; keeps a core busy).
     #[arg(long)]
     pub spin: bool,
-    /// Adapter choice.
+    /// Renderer: auto (wgpu on a GPU, the CPU renderer otherwise), cpu or wgpu.
+    #[arg(long, value_enum, default_value_t = RendererChoice::Auto)]
+    pub renderer: RendererChoice,
+    /// Adapter choice of the wgpu renderer.
     #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
     pub backend: BackendChoice,
     /// Serve the arenas in this many equal parts that take turns (2: the simulator steps one
@@ -91,7 +94,7 @@ impl Part {
 
 /// The run's arenas in `halves` parts, arena ids (and so seeds, maps and conditions) as in one
 /// batch of all of them; the renderers share one device.
-fn parts(args: &ServeArgs) -> Result<Vec<Part>> {
+fn parts(args: &ServeArgs, render_threads: usize) -> Result<Vec<Part>> {
     if args.split == 0 || !args.envs.is_multiple_of(args.split) {
         anyhow::bail!(
             "--split {} does not divide --envs {}: expected a part count of 1 or more that \
@@ -113,11 +116,13 @@ fn parts(args: &ServeArgs) -> Result<Vec<Part>> {
         })
         .context("the arena batch")?;
         let config = RenderConfig {
+            renderer: args.renderer,
             backend: args.backend,
+            threads: render_threads,
             ..RenderConfig::default()
         };
         let renderer = match parts.first() {
-            Some(first) => Renderer::with_context(first.renderer.context().clone(), config, &batch),
+            Some(first) => first.renderer.beside(config, &batch),
             None => Renderer::new(config, &batch),
         }
         .context("the renderer")?;
@@ -127,8 +132,8 @@ fn parts(args: &ServeArgs) -> Result<Vec<Part>> {
 }
 
 /// Serves clients one after another until SIGINT/SIGTERM (or `--max-steps`).
-pub fn run_serve(args: &ServeArgs) -> Result<()> {
-    let mut parts = parts(args)?;
+pub fn run_serve(args: &ServeArgs, render_threads: usize) -> Result<()> {
+    let mut parts = parts(args, render_threads)?;
     let camera = &parts[0].batch.config().task.camera;
     let shape = Shape {
         arenas: args.envs,
@@ -148,7 +153,10 @@ pub fn run_serve(args: &ServeArgs) -> Result<()> {
             String::new()
         },
         args.run,
-        parts[0].renderer.adapter().name
+        {
+            let info = parts[0].renderer.info();
+            format!("{}, {}", info.renderer, info.adapter)
+        }
     );
     let part_arenas = (args.envs / args.split) as u64;
     let mut served = 0u64;
@@ -397,7 +405,11 @@ pub struct IpcBench {
     pub split: usize,
     /// Both sides poll instead of sleeping.
     pub spin: bool,
-    /// Adapter choice.
+    /// The renderer's threads, if set (`--render-threads`).
+    pub render_threads: Option<usize>,
+    /// Renderers, measured one after another.
+    pub renderers: Vec<RendererChoice>,
+    /// Adapter choice of the wgpu renderer.
     pub backend: BackendChoice,
     /// Seconds timed per measurement.
     pub seconds: f64,
@@ -431,13 +443,19 @@ pub fn run_ipc_bench(b: &IpcBench) -> Result<()> {
             b.seconds
         );
         println!(
-            "{:>6} {:>14} {:>14} {:>7} {:>10} {:>10}",
-            "envs", "in-process/s", "ipc/s", "ratio", "p50 us", "p99 us"
+            "{:>6} {:>8} {:>14} {:>14} {:>7} {:>10} {:>10}",
+            "envs", "renderer", "in-process/s", "ipc/s", "ratio", "p50 us", "p99 us"
         );
     }
-    for &n in &b.envs {
+    let cases = b
+        .renderers
+        .iter()
+        .flat_map(|&r| b.envs.iter().map(move |&n| (r, n)));
+    for (renderer, n) in cases {
         let config = RenderConfig {
+            renderer,
             backend: b.backend,
+            threads: b.render_threads.unwrap_or(RenderConfig::default().threads),
             ..RenderConfig::default()
         };
         let step = |config: RenderConfig| {
@@ -452,7 +470,7 @@ pub fn run_ipc_bench(b: &IpcBench) -> Result<()> {
             .map_err(|e| anyhow::anyhow!("{e}"))
             .with_context(|| format!("in-process step of {n} arenas"))
         };
-        let run = format!("bench-{}-{n}", std::process::id());
+        let run = format!("bench-{}-{}-{n}", std::process::id(), renderer.name());
         let log = std::env::temp_dir().join(format!("forage-{run}.log"));
         let server = ServerChild(
             std::process::Command::new(&exe)
@@ -470,6 +488,12 @@ pub fn run_ipc_bench(b: &IpcBench) -> Result<()> {
                         .context("the backend's name")?
                         .get_name(),
                 ])
+                .args(["--renderer", renderer.name()])
+                .args(
+                    b.render_threads
+                        .iter()
+                        .flat_map(|t| ["--render-threads".to_string(), t.to_string()]),
+                )
                 .args(b.spin.then_some("--spin"))
                 .stdout(std::process::Stdio::null())
                 .stderr(std::fs::File::create(&log).context("the server's log file")?)
@@ -524,13 +548,13 @@ pub fn run_ipc_bench(b: &IpcBench) -> Result<()> {
                     "bench": "ipc", "envs": n, "threads": b.threads, "sps": ipc.sps,
                     "p50_us": ipc.p50_us, "p99_us": ipc.p99_us, "ratio": ratio,
                     "split": b.split, "spin": b.spin, "steps": ipc.steps,
-                    "adapter": before.adapter,
+                    "renderer": before.renderer, "adapter": before.adapter,
                 })
             );
         } else {
             println!(
-                "{n:>6} {in_process:>14.0} {:>14.0} {ratio:>7.2} {:>10.0} {:>10.0}",
-                ipc.sps, ipc.p50_us, ipc.p99_us
+                "{n:>6} {:>8} {in_process:>14.0} {:>14.0} {ratio:>7.2} {:>10.0} {:>10.0}",
+                before.renderer, ipc.sps, ipc.p50_us, ipc.p99_us
             );
         }
     }

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use burn::tensor::backend::AutodiffBackend;
-use forage_sim::render::{BackendChoice, RenderConfig};
+use forage_sim::render::{BackendChoice, RenderConfig, RendererChoice};
 use forage_sim::Condition;
 use forage_train::checkpoint;
 use forage_train::eval::{evaluate, EvalConfig, EvalReport};
@@ -39,7 +39,10 @@ pub struct EvalArgs {
     /// One JSON object per checkpoint instead of tables.
     #[arg(long)]
     json: bool,
-    /// Adapter of the renderer.
+    /// Renderer: auto, cpu or wgpu.
+    #[arg(long, value_enum, default_value_t = RendererChoice::Auto)]
+    renderer: RendererChoice,
+    /// Adapter of the wgpu renderer.
     #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
     backend: BackendChoice,
 }
@@ -98,6 +101,7 @@ pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
         seed: args.seed,
         stochastic: args.stochastic,
         render: RenderConfig {
+            renderer: args.renderer,
             backend: args.backend,
             ..RenderConfig::default()
         },

@@ -11,7 +11,7 @@ use anyhow::{bail, Context, Result};
 use burn::backend::{Autodiff, NdArray};
 use clap::{Parser, Subcommand};
 use forage_ipc::RecvError;
-use forage_sim::render::{BackendChoice, RenderConfig};
+use forage_sim::render::{BackendChoice, RenderConfig, RendererChoice};
 use forage_sim::{BatchConfig, ConditionSchedule, CurriculumMode};
 use forage_train::checkpoint;
 use forage_train::env::{EnvError, InProcessEnv, IpcEnv, VecEnv};
@@ -150,7 +150,14 @@ struct TrainArgs {
     /// Physics threads of the in-process arenas.
     #[arg(long, default_value_t = 1)]
     threads: usize,
-    /// Adapter of the in-process renderer.
+    /// Renderer of the in-process arenas: auto (wgpu on a GPU, the CPU renderer otherwise),
+    /// cpu or wgpu.
+    #[arg(long, value_enum, default_value_t = RendererChoice::Auto)]
+    renderer: RendererChoice,
+    /// Threads of the in-process renderer (default: every core).
+    #[arg(long)]
+    render_threads: Option<usize>,
+    /// Adapter of the in-process wgpu renderer.
     #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
     backend: BackendChoice,
     /// The 2-core CI mode: 8 arenas, small buffers, a short run, modest thread counts.
@@ -271,6 +278,7 @@ fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
         }
         args.checkpoint_interval = args.checkpoint_interval.min(512);
         std::env::set_var("LP_NUM_THREADS", "1");
+        args.render_threads.get_or_insert(1);
     }
     if args.envs == 0 {
         bail!("--envs 0 is invalid: expected at least 1 arena");
@@ -292,7 +300,9 @@ fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
             ..BatchConfig::default()
         };
         let render = RenderConfig {
+            renderer: args.renderer,
             backend: args.backend,
+            threads: args.render_threads.unwrap_or(RenderConfig::default().threads),
             ..RenderConfig::default()
         };
         Box::new(InProcessEnv::new(config, render).context("the in-process arenas")?)

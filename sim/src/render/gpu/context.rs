@@ -3,7 +3,7 @@
 use serde::Serialize;
 use wgpu::{Adapter, AdapterInfo, Backends, DeviceType};
 
-use super::RenderError;
+use crate::render::RenderError;
 
 /// Which graphics API to render through.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, Serialize)]

@@ -1,0 +1,163 @@
+//! The CPU renderer against the wgpu one (on lavapipe in CI): the same scene description must
+//! give the same frames, within bounds that real bugs break.
+//!
+//! Per frame: the mean absolute difference (MAD, grey levels) and the share of pixels off by
+//! more than `OFF` levels; for the conditions where the target can be found by difference
+//! (normal and fog), the IoU of the two backends' target masks.
+//!
+//! What each bound catches, measured by breaking the CPU renderer once (the numbers are the
+//! worst frame of the failing run):
+//! - a missing tree (the nearest tree's spans skipped in `cpu::frame::trees`): off-share 9.6%
+//!   facing the trees;
+//! - a horizon shifted by one row (`Tables::row_v` read one row down): MAD 2.3, off-share 6.8%;
+//! - fog in the wrong place (the box's centre moved 2 units along x): off-share 24%, fog MAD 16;
+//! - a perturbation leaking between arenas (every arena drawn with fog): normal frames' MAD 35;
+//! - the target drawn 2 pixels aside (column direction offset): IoU 0.78.
+
+mod common;
+
+use common::batch;
+use forage_sim::render::{RenderConfig, Renderer, RendererChoice};
+use forage_sim::{ArenaBatch, BatchConfig, Condition, ConditionSchedule, CurriculumMode};
+
+const W: usize = 155;
+const H: usize = 86;
+/// A pixel is "off" when the backends differ by more than this many grey levels.
+const OFF: i32 = 12;
+/// Bounds over every frame: mean absolute difference, share of pixels off.
+const MAX_MAD: f64 = 1.0;
+const MAX_OFF_SHARE: f64 = 0.01;
+/// Least IoU of the two backends' target masks.
+const MIN_IOU: f64 = 0.9;
+
+/// The poses, one arena each: (name, x, z, yaw; `None`: face the target).
+const POSES: [(&str, f32, f32, Option<f32>); 6] = [
+    ("near target", 3.4, 0.0, None),
+    ("far target", 0.0, 0.0, None),
+    ("facing trees", 0.0, 0.0, Some(2.0)),
+    ("facing away", 0.0, 0.0, Some(std::f32::consts::PI)),
+    ("on a hill", 40.0, 25.0, Some(0.6)),
+    ("among trees", 12.0, -9.0, Some(-2.2)),
+];
+
+fn posed(condition: Condition) -> ArenaBatch {
+    let mut b = batch(BatchConfig {
+        num_arenas: POSES.len(),
+        seed: 11,
+        curriculum: CurriculumMode::Evaluation { distance: 5.0 },
+        conditions: ConditionSchedule::Fixed(condition),
+        ..BatchConfig::default()
+    });
+    for (i, &(_, x, z, yaw)) in POSES.iter().enumerate() {
+        let t = b.arenas()[i].target();
+        let yaw = yaw.unwrap_or((t.z - z).atan2(t.x - x));
+        b.place_agent(i, x, z, yaw);
+    }
+    b
+}
+
+fn render(b: &ArenaBatch, renderer: RendererChoice) -> Vec<u8> {
+    let config = RenderConfig {
+        renderer,
+        ..RenderConfig::default()
+    };
+    let mut r = Renderer::new(config, b)
+        .expect("a graphics adapter (apt-get install mesa-vulkan-drivers libvulkan1)");
+    let mut frames = vec![0u8; b.len() * W * H];
+    r.render(b, &mut frames).unwrap();
+    frames
+}
+
+struct Diff {
+    mad: f64,
+    off_share: f64,
+}
+
+fn diff(a: &[u8], b: &[u8]) -> Diff {
+    let d: Vec<i32> = a
+        .iter()
+        .zip(b)
+        .map(|(&x, &y)| (i32::from(x) - i32::from(y)).abs())
+        .collect();
+    Diff {
+        mad: d.iter().map(|&x| f64::from(x)).sum::<f64>() / d.len() as f64,
+        off_share: d.iter().filter(|&&x| x > OFF).count() as f64 / d.len() as f64,
+    }
+}
+
+#[test]
+fn cpu_and_wgpu_frames_agree_for_every_condition_and_pose() {
+    let mut failures = Vec::new();
+    for condition in Condition::ALL {
+        let b = posed(condition);
+        let (cpu, gpu) = (
+            render(&b, RendererChoice::Cpu),
+            render(&b, RendererChoice::Wgpu),
+        );
+        for (i, (pose, ..)) in POSES.iter().enumerate() {
+            let f = i * W * H..(i + 1) * W * H;
+            let d = diff(&cpu[f.clone()], &gpu[f]);
+            eprintln!(
+                "{:<9} {pose:<13} MAD {:.3}, off {:.3}%",
+                condition.name(),
+                d.mad,
+                100.0 * d.off_share
+            );
+            if d.mad > MAX_MAD || d.off_share > MAX_OFF_SHARE {
+                failures.push(format!(
+                    "{} / {pose}: MAD {:.3} (bound {MAX_MAD}), {:.2}% off by more than {OFF} \
+                     (bound {:.2}%)",
+                    condition.name(),
+                    d.mad,
+                    100.0 * d.off_share,
+                    100.0 * MAX_OFF_SHARE
+                ));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+/// Two arenas of one batch posed alike, facing the first's target, whose targets lie far
+/// apart: where their frames differ is the first one's target (as in `tests/render.rs`).
+fn target_mask(condition: Condition, distance: f32, renderer: RendererChoice) -> Vec<bool> {
+    let n = 16;
+    let mut b = batch(BatchConfig {
+        num_arenas: n,
+        seed: 21,
+        curriculum: CurriculumMode::Evaluation { distance },
+        conditions: ConditionSchedule::Fixed(condition),
+        ..BatchConfig::default()
+    });
+    let bearing = |b: &ArenaBatch, i: usize| b.arenas()[i].target().z.atan2(b.arenas()[i].target().x);
+    let (a, other) = (0..n)
+        .flat_map(|a| (0..n).map(move |o| (a, o)))
+        .find(|&(a, o)| (bearing(&b, a) - bearing(&b, o)).abs() > 40f32.to_radians())
+        .expect("targets spread widely enough");
+    let yaw = bearing(&b, a);
+    b.place_agent(a, 0.0, 0.0, yaw);
+    b.place_agent(other, 0.0, 0.0, yaw);
+    let frames = render(&b, renderer);
+    let (fa, fo) = (&frames[a * W * H..][..W * H], &frames[other * W * H..][..W * H]);
+    fa.iter().zip(fo).map(|(x, y)| x != y).collect()
+}
+
+#[test]
+fn the_target_covers_the_same_pixels_on_both_backends() {
+    for condition in [Condition::Normal, Condition::Fog] {
+        for distance in [1.5, 3.0, 5.0] {
+            let cpu = target_mask(condition, distance, RendererChoice::Cpu);
+            let gpu = target_mask(condition, distance, RendererChoice::Wgpu);
+            let both = cpu.iter().zip(&gpu).filter(|(a, b)| **a && **b).count();
+            let either = cpu.iter().zip(&gpu).filter(|(a, b)| **a || **b).count();
+            let iou = both as f64 / either.max(1) as f64;
+            eprintln!("{} at {distance}: {either} pixels, IoU {iou:.3}", condition.name());
+            assert!(either > 20, "no target found at {distance}");
+            assert!(
+                iou >= MIN_IOU,
+                "{} at {distance}: target masks overlap with IoU {iou:.3} (bound {MIN_IOU})",
+                condition.name()
+            );
+        }
+    }
+}
