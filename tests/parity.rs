@@ -129,7 +129,8 @@ fn target_mask(condition: Condition, distance: f32, renderer: RendererChoice) ->
         conditions: ConditionSchedule::Fixed(condition),
         ..BatchConfig::default()
     });
-    let bearing = |b: &ArenaBatch, i: usize| b.arenas()[i].target().z.atan2(b.arenas()[i].target().x);
+    let bearing =
+        |b: &ArenaBatch, i: usize| b.arenas()[i].target().z.atan2(b.arenas()[i].target().x);
     let (a, other) = (0..n)
         .flat_map(|a| (0..n).map(move |o| (a, o)))
         .find(|&(a, o)| (bearing(&b, a) - bearing(&b, o)).abs() > 40f32.to_radians())
@@ -138,7 +139,10 @@ fn target_mask(condition: Condition, distance: f32, renderer: RendererChoice) ->
     b.place_agent(a, 0.0, 0.0, yaw);
     b.place_agent(other, 0.0, 0.0, yaw);
     let frames = render(&b, renderer);
-    let (fa, fo) = (&frames[a * W * H..][..W * H], &frames[other * W * H..][..W * H]);
+    let (fa, fo) = (
+        &frames[a * W * H..][..W * H],
+        &frames[other * W * H..][..W * H],
+    );
     fa.iter().zip(fo).map(|(x, y)| x != y).collect()
 }
 
@@ -151,7 +155,10 @@ fn the_target_covers_the_same_pixels_on_both_backends() {
             let both = cpu.iter().zip(&gpu).filter(|(a, b)| **a && **b).count();
             let either = cpu.iter().zip(&gpu).filter(|(a, b)| **a || **b).count();
             let iou = both as f64 / either.max(1) as f64;
-            eprintln!("{} at {distance}: {either} pixels, IoU {iou:.3}", condition.name());
+            eprintln!(
+                "{} at {distance}: {either} pixels, IoU {iou:.3}",
+                condition.name()
+            );
             assert!(either > 20, "no target found at {distance}");
             assert!(
                 iou >= MIN_IOU,

@@ -287,7 +287,13 @@ fn a_wrong_frame_buffer_or_batch_is_refused(r: RendererChoice) {
     let mut frames = vec![0u8; 3 * W * H];
     let err = drawer.render(&three, &mut frames).unwrap_err();
     assert!(
-        matches!(err, RenderError::ArenaCount { got: 3, expected: 2 }),
+        matches!(
+            err,
+            RenderError::ArenaCount {
+                got: 3,
+                expected: 2
+            }
+        ),
         "{err}"
     );
 }
@@ -332,6 +338,49 @@ fn hills_rise_above_the_horizon_and_the_clearing_stays_flat(r: RendererChoice) {
             "arena {i}: the clearing's ground changed"
         );
     }
+}
+
+#[test]
+fn the_cpu_renderer_gives_the_same_bytes_on_1_2_and_3_threads() {
+    // 64 arenas of every condition, walked about: with 2 or 3 threads the pool takes the
+    // arenas in chunks (4 a thread), and the test checks that it really ran on several.
+    let n = 64;
+    let mut b = eval_batch(
+        n,
+        5,
+        3.0,
+        ConditionSchedule::PerArena(Condition::ALL.to_vec()),
+    );
+    let mut out = StepBuffers::new(n);
+    let mut walker = forage_sim::snapshot::Wanderer::new(n, 4);
+    for _ in 0..12 {
+        b.step(walker.actions(), &mut out.as_outputs()).unwrap();
+    }
+    let frames: Vec<Vec<u8>> = [1, 2, 3]
+        .into_iter()
+        .map(|threads| {
+            let mut r = renderer(
+                &b,
+                RenderConfig {
+                    threads,
+                    ..on(RendererChoice::Cpu)
+                },
+            );
+            let mut frames = vec![0u8; n * W * H];
+            r.render(&b, &mut frames).unwrap();
+            let used = r
+                .threads_used()
+                .expect("the CPU renderer counts its threads");
+            if threads == 1 {
+                assert_eq!(used, 1);
+            } else {
+                assert!(used >= 2, "{threads} threads asked, {used} drew");
+            }
+            frames
+        })
+        .collect();
+    assert!(frames[0] == frames[1], "1 and 2 threads differ");
+    assert!(frames[0] == frames[2], "1 and 3 threads differ");
 }
 
 /// Each test above, once on each backend.

@@ -15,6 +15,8 @@
 use bytemuck::{Pod, Zeroable};
 use glam::{Vec2, Vec3};
 
+use super::math::{ceil_i32, floor_i32, round_positive};
+
 /// Spans one pixel column holds, nearest trees first (`COLUMN_SPANS` in the shader).
 pub const COLUMN_SPANS: usize = 16;
 
@@ -105,6 +107,9 @@ pub struct ColumnView<'a> {
     pub height: u32,
     /// Per column: its horizontal offset (ndc_x times `tan_h`).
     pub column_u: &'a [f32],
+    /// Per row: its vertical offset (ndc_y times `tan_v`), the rise of its rays per unit of
+    /// forward distance.
+    pub row_v: &'a [f32],
     /// Walls: min x, max x, min z, max z.
     pub walls: [f32; 4],
     /// The light.
@@ -132,7 +137,10 @@ fn push(
 ) {
     let width = out.heads.len();
     let n = out.heads[column].count as usize;
-    let (mut r0, mut r1) = (first.ceil().max(0.0), last.floor().min(rows_last));
+    let (mut r0, mut r1) = (
+        (ceil_i32(first) as f32).max(0.0),
+        (floor_i32(last) as f32).min(rows_last),
+    );
     if n == COLUMN_SPANS || r0 > r1 {
         return;
     }
@@ -161,7 +169,7 @@ fn push(
             return;
         }
     }
-    let grey = (grey.clamp(0.0, 1.0) * 255.0).round() as u32;
+    let grey = round_positive(grey.clamp(0.0, 1.0) * 255.0) as u32;
     // The shader steps the depth from the first row covered.
     let depth = u32::from(half::f16::from_f32(depth_at(r0)).to_bits())
         | u32::from(half::f16::from_f32(slope).to_bits()) << 16;
@@ -324,7 +332,7 @@ fn wall_hit(view: &ColumnView, d2: Vec2) -> (f32, Vec3) {
 pub(super) mod tests {
     use super::*;
 
-    fn view(column_u: &[f32]) -> ColumnView<'_> {
+    fn view<'a>(column_u: &'a [f32], row_v: &'a [f32]) -> ColumnView<'a> {
         ColumnView {
             eye: Vec3::new(0.0, 0.5, 0.0),
             forward: Vec2::X,
@@ -334,6 +342,7 @@ pub(super) mod tests {
             near: 0.3,
             height: 86,
             column_u,
+            row_v,
             walls: [-100.0, 100.0, -100.0, 100.0],
             light: Light {
                 sun: Vec3::Y,
@@ -347,6 +356,13 @@ pub(super) mod tests {
     pub(in crate::render) fn column_u() -> Vec<f32> {
         (0..155)
             .map(|c| ((c as f32 + 0.5) / 155.0 * 2.0 - 1.0) * 0.53)
+            .collect()
+    }
+
+    /// Per row of an 86-high frame: its vertical offset at tan(half fov) = 0.294.
+    pub(in crate::render) fn row_v() -> Vec<f32> {
+        (0..86)
+            .map(|r| (1.0 - (r as f32 + 0.5) / 86.0 * 2.0) * 0.294)
             .collect()
     }
 
@@ -366,8 +382,8 @@ pub(super) mod tests {
 
     #[test]
     fn a_tree_ahead_fills_its_columns_and_only_those() {
-        let u = column_u();
-        let v = view(&u);
+        let (u, r) = (column_u(), row_v());
+        let v = view(&u, &r);
         let tree = tree_at(10.0);
         let mut heads = vec![ColumnHead::zeroed(); 155];
         let mut spans = vec![[0u32; 2]; 155 * COLUMN_SPANS];
@@ -391,8 +407,8 @@ pub(super) mod tests {
 
     #[test]
     fn spans_hidden_by_a_nearer_trunk_are_dropped() {
-        let u = column_u();
-        let v = view(&u);
+        let (u, r) = (column_u(), row_v());
+        let v = view(&u, &r);
 
         let mut heads = vec![ColumnHead::zeroed(); 155];
         let mut spans = vec![[0u32; 2]; 155 * COLUMN_SPANS];

@@ -21,6 +21,7 @@ mod cpu;
 mod error;
 mod gpu;
 mod grass;
+mod math;
 mod prepare;
 mod terrain;
 
@@ -97,7 +98,7 @@ pub struct RendererInfo {
 }
 
 enum Backend {
-    Cpu(cpu::CpuRenderer),
+    Cpu(Box<cpu::CpuRenderer>),
     Wgpu(Box<gpu::WgpuRenderer>),
 }
 
@@ -122,7 +123,11 @@ impl Renderer {
     /// A second renderer like `self` (the same kind; for wgpu, the same device), for another
     /// batch: split mode renders its parts with one renderer each. `config.renderer` must
     /// resolve to the kind of `self`, or be `auto`.
-    pub fn beside(&self, config: RenderConfig, batch: &ArenaBatch) -> Result<Renderer, RenderError> {
+    pub fn beside(
+        &self,
+        config: RenderConfig,
+        batch: &ArenaBatch,
+    ) -> Result<Renderer, RenderError> {
         let wanted = match config.renderer {
             RendererChoice::Auto => self.info.renderer,
             other => other.name(),
@@ -149,7 +154,7 @@ impl Renderer {
             },
             arena_count: batch.len(),
             frame_bytes: r.frame_bytes(),
-            backend: Backend::Cpu(r),
+            backend: Backend::Cpu(Box::new(r)),
         })
     }
 
@@ -175,6 +180,15 @@ impl Renderer {
     /// Bytes of one frame (height x width).
     pub fn frame_bytes(&self) -> usize {
         self.frame_bytes
+    }
+
+    /// For the CPU renderer, how many threads drew the frames of the last
+    /// [`Renderer::render`]; `None` for wgpu.
+    pub fn threads_used(&self) -> Option<usize> {
+        match &self.backend {
+            Backend::Cpu(r) => Some(r.threads_used()),
+            Backend::Wgpu(_) => None,
+        }
     }
 
     /// Renders every arena's current view into `frames` (arena-major, row-major, one byte a

@@ -104,6 +104,9 @@ pub struct Scene {
     pub layout_trees: Vec<(u32, u32)>,
     /// Per pixel column: ndc_x times tan of half the horizontal field of view.
     pub column_u: Vec<f32>,
+    /// Per pixel row: ndc_y times tan of half the vertical field of view (the shader's
+    /// `ndc_y * lens.y`): the rise of the row's rays per unit of forward distance.
+    pub row_v: Vec<f32>,
     /// Frame width and height in pixels.
     pub width: usize,
     /// See `width`.
@@ -194,6 +197,9 @@ impl Scene {
             column_u: (0..width)
                 .map(|c| ((c as f32 + 0.5) / width as f32 * 2.0 - 1.0) * tan_h)
                 .collect(),
+            row_v: (0..camera.height)
+                .map(|r| (1.0 - (r as f32 + 0.5) / camera.height as f32 * 2.0) * uniforms.tan_v)
+                .collect(),
             width,
             height: camera.height as usize,
             light: Light {
@@ -253,6 +259,7 @@ impl Scene {
             near: camera.near,
             height: camera.height,
             column_u: &self.column_u,
+            row_v: &self.row_v,
             walls: self.uniforms.walls,
             light: self.light,
         };

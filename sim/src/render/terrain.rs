@@ -19,6 +19,7 @@
 use glam::{Vec2, Vec3};
 
 use super::columns::{ColumnHead, ColumnView};
+use super::math::{round_positive, sin_cos};
 use crate::scene::{Relief, RELIEF_WAVES};
 
 /// Samples per doubling of the distance.
@@ -33,7 +34,7 @@ pub const SHADE_SCALE: f32 = 128.0;
 /// Packs a ground hit as the shader reads it.
 pub fn encode(t: f32, shade: f32) -> u32 {
     let t = u32::from(half::f16::from_f32(t.max(1e-3)).to_bits());
-    let shade = (shade * SHADE_SCALE).round().clamp(0.0, 255.0) as u32;
+    let shade = round_positive((shade * SHADE_SCALE).max(0.0)).min(255.0) as u32;
     t | shade << 16
 }
 
@@ -48,44 +49,87 @@ pub fn decode(word: u32) -> Option<(f32, f32)> {
     })
 }
 
+/// Lanes of the wave arrays: `RELIEF_WAVES` rounded up to a whole number of SIMD vectors
+/// (the padding waves have no amplitude and do not turn), so that every per-sample loop below
+/// compiles to a few vector operations.
+const LANES: usize = 8;
+const _: () = assert!(RELIEF_WAVES <= LANES);
+
 /// The waves' phases along one column's ray: sin and cos of each, advanced by rotation.
 struct Waves {
-    sin: [f32; RELIEF_WAVES],
-    cos: [f32; RELIEF_WAVES],
+    sin: [f32; LANES],
+    cos: [f32; LANES],
     /// Rotation of one step: cos and sin of the phase change.
-    step_cos: [f32; RELIEF_WAVES],
-    step_sin: [f32; RELIEF_WAVES],
+    step_cos: [f32; LANES],
+    step_sin: [f32; LANES],
+}
+
+/// The relief's constants, laid out in lanes.
+struct WaveSet {
+    /// Half of each amplitude (height = sum of half amplitude times (sin + 1)).
+    half_amplitude: [f32; LANES],
+    /// Sum of the half amplitudes.
+    base: f32,
+    /// Wave vectors, x and z, times the half amplitude (the gradient's terms).
+    grad_x: [f32; LANES],
+    grad_z: [f32; LANES],
+}
+
+impl WaveSet {
+    fn new(relief: &Relief) -> WaveSet {
+        let mut w = WaveSet {
+            half_amplitude: [0.0; LANES],
+            base: 0.0,
+            grad_x: [0.0; LANES],
+            grad_z: [0.0; LANES],
+        };
+        for i in 0..RELIEF_WAVES {
+            let half = 0.5 * relief.amplitudes[i];
+            w.half_amplitude[i] = half;
+            w.base += half;
+            w.grad_x[i] = relief.wave_vectors[i].x * half;
+            w.grad_z[i] = relief.wave_vectors[i].y * half;
+        }
+        w
+    }
+}
+
+/// Sum of the lanes, pairwise (a fixed order, so the result does not depend on the compiler).
+#[inline(always)]
+fn lane_sum(v: [f32; LANES]) -> f32 {
+    ((v[0] + v[4]) + (v[1] + v[5])) + ((v[2] + v[6]) + (v[3] + v[7]))
 }
 
 impl Waves {
     /// Phases at distance `t` along the ray from `eye` in direction `d2`, with steps of `dt`.
     fn at(relief: &Relief, eye: Vec2, d2: Vec2, t: f32, dt: f32) -> Waves {
         let mut w = Waves {
-            sin: [0.0; RELIEF_WAVES],
-            cos: [0.0; RELIEF_WAVES],
-            step_cos: [0.0; RELIEF_WAVES],
-            step_sin: [0.0; RELIEF_WAVES],
+            sin: [0.0; LANES],
+            cos: [1.0; LANES],
+            step_cos: [1.0; LANES],
+            step_sin: [0.0; LANES],
         };
         let p = eye + d2 * t;
         for i in 0..RELIEF_WAVES {
             let k = relief.wave_vectors[i];
-            (w.sin[i], w.cos[i]) = (k.dot(p) + relief.phases[i]).sin_cos();
-            (w.step_sin[i], w.step_cos[i]) = (k.dot(d2) * dt).sin_cos();
+            (w.sin[i], w.cos[i]) = sin_cos(k.dot(p) + relief.phases[i]);
+            (w.step_sin[i], w.step_cos[i]) = sin_cos(k.dot(d2) * dt);
         }
         w
     }
 
+    #[inline(always)]
     fn advance(&mut self) {
-        for i in 0..RELIEF_WAVES {
-            let (s, c) = (self.sin[i], self.cos[i]);
-            self.sin[i] = s * self.step_cos[i] + c * self.step_sin[i];
-            self.cos[i] = c * self.step_cos[i] - s * self.step_sin[i];
+        let (s, c) = (self.sin, self.cos);
+        for i in 0..LANES {
+            self.sin[i] = s[i] * self.step_cos[i] + c[i] * self.step_sin[i];
+            self.cos[i] = c[i] * self.step_cos[i] - s[i] * self.step_sin[i];
         }
     }
 
     /// Twice the step (the next octave): the double-angle formulas.
     fn double_step(&mut self) {
-        for i in 0..RELIEF_WAVES {
+        for i in 0..LANES {
             let (s, c) = (self.step_sin[i], self.step_cos[i]);
             self.step_sin[i] = 2.0 * s * c;
             self.step_cos[i] = c * c - s * s;
@@ -93,22 +137,37 @@ impl Waves {
     }
 
     /// Height before the fade.
-    fn height(&self, relief: &Relief) -> f32 {
-        let mut h = 0.0;
-        for i in 0..RELIEF_WAVES {
-            h += 0.5 * relief.amplitudes[i] * (self.sin[i] + 1.0);
+    #[inline(always)]
+    fn height(&self, set: &WaveSet) -> f32 {
+        let mut h = [0.0; LANES];
+        for ((h, &a), &s) in h.iter_mut().zip(&set.half_amplitude).zip(&self.sin) {
+            *h = a * s;
         }
-        h
+        set.base + lane_sum(h)
     }
 
     /// Gradient of the height before the fade (the fade's own slope is left out: it is
     /// gentle, and only shading uses this).
-    fn gradient(&self, relief: &Relief) -> Vec2 {
-        let mut grad = Vec2::ZERO;
-        for i in 0..RELIEF_WAVES {
-            grad += relief.wave_vectors[i] * (0.5 * relief.amplitudes[i] * self.cos[i]);
+    fn gradient(&self, set: &WaveSet) -> Vec2 {
+        let (mut gx, mut gz) = ([0.0; LANES], [0.0; LANES]);
+        for i in 0..LANES {
+            gx[i] = set.grad_x[i] * self.cos[i];
+            gz[i] = set.grad_z[i] * self.cos[i];
         }
-        grad
+        Vec2::new(lane_sum(gx), lane_sum(gz))
+    }
+}
+
+/// `Relief::fade_at`, without the square root where the answer is 0 or 1.
+#[inline(always)]
+fn fade_at(relief: &Relief, p: Vec2) -> f32 {
+    let r2 = p.length_squared();
+    if r2 <= relief.flat_radius * relief.flat_radius {
+        0.0
+    } else if r2 >= relief.full_radius * relief.full_radius {
+        1.0
+    } else {
+        relief.fade_at(p)
     }
 }
 
@@ -136,9 +195,14 @@ pub fn build(
     let rows = view.height as usize;
     debug_assert_eq!(out.len(), width * rows);
     let peak: f32 = relief.amplitudes.iter().sum();
+    let set = WaveSet::new(relief);
     let eye2 = Vec2::new(view.eye.x, view.eye.z);
     let ground_under_eye = relief.height_at(eye2.x, eye2.y);
-    let slope = |row: usize| (1.0 - (row as f32 + 0.5) / rows as f32 * 2.0) * view.tan_v;
+    // Each row's rise per unit of t, from the scene's table: computing it (a division) per
+    // row and column was half the cost of this function.
+    let slopes = view.row_v;
+    debug_assert_eq!(slopes.len(), rows);
+    let slope = |row: usize| slopes[row];
     let shade = |grad: Vec2| {
         let n = Vec3::new(-grad.x, 1.0, -grad.y).normalize();
         view.light.ambient + view.light.intensity * n.dot(view.light.sun).max(0.0)
@@ -159,8 +223,12 @@ pub fn build(
         } else {
             0.0
         };
-        while row >= 0 && v < 0.0 && -view.eye.y / v <= t_flat_end {
-            row -= 1;
+        // The rows whose rays meet the plane within the clearing, -eye.y / v <= t_flat_end
+        // with v < 0, are the bottom ones (v falls from row to row): found by bisection.
+        let v_flat = -view.eye.y / t_flat_end;
+        let first_flat = slopes[..rows].partition_point(|&v| !(v < 0.0 && v <= v_flat));
+        if first_flat < rows {
+            row = first_flat as isize - 1;
             v = slope(row.max(0) as usize);
         }
         let flat_from = (row + 1) as u32;
@@ -177,10 +245,10 @@ pub fn build(
         'march: while row >= 0 {
             let t = t_b.min(t_end);
             let p = eye2 + d2 * t;
-            let fade = relief.fade_at(p);
+            let fade = fade_at(relief, p);
             let h_b = if fade > 0.0 {
                 let w = waves.get_or_insert_with(|| Waves::at(relief, eye2, d2, t, dt));
-                w.height(relief) * fade
+                w.height(&set) * fade
             } else {
                 // Phases are (re)started where the ray next leaves the flat clearing.
                 waves = None;
@@ -197,7 +265,7 @@ pub fn build(
                 let alpha = if g_a < g_b { g_a / (g_a - g_b) } else { 1.0 };
                 let t_hit = t_a + alpha.clamp(0.0, 1.0) * (t - t_a);
                 let s = match &waves {
-                    Some(w) => shade(w.gradient(relief) * fade),
+                    Some(w) => shade(w.gradient(&set) * fade),
                     None => flat_shade,
                 };
                 out[row as usize * width + column] = encode(t_hit, s);
@@ -243,11 +311,11 @@ pub fn build(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::render::columns::tests::column_u;
+    use crate::render::columns::tests::{column_u, row_v};
     use crate::render::columns::Light;
     use bytemuck::Zeroable;
 
-    fn view(column_u: &[f32], eye: Vec3) -> ColumnView<'_> {
+    fn view<'a>(column_u: &'a [f32], row_v: &'a [f32], eye: Vec3) -> ColumnView<'a> {
         ColumnView {
             eye,
             forward: Vec2::X,
@@ -257,6 +325,7 @@ mod tests {
             near: 0.3,
             height: 86,
             column_u,
+            row_v,
             walls: [-2000.0, 2000.0, -2000.0, 2000.0],
             light: Light {
                 sun: Vec3::new(0.3, 0.9, 0.3).normalize(),
@@ -336,8 +405,8 @@ mod tests {
 
     #[test]
     fn flat_ground_is_hit_exactly_below_the_horizon_and_never_above() {
-        let u = column_u();
-        let v = view(&u, Vec3::new(0.0, 0.5, 0.0));
+        let (u, r) = (column_u(), row_v());
+        let v = view(&u, &r, Vec3::new(0.0, 0.5, 0.0));
         let mut out = vec![0u32; 86 * 155];
         let mut h = heads(1e9);
         build(&flat(), &v, &mut h, &mut out);
@@ -368,9 +437,9 @@ mod tests {
     }
 
     fn hills_match_a_fine_march(relief: &Relief, eye_x: f32) {
-        let u = column_u();
+        let (u, r) = (column_u(), row_v());
         let eye = Vec3::new(eye_x, relief.height_at(eye_x, 0.0) + 0.5, 0.0);
-        let v = view(&u, eye);
+        let v = view(&u, &r, eye);
         let mut out = vec![0u32; 86 * 155];
         let mut h = heads(1e9);
         build(relief, &v, &mut h, &mut out);
@@ -404,8 +473,8 @@ mod tests {
 
     #[test]
     fn a_near_wall_ends_the_ground() {
-        let u = column_u();
-        let v = view(&u, Vec3::new(0.0, 0.5, 0.0));
+        let (u, r) = (column_u(), row_v());
+        let v = view(&u, &r, Vec3::new(0.0, 0.5, 0.0));
         let mut out = vec![0u32; 86 * 155];
         let mut h = heads(5.0);
         build(&flat(), &v, &mut h, &mut out);

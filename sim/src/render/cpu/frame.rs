@@ -1,19 +1,19 @@
 //! One arena's frame: the scene's layers, back to front, each where it can be seen.
 
 use super::perturb;
-use super::texture::{floor_i32, mix, Grass};
+use super::texture::{mix, Grass};
 use super::Scratch;
 use crate::render::columns::COLUMN_SPANS;
+use crate::render::math::floor_i32;
 use crate::render::prepare::{ArenaUniforms, Scene, SceneUniforms};
 use crate::Condition;
 
-/// What every frame reads and no frame changes: the grass, the sky, the rows' ray slopes.
+/// What every frame reads and no frame changes: the grass and the sky.
 pub struct Tables {
     pub grass: Grass,
     /// Per pixel: the sky's grey (it depends on the pixel alone: the camera never pitches).
     sky: Vec<f32>,
-    /// Per row: the vertical component of its rays (ndc_y times tan of half the vertical
-    /// field of view), for rays whose forward component is 1.
+    /// Per row: the vertical component of its rays (`Scene::row_v`).
     pub row_v: Vec<f32>,
 }
 
@@ -21,9 +21,7 @@ impl Tables {
     /// The tables of `scene`'s lens.
     pub fn new(scene: &Scene) -> Tables {
         let (w, h) = (scene.width, scene.height);
-        let row_v: Vec<f32> = (0..h)
-            .map(|r| (1.0 - (r as f32 + 0.5) / h as f32 * 2.0) * scene.uniforms.tan_v)
-            .collect();
+        let row_v = scene.row_v.clone();
         let mut sky = Vec::with_capacity(w * h);
         for &v in &row_v {
             for &u in &scene.column_u {
@@ -52,7 +50,12 @@ pub fn draw(scene: &Scene, tables: &Tables, s: &mut Scratch, out: &mut [u8]) {
     let u = s.uniforms;
     let condition = u.condition;
     let hidden_terrain = condition == u32::from(Condition::Contrast.code());
-    for ((dx, dz), &cu) in s.dir_x.iter_mut().zip(s.dir_z.iter_mut()).zip(&scene.column_u) {
+    for ((dx, dz), &cu) in s
+        .dir_x
+        .iter_mut()
+        .zip(s.dir_z.iter_mut())
+        .zip(&scene.column_u)
+    {
         // The shader's `column_dir`: forward + right * u, right = (-forward.z, forward.x).
         *dx = u.forward_x + -u.forward_z * cu;
         *dz = u.forward_z + u.forward_x * cu;
@@ -73,23 +76,39 @@ pub fn draw(scene: &Scene, tables: &Tables, s: &mut Scratch, out: &mut [u8]) {
     } else if condition == u32::from(Condition::Rdk.code()) {
         perturb::rdk(scene, s);
     }
-    for (o, &g) in out.iter_mut().zip(&s.grey) {
-        *o = (g.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+    to_bytes(&s.grey, out);
+}
+
+/// The shader's final `u32(clamp(grey, 0, 1) * 255 + 0.5)`, in a form that vectorises.
+// A phase a frame calls once: kept out of line so that profiles show its cost.
+#[inline(never)]
+fn to_bytes(grey: &[f32], out: &mut [u8]) {
+    for (o, &g) in out.iter_mut().zip(grey) {
+        // max before min maps NaN to 0 (`clamp` keeps NaN); the value is then in [0.5, 255.5].
+        #[allow(clippy::manual_clamp)]
+        let x = g.max(0.0).min(1.0) * 255.0 + 0.5;
+        // SAFETY: x is finite and within i32's range (see above).
+        *o = unsafe { x.to_int_unchecked::<i32>() } as u8;
     }
 }
 
 /// The shader's `ground`: grass at the hit, two octaves, the fine one faded with distance.
+/// The coarse octave's texel, `floor(2 x + 97)`, is `(floor(16 x) + 776) >> 3`: one floor
+/// per axis serves both.
 #[inline(always)]
 fn ground_grey(grass: &Grass, x: f32, z: f32, t: f32, shade: f32) -> f32 {
-    let fine = f32::from(grass.nearest(x * 16.0, z * 16.0)) / 255.0;
-    let coarse = f32::from(grass.nearest(x * 2.0 + 97.0, z * 2.0 + 31.0)) / 255.0;
-    let fade = (t / 25.0).clamp(0.0, 1.0);
+    let (ix, iz) = (floor_i32(x * 16.0), floor_i32(z * 16.0));
+    let fine = f32::from(grass.byte(ix, iz)) * (1.0 / 255.0);
+    let coarse = f32::from(grass.byte((ix + 97 * 8) >> 3, (iz + 31 * 8) >> 3)) * (1.0 / 255.0);
+    let fade = (t * (1.0 / 25.0)).clamp(0.0, 1.0);
     let g = mix(fine, 0.5, fade) * 0.45 + coarse * 0.55;
     (0.30 + 0.22 * g) * shade
 }
 
 /// Sky and ground, a row at a time: rows below a column's ground band see the clearing's flat
 /// plane (one distance per row), rows in it the ground `terrain.rs` found, rows above sky.
+// A phase a frame calls once: kept out of line so that profiles show its cost.
+#[inline(never)]
 fn background(scene: &Scene, tables: &Tables, s: &mut Scratch, hidden_terrain: bool) {
     let su = &scene.uniforms;
     let u = &s.uniforms;
@@ -97,39 +116,53 @@ fn background(scene: &Scene, tables: &Tables, s: &mut Scratch, hidden_terrain: b
     let [ex, ey, ez] = u.eye;
     let flat_shade = su.ambient + su.sun_intensity * su.sun[1].max(0.0);
     let grass = &tables.grass;
+    // Each column's band (see `terrain.rs`), out of the heads once.
+    for ((first, end), head) in s
+        .band_first
+        .iter_mut()
+        .zip(s.band_end.iter_mut())
+        .zip(&s.heads)
+    {
+        (*first, *end) = (head.ground_rows & 0xff, head.ground_rows >> 8);
+    }
     for row in 0..h {
         let v = tables.row_v[row];
         let t_flat = -ey / v;
         let r = row as u32;
         let base = row * w;
-        let grey = &mut s.grey[base..base + w];
-        let depth = &mut s.depth[base..base + w];
-        let words = &s.ground[base..base + w];
-        let sky = &tables.sky[base..base + w];
-        for col in 0..w {
-            let rows = s.heads[col].ground_rows;
-            let (first, end) = (rows & 0xff, rows >> 8);
+        let pixels = s.grey[base..base + w]
+            .iter_mut()
+            .zip(&mut s.depth[base..base + w])
+            .zip(&s.ground[base..base + w])
+            .zip(&tables.sky[base..base + w])
+            .zip(s.band_first.iter().zip(&s.band_end))
+            .zip(s.dir_x.iter().zip(&s.dir_z));
+        for (((((grey, depth), &word), &sky), (&first, &end)), (&dx, &dz)) in pixels {
             let (t, shade) = if r >= end {
                 (t_flat, flat_shade)
-            } else if r >= first && words[col] != 0 {
-                let word = words[col];
-                (
-                    half::f16::from_bits(word as u16).to_f32(),
-                    (word >> 16) as f32 / 128.0,
-                )
+            } else if r >= first && word != 0 {
+                (ground_distance(word), (word >> 16) as f32 * (1.0 / 128.0))
             } else {
-                grey[col] = sky[col];
-                depth[col] = su.far;
+                *grey = sky;
+                *depth = su.far;
                 continue;
             };
-            depth[col] = t;
-            grey[col] = if hidden_terrain {
+            *depth = t;
+            *grey = if hidden_terrain {
                 0.5
             } else {
-                ground_grey(grass, ex + s.dir_x[col] * t, ez + s.dir_z[col] * t, t, shade)
+                ground_grey(grass, ex + dx * t, ez + dz * t, t, shade)
             };
         }
     }
+}
+
+/// The distance half of a ground word (`terrain::encode`): an f16 that is always a positive
+/// normal number (at least 1e-3, at most the march's end), so its bits widen to an f32's by a
+/// shift and a re-biased exponent.
+#[inline(always)]
+fn ground_distance(word: u32) -> f32 {
+    f32::from_bits(((word & 0x7fff) << 13) + ((127 - 15) << 23))
 }
 
 /// The continuous row at which rays of vertical component `v` pass.
@@ -140,6 +173,8 @@ fn row_of(su: &SceneUniforms, v: f32, height: usize) -> f32 {
 
 /// The far walls, a column at a time: the rows whose ray meets the wall between its foot and
 /// its top, where nothing nearer was seen.
+// A phase a frame calls once: kept out of line so that profiles show its cost.
+#[inline(never)]
 fn walls(scene: &Scene, tables: &Tables, s: &mut Scratch) {
     let su = &scene.uniforms;
     let ey = s.uniforms.eye[1];
@@ -164,6 +199,8 @@ fn walls(scene: &Scene, tables: &Tables, s: &mut Scratch) {
 }
 
 /// The trees' spans, a column at a time, the depth stepped linearly down each span.
+// A phase a frame calls once: kept out of line so that profiles show its cost.
+#[inline(never)]
 fn trees(scene: &Scene, s: &mut Scratch) {
     let w = scene.width;
     for col in 0..w {
@@ -215,7 +252,12 @@ fn sphere_box(
     // projection lies within the corners' projections.
     let (near, far) = (ahead - radius, ahead + radius);
     let span = |c: f32| {
-        let q = [(c - radius) / near, (c - radius) / far, (c + radius) / near, (c + radius) / far];
+        let q = [
+            (c - radius) / near,
+            (c - radius) / far,
+            (c + radius) / near,
+            (c + radius) / far,
+        ];
         q.iter()
             .fold((f32::MAX, f32::MIN), |(lo, hi), &x| (lo.min(x), hi.max(x)))
     };
@@ -245,6 +287,8 @@ fn sphere_t(su: &SceneUniforms, oc: [f32; 3], dir: [f32; 3], radius: f32) -> Opt
 
 /// A lit sphere (the target, a clutter blob) wherever it is nearer than what a pixel saw;
 /// its grey is `albedo` times the light at the hit (the shader's `sphere_t` and `lambert`).
+// A phase a frame calls once: kept out of line so that profiles show its cost.
+#[inline(never)]
 pub fn sphere(
     scene: &Scene,
     tables: &Tables,
@@ -264,23 +308,52 @@ pub fn sphere(
         u.eye[1] - centre[1],
         u.eye[2] - centre[2],
     ];
+    // Along a row, dir = F + R u + (0, v, 0), F = forward, R = right: the discriminant of the
+    // ray-sphere equation is a quadratic in u, so each row's hits lie between two columns.
+    let (fx, fz) = (u.forward_x, u.forward_z);
+    let b_forward = oc[0] * fx + oc[2] * fz;
+    let b_right = -oc[0] * fz + oc[2] * fx;
+    let c = oc[0] * oc[0] + oc[1] * oc[1] + oc[2] * oc[2] - radius * radius;
+    let qa = b_right * b_right - c;
+    let col_of = |x: f32| (x / su.tan_h + 1.0) * 0.5 * w as f32 - 0.5;
     for row in rows {
         let v = tables.row_v[row];
-        for col in cols.clone() {
+        let mut row_cols = cols.clone();
+        if c > 0.0 && qa < 0.0 {
+            let b0 = b_forward + v * oc[1];
+            let a0 = 1.0 + v * v;
+            let (qb, qc) = (b0 * b_right, b0 * b0 - a0 * c);
+            let q = qb * qb - qa * qc;
+            if q < 0.0 {
+                continue;
+            }
+            let root = q.sqrt();
+            // qa < 0: the hits lie between the roots; a column of margin each side.
+            let (u0, u1) = ((-qb + root) / qa, (-qb - root) / qa);
+            let c0 = (floor_i32(col_of(u0)) - 1).max(cols.start as i32);
+            let c1 = (floor_i32(col_of(u1)) + 2).min(cols.end as i32);
+            if c0 >= c1 {
+                continue;
+            }
+            row_cols = c0 as usize..c1 as usize;
+        }
+        for col in row_cols {
             let dir = [s.dir_x[col], v, s.dir_z[col]];
             let Some(t) = sphere_t(su, oc, dir, radius) else {
                 continue;
             };
             let i = row * w + col;
             if t < s.depth[i] {
+                // The hit lies on the sphere: its offset from the centre has length `radius`
+                // (the shader normalises; the two agree to float rounding).
+                let inv = 1.0 / radius;
                 let n = [
-                    oc[0] + dir[0] * t,
-                    oc[1] + dir[1] * t,
-                    oc[2] + dir[2] * t,
+                    (oc[0] + dir[0] * t) * inv,
+                    (oc[1] + dir[1] * t) * inv,
+                    (oc[2] + dir[2] * t) * inv,
                 ];
-                let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
                 s.depth[i] = t;
-                s.grey[i] = albedo * lambert(su, [n[0] / len, n[1] / len, n[2] / len]);
+                s.grey[i] = albedo * lambert(su, n);
             }
         }
     }

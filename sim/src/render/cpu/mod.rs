@@ -43,6 +43,12 @@ pub struct Scratch {
     /// Per column: the horizontal direction of its rays (forward component 1).
     dir_x: Vec<f32>,
     dir_z: Vec<f32>,
+    /// Per column: the first row of its ground band and the first row of flat ground below.
+    band_first: Vec<u32>,
+    band_end: Vec<u32>,
+    /// The pool thread that drew with this scratch in the last call (`usize::MAX`: the
+    /// caller's thread), so that tests can see the pool really ran.
+    drawn_on: Option<usize>,
 }
 
 impl Scratch {
@@ -60,6 +66,9 @@ impl Scratch {
             depth: vec![0.0; pixels],
             dir_x: vec![0.0; w],
             dir_z: vec![0.0; w],
+            band_first: vec![0; w],
+            band_end: vec![0; w],
+            drawn_on: None,
         }
     }
 
@@ -86,6 +95,7 @@ impl Scratch {
             },
         );
         frame::draw(scene, tables, self, out);
+        self.drawn_on = Some(rayon::current_thread_index().unwrap_or(usize::MAX));
     }
 }
 
@@ -149,6 +159,9 @@ impl CpuRenderer {
 
     /// Draws every arena of `batch` into `frames` (sizes checked by the caller).
     pub fn render(&mut self, batch: &ArenaBatch, frames: &mut [u8]) {
+        for scratch in &mut self.scratch {
+            scratch.drawn_on = None;
+        }
         let (scene, tables) = (&self.scene, &self.tables);
         let pixels = scene.frame_pixels();
         match &self.pool {
@@ -175,6 +188,14 @@ impl CpuRenderer {
                 });
             }
         }
+    }
+
+    /// How many threads drew the frames of the last [`CpuRenderer::render`].
+    pub fn threads_used(&self) -> usize {
+        let mut seen: Vec<usize> = self.scratch.iter().filter_map(|s| s.drawn_on).collect();
+        seen.sort_unstable();
+        seen.dedup();
+        seen.len()
     }
 
     /// The floor cost: a constant frame written to every byte.

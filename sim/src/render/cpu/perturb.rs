@@ -2,12 +2,14 @@
 //! twin of the shader function of the same name in `shaders/render.wgsl`.
 
 use super::frame::{sphere, Tables};
-use super::texture::{exp_neg, hash, hash3, mix};
+use super::texture::{hash, hash3, mix};
 use super::Scratch;
+use crate::render::math::exp_neg;
 use crate::render::prepare::Scene;
 
 /// Clutter (condition 2): the trial's floating blobs (placed by `render::clutter`), each a
 /// lit sphere drawn where it is nearer than the scene.
+#[inline(never)]
 pub fn clutter(scene: &Scene, tables: &Tables, s: &mut Scratch) {
     for i in 0..s.blobs.len() {
         let [x, y, z, radius] = s.blobs[i];
@@ -20,6 +22,7 @@ pub fn clutter(scene: &Scene, tables: &Tables, s: &mut Scratch) {
 /// Fog (condition 1): the light the ray's path through the fog box scatters towards white,
 /// in puffs 2 to 3 units across drifting along +z. The box's slabs in x and z depend on the
 /// column alone, the slab in y on the row alone.
+#[inline(never)]
 pub fn fog(scene: &Scene, tables: &Tables, s: &mut Scratch) {
     let su = &scene.uniforms;
     let u = &s.uniforms;
@@ -59,6 +62,7 @@ pub fn fog(scene: &Scene, tables: &Tables, s: &mut Scratch) {
 
 /// Contrast reduction (condition 4): `out = (noise - 0.5) * image + 0.5`, the noise in cells
 /// of 6 pixels and re-drawn 5 times a second (the terrain was already hidden).
+#[inline(never)]
 pub fn contrast(scene: &Scene, tables: &Tables, s: &mut Scratch) {
     let su = &scene.uniforms;
     let u = &s.uniforms;
@@ -79,6 +83,7 @@ pub fn contrast(scene: &Scene, tables: &Tables, s: &mut Scratch) {
 /// Random-dot kinematogram (condition 5): dots on a 3-pixel lattice; a `rdk_coherence`
 /// share of the cells drifts right one cell a decision, the rest jump at random every
 /// decision. One hash per cell, not per pixel.
+#[inline(never)]
 pub fn rdk(scene: &Scene, s: &mut Scratch) {
     let su = &scene.uniforms;
     let u = &s.uniforms;

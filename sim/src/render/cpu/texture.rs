@@ -2,14 +2,7 @@
 //! values: each function names its twin in `shaders/render.wgsl`.
 
 use crate::render::grass;
-
-/// `floor(x)` as an integer, without a call: baseline x86-64 (SSE2) has no rounding
-/// instruction, and `f32::floor` becomes a call to libm there.
-#[inline(always)]
-pub fn floor_i32(x: f32) -> i32 {
-    let t = x as i32;
-    t - i32::from(x < t as f32)
-}
+use crate::render::math::floor_i32;
 
 /// The grass texture as the shader's `texel` reads it: one byte a texel, tiling.
 pub struct Grass {
@@ -32,12 +25,6 @@ impl Grass {
         let i = (x & MASK) as usize + (y & MASK) as usize * grass::SIZE;
         // The mask keeps `i` below SIZE * SIZE, the texture's length.
         self.texels[i]
-    }
-
-    /// `grass_nearest`: the texel under `(x, y)`, as a byte.
-    #[inline(always)]
-    pub fn nearest(&self, x: f32, y: f32) -> u8 {
-        self.byte(floor_i32(x), floor_i32(y))
     }
 
     /// `grass_smooth`: bilinear, in [0, 1].
@@ -74,41 +61,9 @@ pub fn hash3(a: u32, b: u32, c: u32) -> f32 {
     (hash(a ^ hash(b ^ hash(c))) >> 8) as f32 / 16_777_216.0
 }
 
-/// `exp(x)` for x <= 0 without a call: Cody-Waite reduction to [-ln 2 / 2, ln 2 / 2] and a
-/// degree-6 polynomial (relative error under 1e-6, far below a grey level).
-#[inline(always)]
-pub fn exp_neg(x: f32) -> f32 {
-    let x = x.max(-87.0);
-    let n = floor_i32(x * std::f32::consts::LOG2_E + 0.5);
-    let nf = n as f32;
-    let r = x - nf * 0.693_145_75 - nf * 1.428_606_8e-6;
-    let p = 1.0
-        + r * (1.0
-            + r * (0.5
-                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    p * f32::from_bits(((n + 127) as u32) << 23)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn floor_matches_the_standard_floor() {
-        for x in [-3.5f32, -3.0, -0.25, -0.0, 0.0, 0.25, 2.0, 2.999, 1e6 + 0.5, -1e6 - 0.5] {
-            assert_eq!(floor_i32(x), x.floor() as i32, "{x}");
-        }
-    }
-
-    #[test]
-    fn exp_neg_matches_the_standard_exp() {
-        let mut x = 0.0f32;
-        while x > -80.0 {
-            let (got, want) = (exp_neg(x), x.exp());
-            assert!((got - want).abs() <= 2e-6 * want, "{x}: {got} vs {want}");
-            x -= 0.0137;
-        }
-    }
 
     #[test]
     fn hash_is_lowbias32() {

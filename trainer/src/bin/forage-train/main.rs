@@ -302,7 +302,9 @@ fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
         let render = RenderConfig {
             renderer: args.renderer,
             backend: args.backend,
-            threads: args.render_threads.unwrap_or(RenderConfig::default().threads),
+            threads: args
+                .render_threads
+                .unwrap_or(RenderConfig::default().threads),
             ..RenderConfig::default()
         };
         Box::new(InProcessEnv::new(config, render).context("the in-process arenas")?)

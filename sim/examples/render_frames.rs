@@ -1,0 +1,49 @@
+//! Renders one batch of 64 walked-about arenas over and over on the CPU renderer: the workload
+//! of `scripts/render-cost`, which counts its instructions per scene element under callgrind.
+//!
+//! `cargo run --release -p forage-sim --example render_frames -- [CONDITION] [BATCHES] [THREADS]`
+//! prints frames/s (BATCHES renders of the batch; default normal, 100, 1).
+
+use forage_sim::render::{RenderConfig, Renderer, RendererChoice};
+use forage_sim::snapshot::Wanderer;
+use forage_sim::{ArenaBatch, BatchConfig, Condition, ConditionSchedule, StepBuffers};
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let arg = |i: usize| args.get(i).map(String::as_str);
+    let condition = Condition::parse(arg(1).unwrap_or("normal")).expect("a condition name");
+    let batches: usize = arg(2).map_or(100, |s| s.parse().expect("a batch count"));
+    let threads: usize = arg(3).map_or(1, |s| s.parse().expect("a thread count"));
+    let n = 64;
+    let mut batch = ArenaBatch::new(BatchConfig {
+        num_arenas: n,
+        conditions: ConditionSchedule::Fixed(condition),
+        ..BatchConfig::default()
+    })
+    .expect("a valid batch");
+    // The same views as `forage-sim bench --render`: 20 seeded random decisions.
+    let mut out = StepBuffers::new(n);
+    let mut walker = Wanderer::new(n, 1);
+    for _ in 0..20 {
+        batch
+            .step(walker.actions(), &mut out.as_outputs())
+            .expect("a step");
+    }
+    let config = RenderConfig {
+        renderer: RendererChoice::Cpu,
+        threads,
+        ..RenderConfig::default()
+    };
+    let mut renderer = Renderer::new(config, &batch).expect("the CPU renderer");
+    let mut frames = vec![0u8; n * renderer.frame_bytes()];
+    let start = std::time::Instant::now();
+    for _ in 0..batches {
+        renderer.render(&batch, &mut frames).expect("a render");
+    }
+    let fps = (batches * n) as f64 / start.elapsed().as_secs_f64();
+    println!(
+        "{} frames/s ({}, {threads} thread(s))",
+        fps.round(),
+        condition.name()
+    );
+}
