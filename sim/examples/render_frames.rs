@@ -2,7 +2,8 @@
 //! of `scripts/render-cost`, which counts its instructions per scene element under callgrind.
 //!
 //! `cargo run --release -p forage-sim --example render_frames -- [CONDITION] [BATCHES] [THREADS]`
-//! prints frames/s (BATCHES renders of the batch; default normal, 100, 1).
+//! prints frames/s (BATCHES renders of the batch; default normal, 100, 1) and a hash of the
+//! frames.
 
 use forage_sim::render::{RenderConfig, Renderer, RendererChoice};
 use forage_sim::snapshot::Wanderer;
@@ -41,8 +42,12 @@ fn main() {
         renderer.render(&batch, &mut frames).expect("a render");
     }
     let fps = (batches * n) as f64 / start.elapsed().as_secs_f64();
+    // FNV-1a of the last frames: equal across builds and instruction sets when the frames are.
+    let hash = frames.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
+    });
     println!(
-        "{} frames/s ({}, {threads} thread(s))",
+        "{} frames/s ({}, {threads} thread(s)), frames hash {hash:016x}",
         fps.round(),
         condition.name()
     );

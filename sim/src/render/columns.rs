@@ -14,6 +14,7 @@
 
 use bytemuck::{Pod, Zeroable};
 use glam::{Vec2, Vec3};
+use multiversion::multiversion;
 
 use super::math::{ceil_i32, floor_i32, round_positive};
 
@@ -202,6 +203,7 @@ fn decode(span: Span) -> Unpacked {
 
 /// Fills one arena's columns from `trees`: `(lower bound of distance, index)`
 /// pairs sorted by that bound, `index` into `shapes`.
+#[multiversion(targets("x86_64+avx2+fma"))]
 pub fn build(
     view: &ColumnView,
     trees: &[(f32, u32)],

@@ -17,6 +17,7 @@
 //! shade times 128 (bits 16 to 23). Pixels outside the band are left as they are.
 
 use glam::{Vec2, Vec3};
+use multiversion::multiversion;
 
 use super::columns::{ColumnHead, ColumnView};
 use super::math::{round_positive, sin_cos};
@@ -185,6 +186,7 @@ fn flat_exit(eye: Vec2, d2: Vec2, radius: f32) -> f32 {
 /// Fills one arena's ground words (`height x width`, row-major) for the view, and each
 /// column's `ground_rows`; `heads` give each column's wall distance, beyond which no ground
 /// is seen. Returns the rows any column's band covers: only those words were written.
+#[multiversion(targets("x86_64+avx2+fma"))]
 pub fn build(
     relief: &Relief,
     view: &ColumnView,

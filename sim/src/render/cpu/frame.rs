@@ -7,6 +7,7 @@ use crate::render::columns::COLUMN_SPANS;
 use crate::render::math::floor_i32;
 use crate::render::prepare::{ArenaUniforms, Scene, SceneUniforms};
 use crate::Condition;
+use multiversion::multiversion;
 
 /// What every frame reads and no frame changes: the grass and the sky.
 pub struct Tables {
@@ -80,8 +81,9 @@ pub fn draw(scene: &Scene, tables: &Tables, s: &mut Scratch, out: &mut [u8]) {
 }
 
 /// The shader's final `u32(clamp(grey, 0, 1) * 255 + 0.5)`, in a form that vectorises.
-// A phase a frame calls once: kept out of line so that profiles show its cost.
-#[inline(never)]
+// A phase a frame calls once, out of line (profiles show its cost) and compiled for AVX2
+// too (picked at run time).
+#[multiversion(targets("x86_64+avx2+fma"))]
 fn to_bytes(grey: &[f32], out: &mut [u8]) {
     for (o, &g) in out.iter_mut().zip(grey) {
         // max before min maps NaN to 0 (`clamp` keeps NaN); the value is then in [0.5, 255.5].
@@ -92,14 +94,12 @@ fn to_bytes(grey: &[f32], out: &mut [u8]) {
     }
 }
 
-/// The shader's `ground`: grass at the hit, two octaves, the fine one faded with distance.
-/// The coarse octave's texel, `floor(2 x + 97)`, is `(floor(16 x) + 776) >> 3`: one floor
-/// per axis serves both.
+/// The shader's `ground`: grass at the hit, two octaves (texels as bytes), the fine one faded
+/// with distance. The coarse octave's texel, `floor(2 x + 97)`, is `(floor(16 x) + 776) >> 3`:
+/// one floor per axis serves both.
 #[inline(always)]
-fn ground_grey(grass: &Grass, x: f32, z: f32, t: f32, shade: f32) -> f32 {
-    let (ix, iz) = (floor_i32(x * 16.0), floor_i32(z * 16.0));
-    let fine = f32::from(grass.byte(ix, iz)) * (1.0 / 255.0);
-    let coarse = f32::from(grass.byte((ix + 97 * 8) >> 3, (iz + 31 * 8) >> 3)) * (1.0 / 255.0);
+fn ground_grey(fine: f32, coarse: f32, t: f32, shade: f32) -> f32 {
+    let (fine, coarse) = (fine * (1.0 / 255.0), coarse * (1.0 / 255.0));
     let fade = (t * (1.0 / 25.0)).clamp(0.0, 1.0);
     let g = mix(fine, 0.5, fade) * 0.45 + coarse * 0.55;
     (0.30 + 0.22 * g) * shade
@@ -107,8 +107,9 @@ fn ground_grey(grass: &Grass, x: f32, z: f32, t: f32, shade: f32) -> f32 {
 
 /// Sky and ground, a row at a time: rows below a column's ground band see the clearing's flat
 /// plane (one distance per row), rows in it the ground `terrain.rs` found, rows above sky.
-// A phase a frame calls once: kept out of line so that profiles show its cost.
-#[inline(never)]
+// A phase a frame calls once, out of line (profiles show its cost) and compiled for AVX2
+// too (picked at run time).
+#[multiversion(targets("x86_64+avx2+fma"))]
 fn background(scene: &Scene, tables: &Tables, s: &mut Scratch, hidden_terrain: bool) {
     let su = &scene.uniforms;
     let u = &s.uniforms;
@@ -137,6 +138,9 @@ fn background(scene: &Scene, tables: &Tables, s: &mut Scratch, hidden_terrain: b
             .zip(&tables.sky[base..base + w])
             .zip(s.band_first.iter().zip(&s.band_end))
             .zip(s.dir_x.iter().zip(&s.dir_z));
+        // One pass, branching per pixel: measured against three passes that vectorise all but
+        // the texture lookups (as `perturb::fog` does), this one ran faster (callgrind: 642k
+        // against 799k instructions a frame).
         for (((((grey, depth), &word), &sky), (&first, &end)), (&dx, &dz)) in pixels {
             let (t, shade) = if r >= end {
                 (t_flat, flat_shade)
@@ -151,7 +155,13 @@ fn background(scene: &Scene, tables: &Tables, s: &mut Scratch, hidden_terrain: b
             *grey = if hidden_terrain {
                 0.5
             } else {
-                ground_grey(grass, ex + dx * t, ez + dz * t, t, shade)
+                let (ix, iz) = (
+                    floor_i32((ex + dx * t) * 16.0),
+                    floor_i32((ez + dz * t) * 16.0),
+                );
+                let fine = f32::from(grass.byte(ix, iz));
+                let coarse = f32::from(grass.byte((ix + 97 * 8) >> 3, (iz + 31 * 8) >> 3));
+                ground_grey(fine, coarse, t, shade)
             };
         }
     }
@@ -173,8 +183,9 @@ fn row_of(su: &SceneUniforms, v: f32, height: usize) -> f32 {
 
 /// The far walls, a column at a time: the rows whose ray meets the wall between its foot and
 /// its top, where nothing nearer was seen.
-// A phase a frame calls once: kept out of line so that profiles show its cost.
-#[inline(never)]
+// A phase a frame calls once, out of line (profiles show its cost) and compiled for AVX2
+// too (picked at run time).
+#[multiversion(targets("x86_64+avx2+fma"))]
 fn walls(scene: &Scene, tables: &Tables, s: &mut Scratch) {
     let su = &scene.uniforms;
     let ey = s.uniforms.eye[1];
@@ -199,8 +210,9 @@ fn walls(scene: &Scene, tables: &Tables, s: &mut Scratch) {
 }
 
 /// The trees' spans, a column at a time, the depth stepped linearly down each span.
-// A phase a frame calls once: kept out of line so that profiles show its cost.
-#[inline(never)]
+// A phase a frame calls once, out of line (profiles show its cost) and compiled for AVX2
+// too (picked at run time).
+#[multiversion(targets("x86_64+avx2+fma"))]
 fn trees(scene: &Scene, s: &mut Scratch) {
     let w = scene.width;
     for col in 0..w {
@@ -287,8 +299,9 @@ fn sphere_t(su: &SceneUniforms, oc: [f32; 3], dir: [f32; 3], radius: f32) -> Opt
 
 /// A lit sphere (the target, a clutter blob) wherever it is nearer than what a pixel saw;
 /// its grey is `albedo` times the light at the hit (the shader's `sphere_t` and `lambert`).
-// A phase a frame calls once: kept out of line so that profiles show its cost.
-#[inline(never)]
+// A phase a frame calls once, out of line (profiles show its cost) and compiled for AVX2
+// too (picked at run time).
+#[multiversion(targets("x86_64+avx2+fma"))]
 pub fn sphere(
     scene: &Scene,
     tables: &Tables,

@@ -46,6 +46,14 @@ pub struct Scratch {
     /// Per column: the first row of its ground band and the first row of flat ground below.
     band_first: Vec<u32>,
     band_end: Vec<u32>,
+    /// Per column, for the perturbations: where its rays enter and leave the fog box's x and
+    /// z slabs (fog), or its noise coordinate (contrast).
+    column_near: Vec<f32>,
+    column_far: Vec<f32>,
+    /// Per column of one row: a perturbation's intermediate values.
+    row_a: Vec<f32>,
+    row_b: Vec<f32>,
+    row_c: Vec<f32>,
     /// The pool thread that drew with this scratch in the last call (`usize::MAX`: the
     /// caller's thread), so that tests can see the pool really ran.
     drawn_on: Option<usize>,
@@ -68,6 +76,11 @@ impl Scratch {
             dir_z: vec![0.0; w],
             band_first: vec![0; w],
             band_end: vec![0; w],
+            column_near: vec![0.0; w],
+            column_far: vec![0.0; w],
+            row_a: vec![0.0; w],
+            row_b: vec![0.0; w],
+            row_c: vec![0.0; w],
             drawn_on: None,
         }
     }

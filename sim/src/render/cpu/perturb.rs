@@ -6,6 +6,7 @@ use super::texture::{hash, hash3, mix};
 use super::Scratch;
 use crate::render::math::exp_neg;
 use crate::render::prepare::Scene;
+use multiversion::multiversion;
 
 /// Clutter (condition 2): the trial's floating blobs (placed by `render::clutter`), each a
 /// lit sphere drawn where it is nearer than the scene.
@@ -22,7 +23,7 @@ pub fn clutter(scene: &Scene, tables: &Tables, s: &mut Scratch) {
 /// Fog (condition 1): the light the ray's path through the fog box scatters towards white,
 /// in puffs 2 to 3 units across drifting along +z. The box's slabs in x and z depend on the
 /// column alone, the slab in y on the row alone.
-#[inline(never)]
+#[multiversion(targets("x86_64+avx2+fma"))]
 pub fn fog(scene: &Scene, tables: &Tables, s: &mut Scratch) {
     let su = &scene.uniforms;
     let u = &s.uniforms;
@@ -31,38 +32,59 @@ pub fn fog(scene: &Scene, tables: &Tables, s: &mut Scratch) {
     let seconds = u.seconds(su);
     let lo: [f32; 3] = std::array::from_fn(|k| su.fog_centre[k] - su.fog_half[k]);
     let hi: [f32; 3] = std::array::from_fn(|k| su.fog_centre[k] + su.fog_half[k]);
+    // The shader's slab test: (lo - eye) * (1 / dir) and (hi - eye) * (1 / dir).
     let slab = |k: usize, d: f32| {
         let inv = 1.0 / d;
         let (a, b) = ((lo[k] - eye[k]) * inv, (hi[k] - eye[k]) * inv);
         (a.min(b), a.max(b))
     };
+    // Per column: where its rays enter and leave the x and z slabs (and t >= 0).
+    for col in 0..w {
+        let (x_near, x_far) = slab(0, s.dir_x[col]);
+        let (z_near, z_far) = slab(2, s.dir_z[col]);
+        s.column_near[col] = x_near.max(z_near.max(0.0));
+        s.column_far[col] = x_far.min(z_far);
+    }
     let extinction = su.fog_density * su.fog_strength;
+    let drift = seconds * 0.5;
+    let (mid_x, mid_z, path) = (&mut s.row_a, &mut s.row_b, &mut s.row_c);
     for row in 0..h {
         let v = tables.row_v[row];
         let (y_near, y_far) = slab(1, v);
-        for col in 0..w {
-            let (dx, dz) = (s.dir_x[col], s.dir_z[col]);
-            let (x_near, x_far) = slab(0, dx);
-            let (z_near, z_far) = slab(2, dz);
-            let i = row * w + col;
-            let t_near = x_near.max(y_near).max(z_near.max(0.0));
-            let t_far = x_far.min(y_far).min(z_far.min(s.depth[i]));
-            if t_far <= t_near {
-                continue;
-            }
+        let base = row * w;
+        let depth = &s.depth[base..base + w];
+        // Three passes over the row, so that the two without texture lookups vectorise: the
+        // path through the box and its midpoint; the puff there; the light scattered.
+        let pass = depth
+            .iter()
+            .zip(s.column_near.iter().zip(&s.column_far))
+            .zip(s.dir_x.iter().zip(&s.dir_z))
+            .zip(mid_x.iter_mut().zip(mid_z.iter_mut()).zip(path.iter_mut()));
+        for (((&depth, (&c_near, &c_far)), (&dx, &dz)), ((mx, mz), path)) in pass {
+            let t_near = c_near.max(y_near);
+            let t_far = c_far.min(y_far).min(depth);
             let t_mid = 0.5 * (t_near + t_far);
-            let (mx, mz) = (eye[0] + dx * t_mid, eye[2] + dz * t_mid);
-            let puff = tables.grass.smooth(mx * 1.6, mz * 1.6 + seconds * 0.5);
-            let path = (t_far - t_near) * (dx * dx + v * v + dz * dz).sqrt();
+            (*mx, *mz) = (eye[0] + dx * t_mid, eye[2] + dz * t_mid);
+            // A ray that misses the box scatters nothing: exp(0) = 1, mix(grey, _, 0) = grey.
+            *path = (t_far - t_near).max(0.0) * (dx * dx + v * v + dz * dz).sqrt();
+        }
+        for (mx, &mz) in mid_x.iter_mut().zip(mid_z.iter()) {
+            // The puff, written over the midpoint's x.
+            *mx = tables.grass.smooth(*mx * 1.6, mz * 1.6 + drift);
+        }
+        let greys = s.grey[base..base + w]
+            .iter_mut()
+            .zip(mid_x.iter().zip(path.iter()));
+        for (grey, (&puff, &path)) in greys {
             let amount = 1.0 - exp_neg(-extinction * path * (0.5 + puff));
-            s.grey[i] = mix(s.grey[i], 0.96, amount);
+            *grey = mix(*grey, 0.96, amount);
         }
     }
 }
 
 /// Contrast reduction (condition 4): `out = (noise - 0.5) * image + 0.5`, the noise in cells
 /// of 6 pixels and re-drawn 5 times a second (the terrain was already hidden).
-#[inline(never)]
+#[multiversion(targets("x86_64+avx2+fma"))]
 pub fn contrast(scene: &Scene, tables: &Tables, s: &mut Scratch) {
     let su = &scene.uniforms;
     let u = &s.uniforms;
@@ -71,10 +93,14 @@ pub fn contrast(scene: &Scene, tables: &Tables, s: &mut Scratch) {
     let shift = hash(u.seed ^ tick.wrapping_mul(0x9e37_79b9));
     let (sx, sy) = ((shift & 255) as f32, ((shift >> 8) & 255) as f32);
     let strength = su.contrast_strength;
+    // The noise coordinates of each column, once (a division per pixel cost a fifth).
+    for (col, x) in s.column_near.iter_mut().enumerate() {
+        *x = col as f32 / 6.0 + sx;
+    }
     for (row, greys) in s.grey.chunks_exact_mut(w).enumerate() {
         let y = row as f32 / 6.0 + sy;
-        for (col, g) in greys.iter_mut().enumerate() {
-            let n = tables.grass.smooth(col as f32 / 6.0 + sx, y);
+        for (g, &x) in greys.iter_mut().zip(&s.column_near) {
+            let n = tables.grass.smooth(x, y);
             *g = mix(*g, (n - 0.5) * *g + 0.5, strength);
         }
     }
