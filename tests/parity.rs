@@ -5,14 +5,17 @@
 //! more than `OFF` levels; for the conditions where the target can be found by difference
 //! (normal and fog), the IoU of the two backends' target masks.
 //!
-//! What each bound catches, measured by breaking the CPU renderer once (the numbers are the
-//! worst frame of the failing run):
-//! - a missing tree (the nearest tree's spans skipped in `cpu::frame::trees`): off-share 9.6%
-//!   facing the trees;
-//! - a horizon shifted by one row (`Tables::row_v` read one row down): MAD 2.3, off-share 6.8%;
-//! - fog in the wrong place (the box's centre moved 2 units along x): off-share 24%, fog MAD 16;
-//! - a perturbation leaking between arenas (every arena drawn with fog): normal frames' MAD 35;
-//! - the target drawn 2 pixels aside (column direction offset): IoU 0.78.
+//! Measured on lavapipe: the clean renderers differ by a MAD of at most 0.003, no pixel by more
+//! than `OFF`, and the masks overlap with IoU 1.000. What each bound catches, measured by
+//! breaking the CPU renderer once (the worst frame of the failing run):
+//! - a missing tree (the nearest span of every column skipped in `cpu::frame::trees`): MAD 23.9
+//!   and 13.7% of the pixels off, facing the trees;
+//! - a horizon one row off (`frame::background` reading the next row's ray): MAD 0.63, 0.11%
+//!   off (the MAD bound catches it; the loose bounds of a first draft, 1.0 and 1%, did not);
+//! - fog in the wrong place (the box moved 2 units along x): MAD 26.3, 60% off;
+//! - a perturbation leaking between arenas (fog drawn in every arena but clutter's): MAD up to
+//!   137 in the normal, contrast and RDK frames;
+//! - the target drawn 2 columns aside: IoU 0.82 at 3 units, MAD 2.3.
 
 mod common;
 
@@ -25,10 +28,10 @@ const H: usize = 86;
 /// A pixel is "off" when the backends differ by more than this many grey levels.
 const OFF: i32 = 12;
 /// Bounds over every frame: mean absolute difference, share of pixels off.
-const MAX_MAD: f64 = 1.0;
-const MAX_OFF_SHARE: f64 = 0.01;
+const MAX_MAD: f64 = 0.1;
+const MAX_OFF_SHARE: f64 = 0.001;
 /// Least IoU of the two backends' target masks.
-const MIN_IOU: f64 = 0.9;
+const MIN_IOU: f64 = 0.98;
 
 /// The poses, one arena each: (name, x, z, yaw; `None`: face the target).
 const POSES: [(&str, f32, f32, Option<f32>); 6] = [
