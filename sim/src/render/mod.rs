@@ -31,7 +31,7 @@ use crate::ArenaBatch;
 
 pub use config::{FogConfig, PerturbationStrength, RenderConfig, RendererChoice};
 pub use error::RenderError;
-pub use gpu::{list_adapters, AdapterSummary, BackendChoice, GpuContext};
+pub use gpu::{list_adapters, quiet_headless_mesa, AdapterSummary, BackendChoice, GpuContext};
 
 /// The renderer `auto` resolves to, and why.
 #[derive(Clone, Debug, Serialize)]

@@ -154,14 +154,7 @@ struct RecordArgs {
 }
 
 fn main() -> Result<()> {
-    // Mesa's Vulkan loader probes for a Wayland display and, finding no XDG_RUNTIME_DIR on a
-    // headless box, prints an error per adapter it opens. Give it a private one.
-    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
-        let dir = std::env::temp_dir().join("forage-xdg");
-        if std::fs::create_dir_all(&dir).is_ok() {
-            std::env::set_var("XDG_RUNTIME_DIR", &dir);
-        }
-    }
+    forage_sim::render::quiet_headless_mesa();
     let cli = Cli::parse();
     let threads = match cli.render_threads {
         Some(0) => bail!("--render-threads 0 is invalid: expected at least 1 thread"),

@@ -177,7 +177,11 @@ impl CpuRenderer {
         }
         let (scene, tables) = (&self.scene, &self.tables);
         let pixels = scene.frame_pixels();
-        match &self.pool {
+        // One arena (or one thread) is drawn on the caller's thread: waking a pool thread
+        // for a single frame cost more than the frame (N = 1: 4,000 frames/s on 2 threads
+        // against 5,200 on one).
+        let pool = self.pool.as_ref().filter(|_| batch.len() > 1);
+        match pool {
             None => {
                 let scratch = &mut self.scratch[0];
                 for (arena, out) in batch.arenas().iter().zip(frames.chunks_exact_mut(pixels)) {

@@ -5,6 +5,19 @@ use wgpu::{Adapter, AdapterInfo, Backends, DeviceType};
 
 use crate::render::RenderError;
 
+/// Gives Mesa a private `XDG_RUNTIME_DIR` where none is set: its Vulkan loader probes for a
+/// Wayland display and, finding none on a headless box, prints an error per adapter it opens.
+/// Call it first thing in `main`, before any other thread runs (it sets an environment
+/// variable).
+pub fn quiet_headless_mesa() {
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        let dir = std::env::temp_dir().join("forage-xdg");
+        if std::fs::create_dir_all(&dir).is_ok() {
+            std::env::set_var("XDG_RUNTIME_DIR", &dir);
+        }
+    }
+}
+
 /// Which graphics API to render through.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, Serialize)]
 pub enum BackendChoice {

@@ -21,7 +21,7 @@ use super::prepare::{ArenaOut, ArenaUniforms, Scene, SceneUniforms};
 use super::{RenderConfig, RenderError};
 use crate::{ArenaBatch, Condition};
 
-pub use context::{list_adapters, AdapterSummary, BackendChoice, GpuContext};
+pub use context::{list_adapters, quiet_headless_mesa, AdapterSummary, BackendChoice, GpuContext};
 
 const SHADER: &str = include_str!("../../../../shaders/render.wgsl");
 /// Output words one workgroup writes (256 pixels, one an invocation).

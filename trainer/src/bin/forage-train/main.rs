@@ -169,6 +169,7 @@ struct TrainArgs {
 }
 
 fn main() -> Result<()> {
+    forage_sim::render::quiet_headless_mesa();
     let matches = <Cli as clap::CommandFactory>::command().get_matches();
     let cli =
         <Cli as clap::FromArgMatches>::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
