@@ -6,6 +6,11 @@
 //! rows are handed out from the bottom up as the march passes under them, O(samples + rows).
 //! The crossing between two samples is found by linear interpolation, exact on flat ground.
 //!
+//! Eight columns are marched together, one a SIMD lane (`GROUP`): each lane keeps its own
+//! distances and rows, but every lane takes one sample a step, so the waves of all eight
+//! advance as vectors (the march cost 579k instructions a frame one column at a time, 451k
+//! in lanes).
+//!
 //! Samples are an eighth of an octave apart (0.25 to 0.5, 0.5 to 1, ... up to 512 units),
 //! so far hills, a row or less high, cost few samples. Every wave's phase advances by a
 //! rotation (a complex multiplication), so a sample calls no trigonometric function. Rows
@@ -50,20 +55,9 @@ pub fn decode(word: u32) -> Option<(f32, f32)> {
     })
 }
 
-/// Lanes of the wave arrays: `RELIEF_WAVES` rounded up to a whole number of SIMD vectors
-/// (the padding waves have no amplitude and do not turn), so that every per-sample loop below
-/// compiles to a few vector operations.
+/// Lanes of the wave constants: `RELIEF_WAVES` rounded up to a whole number of SIMD vectors.
 const LANES: usize = 8;
 const _: () = assert!(RELIEF_WAVES <= LANES);
-
-/// The waves' phases along one column's ray: sin and cos of each, advanced by rotation.
-struct Waves {
-    sin: [f32; LANES],
-    cos: [f32; LANES],
-    /// Rotation of one step: cos and sin of the phase change.
-    step_cos: [f32; LANES],
-    step_sin: [f32; LANES],
-}
 
 /// The relief's constants, laid out in lanes.
 struct WaveSet {
@@ -95,83 +89,6 @@ impl WaveSet {
     }
 }
 
-/// Sum of the lanes, pairwise (a fixed order, so the result does not depend on the compiler).
-#[inline(always)]
-fn lane_sum(v: [f32; LANES]) -> f32 {
-    ((v[0] + v[4]) + (v[1] + v[5])) + ((v[2] + v[6]) + (v[3] + v[7]))
-}
-
-impl Waves {
-    /// Phases at distance `t` along the ray from `eye` in direction `d2`, with steps of `dt`.
-    fn at(relief: &Relief, eye: Vec2, d2: Vec2, t: f32, dt: f32) -> Waves {
-        let mut w = Waves {
-            sin: [0.0; LANES],
-            cos: [1.0; LANES],
-            step_cos: [1.0; LANES],
-            step_sin: [0.0; LANES],
-        };
-        let p = eye + d2 * t;
-        for i in 0..RELIEF_WAVES {
-            let k = relief.wave_vectors[i];
-            (w.sin[i], w.cos[i]) = sin_cos(k.dot(p) + relief.phases[i]);
-            (w.step_sin[i], w.step_cos[i]) = sin_cos(k.dot(d2) * dt);
-        }
-        w
-    }
-
-    #[inline(always)]
-    fn advance(&mut self) {
-        let (s, c) = (self.sin, self.cos);
-        for i in 0..LANES {
-            self.sin[i] = s[i] * self.step_cos[i] + c[i] * self.step_sin[i];
-            self.cos[i] = c[i] * self.step_cos[i] - s[i] * self.step_sin[i];
-        }
-    }
-
-    /// Twice the step (the next octave): the double-angle formulas.
-    fn double_step(&mut self) {
-        for i in 0..LANES {
-            let (s, c) = (self.step_sin[i], self.step_cos[i]);
-            self.step_sin[i] = 2.0 * s * c;
-            self.step_cos[i] = c * c - s * s;
-        }
-    }
-
-    /// Height before the fade.
-    #[inline(always)]
-    fn height(&self, set: &WaveSet) -> f32 {
-        let mut h = [0.0; LANES];
-        for ((h, &a), &s) in h.iter_mut().zip(&set.half_amplitude).zip(&self.sin) {
-            *h = a * s;
-        }
-        set.base + lane_sum(h)
-    }
-
-    /// Gradient of the height before the fade (the fade's own slope is left out: it is
-    /// gentle, and only shading uses this).
-    fn gradient(&self, set: &WaveSet) -> Vec2 {
-        let (mut gx, mut gz) = ([0.0; LANES], [0.0; LANES]);
-        for i in 0..LANES {
-            gx[i] = set.grad_x[i] * self.cos[i];
-            gz[i] = set.grad_z[i] * self.cos[i];
-        }
-        Vec2::new(lane_sum(gx), lane_sum(gz))
-    }
-}
-
-/// `Relief::fade_at`, without the square root where the answer is 0 or 1.
-#[inline(always)]
-fn fade_at(relief: &Relief, p: Vec2) -> f32 {
-    let r2 = p.length_squared();
-    if r2 <= relief.flat_radius * relief.flat_radius {
-        0.0
-    } else if r2 >= relief.full_radius * relief.full_radius {
-        1.0
-    } else {
-        relief.fade_at(p)
-    }
-}
-
 /// Where the horizontal ray `eye + t d2` leaves the disc of `radius` round the origin, for an
 /// eye inside it.
 fn flat_exit(eye: Vec2, d2: Vec2, radius: f32) -> f32 {
@@ -183,9 +100,47 @@ fn flat_exit(eye: Vec2, d2: Vec2, radius: f32) -> f32 {
     (-b + (b * b - a * c).max(0.0).sqrt()) / a
 }
 
+/// Columns marched together, one a lane: every lane takes a sample each step (its own
+/// distances, the same count), so the waves of eight columns advance as vectors.
+const GROUP: usize = 8;
+
+/// The waves along `GROUP` columns' rays, wave-major: `sin[w][lane]`.
+struct LaneWaves {
+    sin: [[f32; GROUP]; RELIEF_WAVES],
+    cos: [[f32; GROUP]; RELIEF_WAVES],
+    step_sin: [[f32; GROUP]; RELIEF_WAVES],
+    step_cos: [[f32; GROUP]; RELIEF_WAVES],
+}
+
+impl LaneWaves {
+    #[inline(always)]
+    fn advance(&mut self) {
+        for w in 0..RELIEF_WAVES {
+            let (s, c) = (self.sin[w], self.cos[w]);
+            let (ss, sc) = (&self.step_sin[w], &self.step_cos[w]);
+            for l in 0..GROUP {
+                self.sin[w][l] = s[l] * sc[l] + c[l] * ss[l];
+                self.cos[w][l] = c[l] * sc[l] - s[l] * ss[l];
+            }
+        }
+    }
+
+    fn double_step(&mut self) {
+        for w in 0..RELIEF_WAVES {
+            for l in 0..GROUP {
+                let (s, c) = (self.step_sin[w][l], self.step_cos[w][l]);
+                self.step_sin[w][l] = 2.0 * s * c;
+                self.step_cos[w][l] = c * c - s * s;
+            }
+        }
+    }
+}
+
 /// Fills one arena's ground words (`height x width`, row-major) for the view, and each
 /// column's `ground_rows`; `heads` give each column's wall distance, beyond which no ground
 /// is seen. Returns the rows any column's band covers: only those words were written.
+// Lanes are indexed alike across several arrays: index loops say so plainest.
+#[allow(clippy::needless_range_loop)]
 #[multiversion(targets("x86_64+avx2+fma"))]
 pub fn build(
     relief: &Relief,
@@ -210,98 +165,153 @@ pub fn build(
         view.light.ambient + view.light.intensity * n.dot(view.light.sun).max(0.0)
     };
     let flat_shade = shade(Vec2::ZERO);
+    let fade_span = (relief.full_radius - relief.flat_radius).max(f32::EPSILON);
     let mut written = rows..0;
 
-    for (column, (&u, head)) in view.column_u.iter().zip(heads.iter_mut()).enumerate() {
-        let d2 = view.forward + view.right * u;
-        let t_end = head.wall_t.min(FAR);
-        // The next row to resolve, from the bottom up, and its ray's rise per unit of t.
-        let mut row = rows as isize - 1;
-        let mut v = slope(rows - 1);
-        // Inside the flat clearing the ground is the plane y = 0: rows that meet it before
-        // the ray leaves the clearing need no march.
-        let t_flat_end = if ground_under_eye == 0.0 {
-            flat_exit(eye2, d2, relief.flat_radius).min(t_end)
-        } else {
-            0.0
+    for first_column in (0..width).step_by(GROUP) {
+        let lanes = (width - first_column).min(GROUP);
+        // Per lane: the column's ray, where it ends, the next row to resolve from the bottom
+        // up and its slope, the previous sample and the step. Lanes past the last column
+        // start done.
+        let mut d2 = [Vec2::ZERO; GROUP];
+        let mut t_end = [0.0f32; GROUP];
+        let mut row = [-1isize; GROUP];
+        let mut v = [0.0f32; GROUP];
+        let mut flat_from = [0u32; GROUP];
+        let (mut t_a, mut h_a) = ([0.0f32; GROUP], [0.0f32; GROUP]);
+        let (mut t_b, mut dt) = ([0.0f32; GROUP], [0.0f32; GROUP]);
+        let mut done = [true; GROUP];
+        let mut waves = LaneWaves {
+            sin: [[0.0; GROUP]; RELIEF_WAVES],
+            cos: [[1.0; GROUP]; RELIEF_WAVES],
+            step_sin: [[0.0; GROUP]; RELIEF_WAVES],
+            step_cos: [[1.0; GROUP]; RELIEF_WAVES],
         };
-        // The rows whose rays meet the plane within the clearing, -eye.y / v <= t_flat_end
-        // with v < 0, are the bottom ones (v falls from row to row): found by bisection.
-        let v_flat = -view.eye.y / t_flat_end;
-        let first_flat = slopes[..rows].partition_point(|&v| !(v < 0.0 && v <= v_flat));
-        if first_flat < rows {
-            row = first_flat as isize - 1;
-            v = slope(row.max(0) as usize);
-        }
-        let flat_from = (row + 1) as u32;
-        // The previous sample: the clearing's edge, or the ground under the eye.
-        let (mut t_a, mut h_a) = if t_flat_end > 0.0 {
-            (t_flat_end, 0.0)
-        } else {
-            (0.0f32, ground_under_eye)
-        };
-        let mut waves: Option<Waves> = None;
-        let mut dt = t_a.max(FIRST_SAMPLE) / SAMPLES_PER_OCTAVE as f32;
-        let mut t_b = t_a + dt;
-        let mut in_octave = 0;
-        'march: while row >= 0 {
-            let t = t_b.min(t_end);
-            let p = eye2 + d2 * t;
-            let fade = fade_at(relief, p);
-            let h_b = if fade > 0.0 {
-                let w = waves.get_or_insert_with(|| Waves::at(relief, eye2, d2, t, dt));
-                w.height(&set) * fade
+        for l in 0..lanes {
+            let column = first_column + l;
+            d2[l] = view.forward + view.right * view.column_u[column];
+            t_end[l] = heads[column].wall_t.min(FAR);
+            row[l] = rows as isize - 1;
+            v[l] = slope(rows - 1);
+            // Inside the flat clearing the ground is the plane y = 0: rows that meet it
+            // before the ray leaves the clearing need no march.
+            let t_flat_end = if ground_under_eye == 0.0 {
+                flat_exit(eye2, d2[l], relief.flat_radius).min(t_end[l])
             } else {
-                // Phases are (re)started where the ray next leaves the flat clearing.
-                waves = None;
                 0.0
             };
-            // Hand out every row whose ray passes under this sample.
-            while row >= 0 {
-                let y_b = view.eye.y + t * v;
-                if h_b < y_b {
-                    break;
-                }
-                let g_a = h_a - (view.eye.y + t_a * v);
-                let g_b = h_b - y_b;
-                let alpha = if g_a < g_b { g_a / (g_a - g_b) } else { 1.0 };
-                let t_hit = t_a + alpha.clamp(0.0, 1.0) * (t - t_a);
-                let s = match &waves {
-                    Some(w) => shade(w.gradient(&set) * fade),
-                    None => flat_shade,
-                };
-                out[row as usize * width + column] = encode(t_hit, s);
-                row -= 1;
-                if row >= 0 {
-                    v = slope(row as usize);
+            // The rows whose rays meet the plane within the clearing, -eye.y / v <=
+            // t_flat_end with v < 0, are the bottom ones (v falls from row to row): found by
+            // bisection.
+            let v_flat = -view.eye.y / t_flat_end;
+            let first_flat = slopes[..rows].partition_point(|&v| !(v < 0.0 && v <= v_flat));
+            if first_flat < rows {
+                row[l] = first_flat as isize - 1;
+                v[l] = slope(row[l].max(0) as usize);
+            }
+            flat_from[l] = (row[l] + 1) as u32;
+            // The previous sample: the clearing's edge, or the ground under the eye.
+            (t_a[l], h_a[l]) = if t_flat_end > 0.0 {
+                (t_flat_end, 0.0)
+            } else {
+                (0.0, ground_under_eye)
+            };
+            dt[l] = t_a[l].max(FIRST_SAMPLE) / SAMPLES_PER_OCTAVE as f32;
+            t_b[l] = t_a[l] + dt[l];
+            done[l] = row[l] < 0;
+            // The waves' phases at the first sample, and their rotation of one step.
+            let p = eye2 + d2[l] * t_b[l].min(t_end[l]);
+            for w in 0..RELIEF_WAVES {
+                let k = relief.wave_vectors[w];
+                (waves.sin[w][l], waves.cos[w][l]) = sin_cos(k.dot(p) + relief.phases[w]);
+                (waves.step_sin[w][l], waves.step_cos[w][l]) = sin_cos(k.dot(d2[l]) * dt[l]);
+            }
+        }
+        let mut in_octave = 0;
+        while done.iter().any(|d| !d) {
+            // Every lane's sample: its distance, the fade there and the relief's height.
+            let mut t = [0.0f32; GROUP];
+            let mut fade = [0.0f32; GROUP];
+            let mut h_b = [set.base; GROUP];
+            for l in 0..GROUP {
+                t[l] = t_b[l].min(t_end[l]);
+                let p = eye2 + d2[l] * t[l];
+                // `Relief::fade_at`: a smoothstep from the flat radius to the full one, with
+                // no branch, so that the lanes compute it as one vector.
+                let x = ((p.length() - relief.flat_radius) / fade_span).clamp(0.0, 1.0);
+                fade[l] = x * x * (3.0 - 2.0 * x);
+            }
+            for w in 0..RELIEF_WAVES {
+                for l in 0..GROUP {
+                    h_b[l] += set.half_amplitude[w] * waves.sin[w][l];
                 }
             }
-            // Rows from here up climb away above the highest hill, or the wall ends the column.
-            if row < 0 || t >= t_end || (v >= 0.0 && view.eye.y + t * v > peak) {
-                break 'march;
+            for l in 0..GROUP {
+                h_b[l] *= fade[l];
             }
-            (t_a, h_a) = (t, h_b);
-            t_b += dt;
+            for l in 0..lanes {
+                if done[l] {
+                    continue;
+                }
+                let column = first_column + l;
+                // Hand out every row whose ray passes under this sample.
+                while row[l] >= 0 {
+                    let y_b = view.eye.y + t[l] * v[l];
+                    if h_b[l] < y_b {
+                        break;
+                    }
+                    let g_a = h_a[l] - (view.eye.y + t_a[l] * v[l]);
+                    let g_b = h_b[l] - y_b;
+                    let alpha = if g_a < g_b { g_a / (g_a - g_b) } else { 1.0 };
+                    let t_hit = t_a[l] + alpha.clamp(0.0, 1.0) * (t[l] - t_a[l]);
+                    let (mut gx, mut gz) = (0.0, 0.0);
+                    for w in 0..RELIEF_WAVES {
+                        gx += set.grad_x[w] * waves.cos[w][l];
+                        gz += set.grad_z[w] * waves.cos[w][l];
+                    }
+                    let s = shade(Vec2::new(gx, gz) * fade[l]);
+                    out[row[l] as usize * width + column] = encode(t_hit, s);
+                    row[l] -= 1;
+                    if row[l] >= 0 {
+                        v[l] = slope(row[l] as usize);
+                    }
+                }
+                // Rows from here up climb away above the highest hill, or the wall ends the
+                // column.
+                if row[l] < 0
+                    || t[l] >= t_end[l]
+                    || (v[l] >= 0.0 && view.eye.y + t[l] * v[l] > peak)
+                {
+                    done[l] = true;
+                    continue;
+                }
+                (t_a[l], h_a[l]) = (t[l], h_b[l]);
+            }
+            for l in 0..GROUP {
+                t_b[l] += dt[l];
+            }
+            waves.advance();
             in_octave += 1;
-            if let Some(w) = waves.as_mut() {
-                w.advance();
-            }
             if in_octave == SAMPLES_PER_OCTAVE {
                 in_octave = 0;
-                dt *= 2.0;
-                if let Some(w) = waves.as_mut() {
-                    w.double_step();
+                for d in &mut dt {
+                    *d *= 2.0;
                 }
+                waves.double_step();
             }
         }
-        // Rows below the horizon that reached no sample see ground at the end of the march;
-        // rows above it see sky or wall.
-        while row >= 0 && slope(row as usize) < 0.0 {
-            out[row as usize * width + column] = encode(t_end, flat_shade);
-            row -= 1;
+        for l in 0..lanes {
+            let column = first_column + l;
+            let mut r = row[l];
+            // Rows below the horizon that reached no sample see ground at the end of the
+            // march; rows above it see sky or wall.
+            while r >= 0 && slope(r as usize) < 0.0 {
+                out[r as usize * width + column] = encode(t_end[l], flat_shade);
+                r -= 1;
+            }
+            heads[column].ground_rows = (r + 1) as u32 | flat_from[l] << 8;
+            written = written.start.min((r + 1) as usize)..written.end.max(flat_from[l] as usize);
         }
-        head.ground_rows = (row + 1) as u32 | flat_from << 8;
-        written = written.start.min((row + 1) as usize)..written.end.max(flat_from as usize);
     }
     if written.is_empty() {
         0..0
