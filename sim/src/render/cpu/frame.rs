@@ -94,19 +94,19 @@ fn to_bytes(grey: &[f32], out: &mut [u8]) {
     }
 }
 
-/// The shader's `ground`: grass at the hit, two octaves (texels as bytes), the fine one faded
-/// with distance. The coarse octave's texel, `floor(2 x + 97)`, is `(floor(16 x) + 776) >> 3`:
-/// one floor per axis serves both.
+/// The shader's `ground`: grass at the hit `(x, z)`, two octaves, the fine one faded with
+/// distance. The coarse octave's texel, `floor(2 x + 97)`, is `(floor(16 x) + 776) >> 3`: one
+/// floor per axis serves both.
 #[inline(always)]
-fn ground_grey(fine: f32, coarse: f32, t: f32, shade: f32) -> f32 {
-    let (fine, coarse) = (fine * (1.0 / 255.0), coarse * (1.0 / 255.0));
+fn ground_grey(grass: &Grass, x: f32, z: f32, t: f32, shade: f32) -> f32 {
+    let (ix, iz) = (floor_i32(x * 16.0), floor_i32(z * 16.0));
+    let fine = f32::from(grass.byte(ix, iz)) * (1.0 / 255.0);
+    let coarse = f32::from(grass.byte((ix + 97 * 8) >> 3, (iz + 31 * 8) >> 3)) * (1.0 / 255.0);
     let fade = (t * (1.0 / 25.0)).clamp(0.0, 1.0);
     let g = mix(fine, 0.5, fade) * 0.45 + coarse * 0.55;
     (0.30 + 0.22 * g) * shade
 }
 
-/// Sky and ground, a row at a time: rows below a column's ground band see the clearing's flat
-/// plane (one distance per row), rows in it the ground `terrain.rs` found, rows above sky.
 // A phase a frame calls once, out of line (profiles show its cost) and compiled for AVX2
 // too (picked at run time).
 #[multiversion(targets("x86_64+avx2+fma"))]
@@ -126,11 +126,34 @@ fn background(scene: &Scene, tables: &Tables, s: &mut Scratch, hidden_terrain: b
     {
         (*first, *end) = (head.ground_rows & 0xff, head.ground_rows >> 8);
     }
+    // Rows above every column's band are all sky; rows below every band all flat ground.
+    let sky_rows = s.band_first.iter().copied().min().unwrap_or(0) as usize;
+    let flat_rows = s.band_end.iter().copied().max().unwrap_or(0) as usize;
     for row in 0..h {
         let v = tables.row_v[row];
         let t_flat = -ey / v;
         let r = row as u32;
         let base = row * w;
+        if row < sky_rows {
+            s.grey[base..base + w].copy_from_slice(&tables.sky[base..base + w]);
+            s.depth[base..base + w].fill(su.far);
+            continue;
+        }
+        if row >= flat_rows {
+            // One distance for the whole row.
+            s.depth[base..base + w].fill(t_flat);
+            let pixels = s.grey[base..base + w]
+                .iter_mut()
+                .zip(s.dir_x.iter().zip(&s.dir_z));
+            for (grey, (&dx, &dz)) in pixels {
+                *grey = if hidden_terrain {
+                    0.5
+                } else {
+                    ground_grey(grass, ex + dx * t_flat, ez + dz * t_flat, t_flat, flat_shade)
+                };
+            }
+            continue;
+        }
         let pixels = s.grey[base..base + w]
             .iter_mut()
             .zip(&mut s.depth[base..base + w])
@@ -140,7 +163,7 @@ fn background(scene: &Scene, tables: &Tables, s: &mut Scratch, hidden_terrain: b
             .zip(s.dir_x.iter().zip(&s.dir_z));
         // One pass, branching per pixel: measured against three passes that vectorise all but
         // the texture lookups (as `perturb::fog` does), this one ran faster (callgrind: 642k
-        // against 799k instructions a frame).
+        // against 799k instructions a frame for the whole background).
         for (((((grey, depth), &word), &sky), (&first, &end)), (&dx, &dz)) in pixels {
             let (t, shade) = if r >= end {
                 (t_flat, flat_shade)
@@ -155,13 +178,7 @@ fn background(scene: &Scene, tables: &Tables, s: &mut Scratch, hidden_terrain: b
             *grey = if hidden_terrain {
                 0.5
             } else {
-                let (ix, iz) = (
-                    floor_i32((ex + dx * t) * 16.0),
-                    floor_i32((ez + dz * t) * 16.0),
-                );
-                let fine = f32::from(grass.byte(ix, iz));
-                let coarse = f32::from(grass.byte((ix + 97 * 8) >> 3, (iz + 31 * 8) >> 3));
-                ground_grey(fine, coarse, t, shade)
+                ground_grey(grass, ex + dx * t, ez + dz * t, t, shade)
             };
         }
     }
@@ -283,20 +300,6 @@ fn sphere_box(
     Some((c0..c1, r0..r1))
 }
 
-/// The shader's `sphere_t`: the nearest hit beyond the near plane, if any.
-#[inline(always)]
-fn sphere_t(su: &SceneUniforms, oc: [f32; 3], dir: [f32; 3], radius: f32) -> Option<f32> {
-    let a = dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2];
-    let b = oc[0] * dir[0] + oc[1] * dir[1] + oc[2] * dir[2];
-    let c = oc[0] * oc[0] + oc[1] * oc[1] + oc[2] * oc[2] - radius * radius;
-    let disc = b * b - a * c;
-    if disc < 0.0 {
-        return None;
-    }
-    let t = (-b - disc.sqrt()) / a;
-    (t >= su.near).then_some(t)
-}
-
 /// A lit sphere (the target, a clutter blob) wherever it is nearer than what a pixel saw;
 /// its grey is `albedo` times the light at the hit (the shader's `sphere_t` and `lambert`).
 // A phase a frame calls once, out of line (profiles show its cost) and compiled for AVX2
@@ -350,24 +353,32 @@ pub fn sphere(
             }
             row_cols = c0 as usize..c1 as usize;
         }
-        for col in row_cols {
-            let dir = [s.dir_x[col], v, s.dir_z[col]];
-            let Some(t) = sphere_t(su, oc, dir, radius) else {
-                continue;
-            };
-            let i = row * w + col;
-            if t < s.depth[i] {
-                // The hit lies on the sphere: its offset from the centre has length `radius`
-                // (the shader normalises; the two agree to float rounding).
-                let inv = 1.0 / radius;
-                let n = [
-                    (oc[0] + dir[0] * t) * inv,
-                    (oc[1] + dir[1] * t) * inv,
-                    (oc[2] + dir[2] * t) * inv,
-                ];
-                s.depth[i] = t;
-                s.grey[i] = albedo * lambert(su, n);
-            }
+        // The shader's `sphere_t` and shading for every pixel of the interval, without a
+        // branch (a miss keeps the pixel), so that the interval is drawn as vectors.
+        let (c0, c1) = (row_cols.start, row_cols.end);
+        let base = row * w;
+        let pixels = s.depth[base + c0..base + c1]
+            .iter_mut()
+            .zip(&mut s.grey[base + c0..base + c1])
+            .zip(s.dir_x[c0..c1].iter().zip(&s.dir_z[c0..c1]));
+        let (r2, inv) = (radius * radius, 1.0 / radius);
+        for ((depth, grey), (&dx, &dz)) in pixels {
+            let a = dx * dx + v * v + dz * dz;
+            let b = oc[0] * dx + oc[1] * v + oc[2] * dz;
+            let c = oc[0] * oc[0] + oc[1] * oc[1] + oc[2] * oc[2] - r2;
+            let disc = b * b - a * c;
+            let t = (-b - disc.max(0.0).sqrt()) / a;
+            let hit = disc >= 0.0 && t >= su.near && t < *depth;
+            // The hit lies on the sphere: its offset from the centre has length `radius`
+            // (the shader normalises; the two agree to float rounding).
+            let n = [
+                (oc[0] + dx * t) * inv,
+                (oc[1] + v * t) * inv,
+                (oc[2] + dz * t) * inv,
+            ];
+            let shaded = albedo * lambert(su, n);
+            *depth = if hit { t } else { *depth };
+            *grey = if hit { shaded } else { *grey };
         }
     }
 }
