@@ -3,17 +3,31 @@
 //! `round` and `ceil` become calls there, and `sin_cos` and `exp` always are. Each function
 //! says how far it is from the standard one; the tests check it.
 
-/// `floor(x)` as an integer (exact for |x| < 2^31).
+/// Beyond this magnitude an f32 holds only integers; `x` is clamped to it (and NaN to its
+/// negative), so that the conversion needs no saturation check (Rust's `as i32` costs five
+/// instructions where the unchecked one costs one: a fifth of the fog's texture lookups).
+const INTEGRAL: f32 = 8_388_608.0;
+
+/// `x` as an integer, towards zero, for `x` already clamped to ±`INTEGRAL`.
+#[inline(always)]
+fn truncate(x: f32) -> i32 {
+    // SAFETY: the callers clamp x to [-2^23, 2^23], within i32's range and finite.
+    unsafe { x.to_int_unchecked::<i32>() }
+}
+
+/// `floor(x)` as an integer (exact for |x| < 2^23; beyond, ±2^23; NaN gives -2^23).
 #[inline(always)]
 pub fn floor_i32(x: f32) -> i32 {
-    let t = x as i32;
+    let x = x.max(-INTEGRAL).min(INTEGRAL);
+    let t = truncate(x);
     t - i32::from(x < t as f32)
 }
 
-/// `ceil(x)` as an integer (exact for |x| < 2^31).
+/// `ceil(x)` as an integer (exact for |x| < 2^23; beyond, ±2^23; NaN gives -2^23).
 #[inline(always)]
 pub fn ceil_i32(x: f32) -> i32 {
-    let t = x as i32;
+    let x = x.max(-INTEGRAL).min(INTEGRAL);
+    let t = truncate(x);
     t + i32::from(x > t as f32)
 }
 
@@ -81,6 +95,10 @@ mod tests {
         for x in [0.0f32, 0.49, 0.5, 1.5, 2.5001, 254.6] {
             assert_eq!(round_positive(x), x.round(), "round {x}");
         }
+        // Out of range and NaN clamp instead of being undefined.
+        assert_eq!(floor_i32(1e30), 8_388_608);
+        assert_eq!(floor_i32(f32::NEG_INFINITY), -8_388_608);
+        assert_eq!(ceil_i32(f32::NAN), -8_388_608);
     }
 
     #[test]

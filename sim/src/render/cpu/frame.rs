@@ -149,7 +149,13 @@ fn background(scene: &Scene, tables: &Tables, s: &mut Scratch, hidden_terrain: b
                 *grey = if hidden_terrain {
                     0.5
                 } else {
-                    ground_grey(grass, ex + dx * t_flat, ez + dz * t_flat, t_flat, flat_shade)
+                    ground_grey(
+                        grass,
+                        ex + dx * t_flat,
+                        ez + dz * t_flat,
+                        t_flat,
+                        flat_shade,
+                    )
                 };
             }
             continue;

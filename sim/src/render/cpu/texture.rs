@@ -4,19 +4,27 @@
 use crate::render::grass;
 use crate::render::math::floor_i32;
 
-/// The grass texture as the shader's `texel` reads it: one byte a texel, tiling.
+/// The grass texture as the shader's `texel` reads it: one byte a texel, tiling; and for the
+/// bilinear lookups the same texels as f32 in [0, 1] with the first row and column repeated
+/// after the last, so that a lookup's four texels are at fixed offsets from one index.
 pub struct Grass {
     texels: Vec<u8>,
+    padded: Vec<f32>,
 }
 
 const MASK: i32 = grass::SIZE as i32 - 1;
+/// Row length of the padded copy.
+const PADDED: usize = grass::SIZE + 1;
 
 impl Grass {
     /// The texture of `grass::texture`.
     pub fn new() -> Grass {
-        Grass {
-            texels: grass::texture(),
-        }
+        let texels = grass::texture();
+        let n = grass::SIZE;
+        let padded = (0..PADDED * PADDED)
+            .map(|i| f32::from(texels[(i % PADDED) % n + (i / PADDED) % n * n]) / 255.0)
+            .collect();
+        Grass { texels, padded }
     }
 
     /// The texel at integer coordinates, as a byte (`texel` times 255).
@@ -32,8 +40,10 @@ impl Grass {
     pub fn smooth(&self, x: f32, y: f32) -> f32 {
         let (cx, cy) = (floor_i32(x), floor_i32(y));
         let (fx, fy) = (x - cx as f32, y - cy as f32);
-        let t = |dx, dy| f32::from(self.byte(cx + dx, cy + dy)) / 255.0;
-        mix(mix(t(0, 0), t(1, 0), fx), mix(t(0, 1), t(1, 1), fx), fy)
+        let i = (cx & MASK) as usize + (cy & MASK) as usize * PADDED;
+        // i + PADDED + 1 < PADDED * PADDED: the masks keep both coordinates below SIZE.
+        let t = &self.padded[i..i + PADDED + 2];
+        mix(mix(t[0], t[1], fx), mix(t[PADDED], t[PADDED + 1], fx), fy)
     }
 }
 
@@ -64,6 +74,28 @@ pub fn hash3(a: u32, b: u32, c: u32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn smooth_lookups_are_bilinear_over_the_tiling_texture() {
+        let g = Grass::new();
+        let texel = |x: i32, y: i32| f32::from(g.byte(x, y)) / 255.0;
+        for (x, y) in [
+            (0.0f32, 0.0f32),
+            (3.25, 7.5),
+            (255.5, 255.75),
+            (-0.5, -1.25),
+            (511.9, 3.0),
+        ] {
+            let (cx, cy) = (x.floor() as i32, y.floor() as i32);
+            let (fx, fy) = (x - cx as f32, y - cy as f32);
+            let want = mix(
+                mix(texel(cx, cy), texel(cx + 1, cy), fx),
+                mix(texel(cx, cy + 1), texel(cx + 1, cy + 1), fx),
+                fy,
+            );
+            assert_eq!(g.smooth(x, y), want, "({x}, {y})");
+        }
+    }
 
     #[test]
     fn hash_is_lowbias32() {
