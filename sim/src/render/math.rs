@@ -8,6 +8,13 @@
 /// instructions where the unchecked one costs one: a fifth of the fog's texture lookups).
 const INTEGRAL: f32 = 8_388_608.0;
 
+/// `x` clamped to ±`INTEGRAL`, NaN to its negative (`f32::clamp` would keep NaN).
+#[inline(always)]
+#[allow(clippy::manual_clamp)]
+fn integral_range(x: f32) -> f32 {
+    x.max(-INTEGRAL).min(INTEGRAL)
+}
+
 /// `x` as an integer, towards zero, for `x` already clamped to ±`INTEGRAL`.
 #[inline(always)]
 fn truncate(x: f32) -> i32 {
@@ -18,7 +25,7 @@ fn truncate(x: f32) -> i32 {
 /// `floor(x)` as an integer (exact for |x| < 2^23; beyond, ±2^23; NaN gives -2^23).
 #[inline(always)]
 pub fn floor_i32(x: f32) -> i32 {
-    let x = x.max(-INTEGRAL).min(INTEGRAL);
+    let x = integral_range(x);
     let t = truncate(x);
     t - i32::from(x < t as f32)
 }
@@ -26,7 +33,7 @@ pub fn floor_i32(x: f32) -> i32 {
 /// `ceil(x)` as an integer (exact for |x| < 2^23; beyond, ±2^23; NaN gives -2^23).
 #[inline(always)]
 pub fn ceil_i32(x: f32) -> i32 {
-    let x = x.max(-INTEGRAL).min(INTEGRAL);
+    let x = integral_range(x);
     let t = truncate(x);
     t + i32::from(x > t as f32)
 }
