@@ -1,9 +1,9 @@
 //! Renderer throughput (`cargo bench --bench render`): one batch of 64 frames, normal and
-//! mixed conditions, and the empty pass (dispatch and readback alone), on the adapter
-//! `BackendChoice::Auto` picks. Throughput is frames.
+//! mixed conditions, and the empty pass (the output path alone), on both renderers: the CPU
+//! one and wgpu on the adapter `BackendChoice::Auto` picks. Throughput is frames.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use forage_sim::render::{RenderConfig, Renderer};
+use forage_sim::render::{RenderConfig, Renderer, RendererChoice};
 use forage_sim::snapshot::Wanderer;
 use forage_sim::{ArenaBatch, BatchConfig, Condition, ConditionSchedule, StepBuffers};
 use std::time::Duration;
@@ -34,16 +34,21 @@ fn render(c: &mut Criterion) {
         for _ in 0..20 {
             batch.step(walker.actions(), &mut out.as_outputs()).unwrap();
         }
-        let mut renderer =
-            Renderer::new(RenderConfig::default(), &batch).expect("a graphics adapter");
-        let mut frames = vec![0u8; n * renderer.frame_bytes()];
-        group.bench_function(name, |b| {
-            b.iter(|| renderer.render(&batch, &mut frames).unwrap())
-        });
-        if name == "normal" {
-            group.bench_function("empty", |b| {
-                b.iter(|| renderer.render_empty(&mut frames).unwrap())
+        for renderer in [RendererChoice::Cpu, RendererChoice::Wgpu] {
+            let config = RenderConfig {
+                renderer,
+                ..RenderConfig::default()
+            };
+            let mut r = Renderer::new(config, &batch).expect("a graphics adapter");
+            let mut frames = vec![0u8; n * r.frame_bytes()];
+            group.bench_function(format!("{}/{name}", renderer.name()), |b| {
+                b.iter(|| r.render(&batch, &mut frames).unwrap())
             });
+            if name == "normal" {
+                group.bench_function(format!("{}/empty", renderer.name()), |b| {
+                    b.iter(|| r.render_empty(&mut frames).unwrap())
+                });
+            }
         }
     }
     group.finish();

@@ -171,6 +171,10 @@ fn the_command_line_refuses_bad_values_with_a_message_and_a_non_zero_exit() {
             vec!["snapshot", "--condition", "smoke", "--out", "x.png"],
             "condition \"smoke\" is unknown: expected normal, fog",
         ),
+        (
+            vec!["snapshot", "--renderer", "gpu", "--out", "x.png"],
+            "invalid value 'gpu' for '--renderer",
+        ),
     ] {
         let output = forage_sim().args(&args).output().expect("forage-sim runs");
         assert!(!output.status.success(), "{args:?} succeeded");
@@ -208,4 +212,54 @@ fn the_json_benchmark_prints_only_json_lines() {
         assert_eq!(line["threads"], 1);
         assert!(line["sps"].as_f64().unwrap() > 0.0);
     }
+}
+
+#[test]
+fn the_json_render_benchmark_names_each_renderer() {
+    let output = forage_sim()
+        .args([
+            "bench",
+            "--render",
+            "--renderer",
+            "cpu,wgpu",
+            "--envs",
+            "2",
+            "--conditions",
+            "normal",
+            "--seconds",
+            "0.05",
+            "--json",
+        ])
+        .output()
+        .expect("forage-sim runs");
+    assert!(output.status.success(), "{output:?}");
+    let stdout = String::from_utf8(output.stdout).unwrap();
+    let lines: Vec<serde_json::Value> = stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect();
+    // Per renderer: the empty pass, the condition, the step.
+    let seen: Vec<(String, String)> = lines
+        .iter()
+        .map(|l| {
+            (
+                l["renderer"].as_str().unwrap().to_string(),
+                l["bench"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    let want: Vec<(String, String)> = ["cpu", "wgpu"]
+        .iter()
+        .flat_map(|r| {
+            ["render-empty", "render", "step"]
+                .iter()
+                .map(move |b| (r.to_string(), b.to_string()))
+        })
+        .collect();
+    assert_eq!(seen, want);
+    for line in &lines {
+        assert_eq!(line["envs"], 2);
+        assert!(line["sps"].as_f64().unwrap() > 0.0);
+    }
+    assert_eq!(lines[0]["backend"], "native");
 }
