@@ -14,17 +14,14 @@ pub struct Tables {
     pub grass: Grass,
     /// Per pixel: the sky's grey (it depends on the pixel alone: the camera never pitches).
     sky: Vec<f32>,
-    /// Per row: the vertical component of its rays (`Scene::row_v`).
-    pub row_v: Vec<f32>,
 }
 
 impl Tables {
     /// The tables of `scene`'s lens.
     pub fn new(scene: &Scene) -> Tables {
         let (w, h) = (scene.width, scene.height);
-        let row_v = scene.row_v.clone();
         let mut sky = Vec::with_capacity(w * h);
-        for &v in &row_v {
+        for &v in &scene.row_v {
             for &u in &scene.column_u {
                 // The shader's `sky`: up = dir.y / length(dir), |dir|^2 = 1 + u^2 + v^2.
                 let up = v / (1.0 + u * u + v * v).sqrt();
@@ -34,7 +31,6 @@ impl Tables {
         Tables {
             grass: Grass::new(),
             sky,
-            row_v,
         }
     }
 }
@@ -62,14 +58,14 @@ pub fn draw(scene: &Scene, tables: &Tables, s: &mut Scratch, out: &mut [u8]) {
         *dz = u.forward_z + u.forward_x * cu;
     }
     background(scene, tables, s, hidden_terrain);
-    walls(scene, tables, s);
+    walls(scene, s);
     if !hidden_terrain {
         trees(scene, s);
     }
     let target = u.target;
-    sphere(scene, tables, s, target, u.target_radius, 0.8);
+    sphere(scene, s, target, u.target_radius, 0.8);
     if condition == u32::from(Condition::Clutter.code()) {
-        perturb::clutter(scene, tables, s);
+        perturb::clutter(scene, s);
     } else if condition == u32::from(Condition::Fog.code()) {
         perturb::fog(scene, tables, s);
     } else if condition == u32::from(Condition::Contrast.code()) {
@@ -130,7 +126,7 @@ fn background(scene: &Scene, tables: &Tables, s: &mut Scratch, hidden_terrain: b
     let sky_rows = s.band_first.iter().copied().min().unwrap_or(0) as usize;
     let flat_rows = s.band_end.iter().copied().max().unwrap_or(0) as usize;
     for row in 0..h {
-        let v = tables.row_v[row];
+        let v = scene.row_v[row];
         let t_flat = -ey / v;
         let r = row as u32;
         let base = row * w;
@@ -209,7 +205,7 @@ fn row_of(su: &SceneUniforms, v: f32, height: usize) -> f32 {
 // A phase a frame calls once, out of line (profiles show its cost) and compiled for AVX2
 // too (picked at run time).
 #[multiversion(targets("x86_64+avx2+fma"))]
-fn walls(scene: &Scene, tables: &Tables, s: &mut Scratch) {
+fn walls(scene: &Scene, s: &mut Scratch) {
     let su = &scene.uniforms;
     let ey = s.uniforms.eye[1];
     let (w, h) = (scene.width, scene.height);
@@ -223,7 +219,7 @@ fn walls(scene: &Scene, tables: &Tables, s: &mut Scratch) {
         let r1 = (floor_i32(foot) + 2).clamp(0, h as i32) as usize;
         for row in r0..r1 {
             let i = row * w + col;
-            let y = ey + t * tables.row_v[row];
+            let y = ey + t * scene.row_v[row];
             if t < s.depth[i] && y >= 0.0 && y <= su.wall_height {
                 s.depth[i] = t;
                 s.grey[i] = head.wall_grey;
@@ -311,14 +307,7 @@ fn sphere_box(
 // A phase a frame calls once, out of line (profiles show its cost) and compiled for AVX2
 // too (picked at run time).
 #[multiversion(targets("x86_64+avx2+fma"))]
-pub fn sphere(
-    scene: &Scene,
-    tables: &Tables,
-    s: &mut Scratch,
-    centre: [f32; 3],
-    radius: f32,
-    albedo: f32,
-) {
+pub fn sphere(scene: &Scene, s: &mut Scratch, centre: [f32; 3], radius: f32, albedo: f32) {
     let su = &scene.uniforms;
     let u = s.uniforms;
     let Some((cols, rows)) = sphere_box(scene, &u, centre, radius) else {
@@ -339,7 +328,7 @@ pub fn sphere(
     let qa = b_right * b_right - c;
     let col_of = |x: f32| (x / su.tan_h + 1.0) * 0.5 * w as f32 - 0.5;
     for row in rows {
-        let v = tables.row_v[row];
+        let v = scene.row_v[row];
         let mut row_cols = cols.clone();
         if c > 0.0 && qa < 0.0 {
             let b0 = b_forward + v * oc[1];

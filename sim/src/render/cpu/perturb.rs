@@ -11,11 +11,11 @@ use multiversion::multiversion;
 /// Clutter (condition 2): the trial's floating blobs (placed by `render::clutter`), each a
 /// lit sphere drawn where it is nearer than the scene.
 #[inline(never)]
-pub fn clutter(scene: &Scene, tables: &Tables, s: &mut Scratch) {
+pub fn clutter(scene: &Scene, s: &mut Scratch) {
     for i in 0..s.blobs.len() {
         let [x, y, z, radius] = s.blobs[i];
         if radius > 0.0 {
-            sphere(scene, tables, s, [x, y, z], radius, 0.15 + 0.05 * i as f32);
+            sphere(scene, s, [x, y, z], radius, 0.15 + 0.05 * i as f32);
         }
     }
 }
@@ -49,7 +49,7 @@ pub fn fog(scene: &Scene, tables: &Tables, s: &mut Scratch) {
     let drift = seconds * 0.5;
     let (mid_x, mid_z, path) = (&mut s.row_a, &mut s.row_b, &mut s.row_c);
     for row in 0..h {
-        let v = tables.row_v[row];
+        let v = scene.row_v[row];
         let (y_near, y_far) = slab(1, v);
         let base = row * w;
         let depth = &s.depth[base..base + w];
