@@ -96,8 +96,8 @@ fn to_bytes(grey: &[f32], out: &mut [u8]) {
 #[inline(always)]
 fn ground_grey(grass: &Grass, x: f32, z: f32, t: f32, shade: f32) -> f32 {
     let (ix, iz) = (floor_i32(x * 16.0), floor_i32(z * 16.0));
-    let fine = f32::from(grass.byte(ix, iz)) * (1.0 / 255.0);
-    let coarse = f32::from(grass.byte((ix + 97 * 8) >> 3, (iz + 31 * 8) >> 3)) * (1.0 / 255.0);
+    let fine = grass.texel(ix, iz);
+    let coarse = grass.texel((ix + 97 * 8) >> 3, (iz + 31 * 8) >> 3);
     let fade = (t * (1.0 / 25.0)).clamp(0.0, 1.0);
     let g = mix(fine, 0.5, fade) * 0.45 + coarse * 0.55;
     (0.30 + 0.22 * g) * shade

@@ -4,35 +4,41 @@
 use crate::render::grass;
 use crate::render::math::floor_i32;
 
-/// The grass texture as the shader's `texel` reads it: one byte a texel, tiling; and for the
-/// bilinear lookups the same texels as f32 in [0, 1] with the first row and column repeated
-/// after the last, so that a lookup's four texels are at fixed offsets from one index.
+/// The grass texture as the shader's `texel` reads it (`byte / 255`), tiling; and for the
+/// bilinear lookups the same texels with the first row and column repeated after the last,
+/// so that a lookup's four texels are at fixed offsets from one index. Both are fixed-size
+/// arrays of f32: a masked index needs no bounds check, and a lookup no byte conversion.
 pub struct Grass {
-    texels: Vec<u8>,
-    padded: Vec<f32>,
+    texels: Box<[f32; TEXELS]>,
+    padded: Box<[f32; PADDED * PADDED]>,
 }
 
 const MASK: i32 = grass::SIZE as i32 - 1;
+const TEXELS: usize = grass::SIZE * grass::SIZE;
 /// Row length of the padded copy.
 const PADDED: usize = grass::SIZE + 1;
 
 impl Grass {
     /// The texture of `grass::texture`.
     pub fn new() -> Grass {
-        let texels = grass::texture();
+        let bytes = grass::texture();
         let n = grass::SIZE;
-        let padded = (0..PADDED * PADDED)
-            .map(|i| f32::from(texels[(i % PADDED) % n + (i / PADDED) % n * n]) / 255.0)
-            .collect();
+        let value = |x: usize, y: usize| f32::from(bytes[x % n + y % n * n]) / 255.0;
+        let mut texels = Box::new([0.0; TEXELS]);
+        for (i, t) in texels.iter_mut().enumerate() {
+            *t = value(i % n, i / n);
+        }
+        let mut padded = Box::new([0.0; PADDED * PADDED]);
+        for (i, t) in padded.iter_mut().enumerate() {
+            *t = value(i % PADDED, i / PADDED);
+        }
         Grass { texels, padded }
     }
 
-    /// The texel at integer coordinates, as a byte (`texel` times 255).
+    /// `texel`: the texel at integer coordinates, in [0, 1].
     #[inline(always)]
-    pub fn byte(&self, x: i32, y: i32) -> u8 {
-        let i = (x & MASK) as usize + (y & MASK) as usize * grass::SIZE;
-        // The mask keeps `i` below SIZE * SIZE, the texture's length.
-        self.texels[i]
+    pub fn texel(&self, x: i32, y: i32) -> f32 {
+        self.texels[(x & MASK) as usize + (y & MASK) as usize * grass::SIZE]
     }
 
     /// `grass_smooth`: bilinear, in [0, 1].
@@ -78,7 +84,10 @@ mod tests {
     #[test]
     fn smooth_lookups_are_bilinear_over_the_tiling_texture() {
         let g = Grass::new();
-        let texel = |x: i32, y: i32| f32::from(g.byte(x, y)) / 255.0;
+        let bytes = grass::texture();
+        let texel = |x: i32, y: i32| {
+            f32::from(bytes[(x & MASK) as usize + (y & MASK) as usize * grass::SIZE]) / 255.0
+        };
         for (x, y) in [
             (0.0f32, 0.0f32),
             (3.25, 7.5),
