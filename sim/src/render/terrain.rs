@@ -55,28 +55,24 @@ pub fn decode(word: u32) -> Option<(f32, f32)> {
     })
 }
 
-/// Lanes of the wave constants: `RELIEF_WAVES` rounded up to a whole number of SIMD vectors.
-const LANES: usize = 8;
-const _: () = assert!(RELIEF_WAVES <= LANES);
-
-/// The relief's constants, laid out in lanes.
+/// The relief's constants, per wave.
 struct WaveSet {
     /// Half of each amplitude (height = sum of half amplitude times (sin + 1)).
-    half_amplitude: [f32; LANES],
+    half_amplitude: [f32; RELIEF_WAVES],
     /// Sum of the half amplitudes.
     base: f32,
     /// Wave vectors, x and z, times the half amplitude (the gradient's terms).
-    grad_x: [f32; LANES],
-    grad_z: [f32; LANES],
+    grad_x: [f32; RELIEF_WAVES],
+    grad_z: [f32; RELIEF_WAVES],
 }
 
 impl WaveSet {
     fn new(relief: &Relief) -> WaveSet {
         let mut w = WaveSet {
-            half_amplitude: [0.0; LANES],
+            half_amplitude: [0.0; RELIEF_WAVES],
             base: 0.0,
-            grad_x: [0.0; LANES],
-            grad_z: [0.0; LANES],
+            grad_x: [0.0; RELIEF_WAVES],
+            grad_z: [0.0; RELIEF_WAVES],
         };
         for i in 0..RELIEF_WAVES {
             let half = 0.5 * relief.amplitudes[i];

@@ -118,7 +118,7 @@ pub struct CpuRenderer {
     tables: Tables,
     /// One per work item.
     scratch: Vec<Scratch>,
-    /// None on one thread: the frames are drawn on the caller's.
+    /// None for a single work item: the frames are drawn on the caller's thread.
     pool: Option<rayon::ThreadPool>,
     threads: usize,
 }
@@ -136,7 +136,10 @@ impl CpuRenderer {
         } else {
             batch.len().min(threads * TASKS_PER_THREAD)
         };
-        let pool = if threads > 1 {
+        // One work item (one thread, or one arena) is drawn on the caller's thread: waking a
+        // pool thread for a single frame cost more than the frame (N = 1: 4,000 frames/s on 2
+        // threads against 5,200 on one).
+        let pool = if tasks > 1 {
             Some(
                 rayon::ThreadPoolBuilder::new()
                     .num_threads(threads)
@@ -177,11 +180,7 @@ impl CpuRenderer {
         }
         let (scene, tables) = (&self.scene, &self.tables);
         let pixels = scene.frame_pixels();
-        // One arena (or one thread) is drawn on the caller's thread: waking a pool thread
-        // for a single frame cost more than the frame (N = 1: 4,000 frames/s on 2 threads
-        // against 5,200 on one).
-        let pool = self.pool.as_ref().filter(|_| batch.len() > 1);
-        match pool {
+        match &self.pool {
             None => {
                 let scratch = &mut self.scratch[0];
                 for (arena, out) in batch.arenas().iter().zip(frames.chunks_exact_mut(pixels)) {
