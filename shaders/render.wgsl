@@ -32,6 +32,12 @@ struct Globals {
     fog_centre: vec4<f32>,
     // fog box half extents (xyz), seconds per decision
     fog_half: vec4<f32>,
+    // fog grey, fog puff frequency, fog drift a second, contrast keeps a ground plane (1) or not (0)
+    fog_look: vec4<f32>,
+    // contrast: mod at noise 0 and at noise 1, noise cell width and height in pixels
+    contrast_mod: vec4<f32>,
+    // contrast: noise slices a second, unused
+    contrast_clock: vec4<f32>,
 };
 
 struct Arena {
@@ -202,10 +208,12 @@ fn column_dir(arena: Arena, col: u32) -> vec2<f32> {
     return fwd + right * (ndc_x * globals.lens.x);
 }
 
-fn walls_hit(eye: vec3<f32>, dir: vec3<f32>, t: f32, grey: f32, best_in: Hit) -> Hit {
+// `wall_floor`: 0, or below every ray where the walls reach under the ground (contrast
+// without terrain).
+fn walls_hit(eye: vec3<f32>, dir: vec3<f32>, t: f32, grey: f32, best_in: Hit, wall_floor: f32) -> Hit {
     var best = best_in;
     let y = eye.y + t * dir.y;
-    if t < best.t && y >= 0.0 && y <= globals.misc.x {
+    if t < best.t && y >= wall_floor && y <= globals.misc.x {
         best = Hit(t, grey);
     }
     return best;
@@ -242,11 +250,11 @@ fn fog(eye: vec3<f32>, dir: vec3<f32>, t_end: f32, grey: f32, seconds: f32) -> f
         return grey;
     }
     let mid = eye + dir * (0.5 * (t_near + t_far));
-    // Puffs 2-3 units across, drifting along +z.
-    let puff = grass_smooth(mid.xz * 1.6 + vec2<f32>(0.0, seconds * 0.5));
+    // Puffs (2-3 units across by default), drifting along +z.
+    let puff = grass_smooth(mid.xz * globals.fog_look.y + vec2<f32>(0.0, seconds * globals.fog_look.z));
     let path = (t_far - t_near) * length(dir);
     let amount = 1.0 - exp(-globals.misc.z * globals.fog_centre.w * path * (0.5 + puff));
-    return mix(grey, 0.96, amount);
+    return mix(grey, globals.fog_look.x, amount);
 }
 
 fn pixel(a: u32, within: u32) -> f32 {
@@ -271,17 +279,22 @@ fn pixel(a: u32, within: u32) -> f32 {
 
     var hit = Hit(globals.lens.w, sky(dir));
     let hidden_terrain = condition == CONTRAST;
-    if row >= (head2.y >> 8u) {
-        let t = -eye.y / dir.y;
-        hit = Hit(t, ground(eye, dir, t, globals.misc.y + globals.sun.w * max(globals.sun.y, 0.0), hidden_terrain));
-    } else if row >= (head2.y & 0xffu) {
-        let ground_word = ground_hits[a * globals.width * globals.height + within];
-        if ground_word != 0u {
-            let t = unpack2x16float(ground_word).x;
-            hit = Hit(t, ground(eye, dir, t, f32(ground_word >> 16u) / 128.0, hidden_terrain));
+    // Contrast without a ground plane (the build disables its terrain): sky, and walls that
+    // reach below the horizon.
+    let groundless = hidden_terrain && globals.fog_look.w == 0.0;
+    if !groundless {
+        if row >= (head2.y >> 8u) {
+            let t = -eye.y / dir.y;
+            hit = Hit(t, ground(eye, dir, t, globals.misc.y + globals.sun.w * max(globals.sun.y, 0.0), hidden_terrain));
+        } else if row >= (head2.y & 0xffu) {
+            let ground_word = ground_hits[a * globals.width * globals.height + within];
+            if ground_word != 0u {
+                let t = unpack2x16float(ground_word).x;
+                hit = Hit(t, ground(eye, dir, t, f32(ground_word >> 16u) / 128.0, hidden_terrain));
+            }
         }
     }
-    hit = walls_hit(eye, dir, bitcast<f32>(head.x), wall_grey, hit);
+    hit = walls_hit(eye, dir, bitcast<f32>(head.x), wall_grey, hit, select(0.0, -3.0e38, groundless));
     if !hidden_terrain {
         hit = trees_hit(a, col, head.y, row, hit);
     }
@@ -298,11 +311,13 @@ fn pixel(a: u32, within: u32) -> f32 {
     if condition == FOG {
         grey = fog(eye, dir, hit.t, grey, seconds);
     } else if condition == CONTRAST {
-        // out = (noise - 0.5) * image + 0.5 with noise in cells of 6 px, re-drawn 5 times a second.
-        let tick = u32(seconds * 5.0);
+        // out = (mod - 0.5) * image + 0.5, mod the noise mapped onto [mod at 0, mod at 1], one
+        // texel a cell, at an offset redrawn contrast_clock.x times a second.
+        let tick = u32(seconds * globals.contrast_clock.x);
         let shift = hash(arena.info.z ^ (tick * 0x9e3779b9u));
-        let n = grass_smooth(vec2<f32>(f32(col), f32(row)) / 6.0 + vec2<f32>(f32(shift & 255u), f32((shift >> 8u) & 255u)));
-        grey = mix(grey, (n - 0.5) * grey + 0.5, globals.knobs.x);
+        let n = grass_smooth(vec2<f32>(f32(col) / globals.contrast_mod.z, f32(row) / globals.contrast_mod.w) + vec2<f32>(f32(shift & 255u), f32((shift >> 8u) & 255u)));
+        let m = globals.contrast_mod.x + (globals.contrast_mod.y - globals.contrast_mod.x) * n;
+        grey = mix(grey, (m - 0.5) * grey + 0.5, globals.knobs.x);
     } else if condition == RDK {
         // Dots on a 3 px lattice; a moves_together share drifts right one cell a decision, the rest
         // jump at random every decision.

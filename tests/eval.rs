@@ -78,12 +78,20 @@ fn scores_every_condition_reproducibly_and_ranks_a_runs_checkpoints() {
         .collect();
     assert_eq!(names, ["normal", "fog", "clutter", "contrast", "rdk"]);
     assert!(rows.iter().all(|r| r["episodes"] == 1));
-    let rate = |i: usize| rows[i]["success_rate"].as_f64().unwrap();
-    let asr = (rate(0) + rate(1)) / 2.0;
-    let msr = (rate(2) + rate(3) + rate(4)) / 3.0;
-    assert!((report["asr"].as_f64().unwrap() - asr).abs() < 1e-12);
-    assert!((report["msr"].as_f64().unwrap() - msr).abs() < 1e-12);
-    assert!((report["track1"].as_f64().unwrap() - (asr + msr) / 2.0).abs() < 1e-12);
+    // The leaderboard's fields: ASR the mean of the five rates, MSR the least.
+    let rates: Vec<f64> = (0..5)
+        .map(|i| rows[i]["success_rate"].as_f64().unwrap())
+        .collect();
+    let asr = rates.iter().sum::<f64>() / 5.0;
+    let msr = rates.iter().copied().fold(f64::INFINITY, f64::min);
+    assert!((report["overall_rate"].as_f64().unwrap() - asr).abs() < 1e-12);
+    assert_eq!(report["min_rate"].as_f64().unwrap(), msr);
+    let worst = report["worst_condition"].as_str().unwrap();
+    assert_eq!(rates[names.iter().position(|&n| n == worst).unwrap()], msr);
+    assert!((report["score"].as_f64().unwrap() - (asr + msr) / 2.0).abs() < 1e-12);
+    assert_eq!(report["all_conditions"], true);
+    assert_eq!(report["actions"], "sampled");
+    assert_eq!(report["perturbation_profile"], "calibrated");
 
     // Every checkpoint of the run, in step order; the newest one's report is the same as
     // above (one seed, one report); and the table of the best.
@@ -117,6 +125,16 @@ fn scores_every_condition_reproducibly_and_ranks_a_runs_checkpoints() {
         (vec!["--conditions", "smoke"], "\"smoke\" is unknown"),
         (vec!["--episodes", "0"], "expected at least one"),
         (vec!["--distance=-2"], "expected a positive number"),
+        (
+            vec![
+                "--all-checkpoints",
+                "--rank-by",
+                "training",
+                "--conditions",
+                "rdk",
+            ],
+            "none was evaluated",
+        ),
     ] {
         let output = forage_train()
             .args(["eval", "--checkpoint"])

@@ -1,6 +1,8 @@
 //! The CPU renderer against the wgpu one (on lavapipe in CI): the same scene description must
 //! give the same frames, within bounds that real bugs break.
 //!
+//! Both perturbation profiles (calibrated, the default, and harsh) are compared.
+//!
 //! Per frame: the mean absolute difference (MAD, grey levels) and the share of pixels off by
 //! more than `OFF` levels; for the conditions where the target can be found by difference
 //! (normal and fog), the IoU of the two backends' target masks.
@@ -20,7 +22,9 @@
 mod common;
 
 use common::batch;
-use forage_sim::render::{RenderConfig, Renderer, RendererChoice};
+use forage_sim::render::{
+    PerturbationLook, PerturbationProfile, RenderConfig, Renderer, RendererChoice,
+};
 use forage_sim::{ArenaBatch, BatchConfig, Condition, ConditionSchedule, CurriculumMode};
 
 const W: usize = 155;
@@ -60,8 +64,13 @@ fn posed(condition: Condition) -> ArenaBatch {
 }
 
 fn render(b: &ArenaBatch, renderer: RendererChoice) -> Vec<u8> {
+    render_as(b, renderer, PerturbationProfile::Calibrated)
+}
+
+fn render_as(b: &ArenaBatch, renderer: RendererChoice, profile: PerturbationProfile) -> Vec<u8> {
     let config = RenderConfig {
         renderer,
+        perturbations: PerturbationLook::of(profile),
         ..RenderConfig::default()
     };
     let mut r = Renderer::new(config, b)
@@ -91,25 +100,31 @@ fn diff(a: &[u8], b: &[u8]) -> Diff {
 #[test]
 fn cpu_and_wgpu_frames_agree_for_every_condition_and_pose() {
     let mut failures = Vec::new();
-    for condition in Condition::ALL {
+    let profiles = [PerturbationProfile::Calibrated, PerturbationProfile::Harsh];
+    for (profile, condition) in profiles
+        .into_iter()
+        .flat_map(|p| Condition::ALL.map(|c| (p, c)))
+    {
         let b = posed(condition);
         let (cpu, gpu) = (
-            render(&b, RendererChoice::Cpu),
-            render(&b, RendererChoice::Wgpu),
+            render_as(&b, RendererChoice::Cpu, profile),
+            render_as(&b, RendererChoice::Wgpu, profile),
         );
         for (i, (pose, ..)) in POSES.iter().enumerate() {
             let f = i * W * H..(i + 1) * W * H;
             let d = diff(&cpu[f.clone()], &gpu[f]);
             eprintln!(
-                "{:<9} {pose:<13} MAD {:.3}, off {:.3}%",
+                "{:<10} {:<9} {pose:<13} MAD {:.3}, off {:.3}%",
+                profile.name(),
                 condition.name(),
                 d.mad,
                 100.0 * d.off_share
             );
             if d.mad > MAX_MAD || d.off_share > MAX_OFF_SHARE {
                 failures.push(format!(
-                    "{} / {pose}: MAD {:.3} (bound {MAX_MAD}), {:.2}% off by more than {OFF} \
-                     (bound {:.2}%)",
+                    "{} {} / {pose}: MAD {:.3} (bound {MAX_MAD}), {:.2}% off by more than \
+                     {OFF} (bound {:.2}%)",
+                    profile.name(),
                     condition.name(),
                     d.mad,
                     100.0 * d.off_share,

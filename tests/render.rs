@@ -5,7 +5,8 @@ mod common;
 
 use common::batch;
 use forage_sim::render::{
-    PerturbationStrength, RenderConfig, RenderError, Renderer, RendererChoice,
+    PerturbationLook, PerturbationProfile, PerturbationStrength, RenderConfig, RenderError,
+    Renderer, RendererChoice,
 };
 use forage_sim::{
     ArenaBatch, BatchConfig, Condition, ConditionSchedule, CurriculumMode, StepBuffers,
@@ -186,12 +187,23 @@ fn fog_lowers_the_targets_contrast(r: RendererChoice) {
 }
 
 fn contrast_mode_hides_the_terrain(r: RendererChoice) {
+    for profile in [PerturbationProfile::Calibrated, PerturbationProfile::Harsh] {
+        contrast_hides_the_terrain_in(with_profile(r, profile));
+    }
+}
+
+fn contrast_hides_the_terrain_in(look: RenderConfig) {
     let bare = RenderConfig {
         strength: PerturbationStrength {
             contrast: 0.0,
             ..PerturbationStrength::default()
         },
-        ..on(r)
+        ..look.clone()
+    };
+    let name = if look.perturbations.contrast.keep_ground {
+        "ground kept"
+    } else {
+        "groundless"
     };
     let mut normal = eval_batch(1, 2, 4.0, ConditionSchedule::Fixed(Condition::Normal));
     let mut hidden = eval_batch(1, 2, 4.0, ConditionSchedule::Fixed(Condition::Contrast));
@@ -206,24 +218,145 @@ fn contrast_mode_hides_the_terrain(r: RendererChoice) {
             .collect();
         v.iter().max().unwrap() - v.iter().min().unwrap()
     };
-    // Ground (bottom rows) and tree line (middle rows): textured normally, flat when hidden.
+    // Ground (bottom rows) and tree line (middle rows): textured normally, flat when hidden
+    // (a grey plane, or the wall behind where the ground was).
     assert!(
         spread(&n, 60..86) > 10 && spread(&n, 35..50) > 30,
         "the normal scene is textured"
     );
     assert!(
-        spread(&h, 60..86) <= 1,
-        "ground still visible in contrast mode"
-    );
-    assert!(
         spread(&h, 44..86) <= 1,
-        "trees still visible in contrast mode"
+        "{name}: ground or trees still visible in contrast mode"
     );
+    // Without a ground plane the wall is what is seen below the horizon.
+    let below = px(&h, 77, 80);
+    let ground_grey = (0.5f32 * 255.0).round() as i32;
+    if look.perturbations.contrast.keep_ground {
+        assert_eq!(below, ground_grey, "{name}: the flat ground's grey");
+    } else {
+        assert_ne!(
+            below, ground_grey,
+            "{name}: a grey ground plane is still drawn"
+        );
+    }
     // At full strength the animated noise modulates the frame.
     let mut full = eval_batch(1, 2, 4.0, ConditionSchedule::Fixed(Condition::Contrast));
     full.place_agent(0, 0.0, 0.0, 2.0);
-    let f = render(&full, on(r));
-    assert!(spread(&f, 60..86) > 10);
+    let f = render(&full, look);
+    eprintln!("{name}: spread {}", spread(&f, 44..86));
+    assert!(spread(&f, 44..86) > 3, "{name}: no modulation");
+}
+
+/// `on(r)` with the perturbations of `profile`.
+fn with_profile(r: RendererChoice, profile: PerturbationProfile) -> RenderConfig {
+    RenderConfig {
+        perturbations: PerturbationLook::of(profile),
+        ..on(r)
+    }
+}
+
+fn contrast_reduces_the_targets_contrast_without_inverting_it(r: RendererChoice) {
+    // The target's pixels, found by difference in a pair with the modulation off, against a
+    // ring of background round them; then the same pixels with the modulation on. The
+    // calibrated `mod` lies in [0.5, 1]: every pixel stays at or above mid-grey, and the
+    // target keeps the sign of its contrast and 0-50% of it (the build's "contrast
+    // reduction"). The harsh profile's `mod` dips under 0.5 and inverts parts of the frame.
+    let bare = |profile| RenderConfig {
+        strength: PerturbationStrength {
+            contrast: 0.0,
+            ..PerturbationStrength::default()
+        },
+        ..with_profile(r, profile)
+    };
+    let (_, frames, a, other) = posed_pair(
+        bare(PerturbationProfile::Calibrated),
+        Condition::Contrast,
+        3.0,
+    );
+    let (mask, _) = target_pixels(&frames, a, other);
+    assert!(mask.len() > 300, "target of {} pixels", mask.len());
+    let inside: std::collections::HashSet<(usize, usize)> = mask.iter().copied().collect();
+    let ring: Vec<(usize, usize)> = mask
+        .iter()
+        .flat_map(|&(c, r)| {
+            [
+                (c + 4, r),
+                (c.wrapping_sub(4), r),
+                (c, r + 4),
+                (c, r.wrapping_sub(4)),
+            ]
+        })
+        .filter(|&(c, r)| c < W && r < H && !inside.contains(&(c, r)))
+        .collect();
+    let target_minus_ring = |f: &[u8]| {
+        let mean = |pixels: &[(usize, usize)]| {
+            pixels
+                .iter()
+                .map(|&(c, r)| f64::from(px(f, c, r)))
+                .sum::<f64>()
+                / pixels.len() as f64
+        };
+        mean(&mask) - mean(&ring)
+    };
+    let plain = target_minus_ring(frame(&frames, a));
+    assert!(plain.abs() > 20.0, "the target barely stands out: {plain}");
+    for profile in [PerturbationProfile::Calibrated, PerturbationProfile::Harsh] {
+        let (_, full, fa, _) = posed_pair(with_profile(r, profile), Condition::Contrast, 3.0);
+        assert_eq!(fa, a, "same seeds pick the same pair");
+        let modulated = target_minus_ring(frame(&full, a));
+        let darkest = full.iter().copied().min().unwrap();
+        eprintln!(
+            "{}: target - ring {modulated:.1} (plain {plain:.1}), darkest pixel {darkest}",
+            profile.name()
+        );
+        if profile == PerturbationProfile::Calibrated {
+            let kept = modulated / plain;
+            assert!(
+                (0.05..=0.55).contains(&kept),
+                "the target keeps {kept:.2} of its contrast ({modulated:.1} of {plain:.1})"
+            );
+            assert!(
+                darkest >= 127,
+                "a pixel at {darkest}: the image was inverted"
+            );
+        } else {
+            assert!(
+                darkest < 127,
+                "the harsh profile no longer inverts (darkest {darkest})"
+            );
+        }
+    }
+}
+
+/// The harsh profile is forage's first look, byte for byte: the CPU renderer's frames of a
+/// mixed batch hash (FNV-1a) to what the renderer gave before the perturbations were
+/// calibrated (commit 79b91b4; `render_frames CONDITION 5 1 harsh` gives that commit's
+/// hashes for all five conditions too).
+#[test]
+fn the_harsh_profile_draws_the_first_look_byte_for_byte() {
+    let mut b = batch(BatchConfig {
+        num_arenas: 10,
+        seed: 9,
+        conditions: ConditionSchedule::PerArena(Condition::ALL.to_vec()),
+        ..BatchConfig::default()
+    });
+    let mut out = StepBuffers::new(b.len());
+    let mut walker = forage_sim::snapshot::Wanderer::new(b.len(), 3);
+    for _ in 0..12 {
+        b.step(walker.actions(), &mut out.as_outputs()).unwrap();
+    }
+    let fnv = |frames: &[u8]| {
+        frames.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &x| {
+            (h ^ u64::from(x)).wrapping_mul(0x100_0000_01b3)
+        })
+    };
+    let harsh = render(
+        &b,
+        with_profile(RendererChoice::Cpu, PerturbationProfile::Harsh),
+    );
+    let calibrated = render(&b, on(RendererChoice::Cpu));
+    assert_eq!(format!("{:016x}", fnv(&harsh)), "d3f883f27f71ad67");
+    assert_ne!(fnv(&harsh), fnv(&calibrated), "the profiles draw alike");
 }
 
 fn rdk_dots_move_from_step_to_step_and_normal_frames_do_not(r: RendererChoice) {
@@ -401,6 +534,7 @@ on_both_backends!(
     rendering_is_deterministic_byte_for_byte,
     fog_lowers_the_targets_contrast,
     contrast_mode_hides_the_terrain,
+    contrast_reduces_the_targets_contrast_without_inverting_it,
     rdk_dots_move_from_step_to_step_and_normal_frames_do_not,
     conditions_never_leak_into_neighbouring_tiles,
     a_wrong_frame_buffer_or_batch_is_refused,

@@ -1,11 +1,14 @@
 //! Renders one batch of 64 walked-about arenas over and over on the CPU renderer: the workload
 //! of `scripts/render-cost`, which counts its instructions per scene element under callgrind.
 //!
-//! `cargo run --release -p forage-sim --example render_frames -- [CONDITION] [BATCHES] [THREADS]`
-//! prints frames/s (BATCHES renders of the batch; default normal, 100, 1) and a hash of the
-//! frames.
+//! `cargo run --release -p forage-sim --example render_frames -- [CONDITION] [BATCHES] [THREADS]
+//! [PROFILE]` prints frames/s (BATCHES renders of the batch; default normal, 100, 1,
+//! calibrated) and a hash of the frames.
 
-use forage_sim::render::{RenderConfig, Renderer, RendererChoice};
+use clap::ValueEnum;
+use forage_sim::render::{
+    PerturbationLook, PerturbationProfile, RenderConfig, Renderer, RendererChoice,
+};
 use forage_sim::snapshot::Wanderer;
 use forage_sim::{ArenaBatch, BatchConfig, Condition, ConditionSchedule, StepBuffers};
 
@@ -15,6 +18,8 @@ fn main() {
     let condition = Condition::parse(arg(1).unwrap_or("normal")).expect("a condition name");
     let batches: usize = arg(2).map_or(100, |s| s.parse().expect("a batch count"));
     let threads: usize = arg(3).map_or(1, |s| s.parse().expect("a thread count"));
+    let profile = PerturbationProfile::from_str(arg(4).unwrap_or("calibrated"), true)
+        .expect("a perturbation profile: calibrated or harsh");
     let n = 64;
     let mut batch = ArenaBatch::new(BatchConfig {
         num_arenas: n,
@@ -33,6 +38,7 @@ fn main() {
     let config = RenderConfig {
         renderer: RendererChoice::Cpu,
         threads,
+        perturbations: PerturbationLook::of(profile),
         ..RenderConfig::default()
     };
     let mut renderer = Renderer::new(config, &batch).expect("the CPU renderer");
@@ -47,8 +53,9 @@ fn main() {
         (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
     });
     println!(
-        "{} frames/s ({}, {threads} thread(s)), frames hash {hash:016x}",
+        "{} frames/s ({}, {}, {threads} thread(s)), frames hash {hash:016x}",
         fps.round(),
-        condition.name()
+        condition.name(),
+        profile.name()
     );
 }

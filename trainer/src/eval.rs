@@ -1,12 +1,17 @@
 //! Track 1 evaluation: a policy at a fixed target distance (the competition's d = 5) on every
-//! condition at once, scored as the competition scores it.
+//! condition at once, scored as the competition's leaderboard scores it.
 //!
 //! All conditions share one batch: arena `i` keeps condition `conditions[i % C]` for the
 //! whole evaluation, and each arena counts its first `episodes / arenas_per_condition`
 //! episodes only, so quick episodes (successes or failures) do not crowd out slow ones.
 //! Arenas are seeded `seed + arena id`, the policy's normalisation statistics are frozen, and
-//! actions are the policy's mean unless `stochastic`: the same checkpoint and seed give the
-//! same table.
+//! actions are sampled from the policy's Gaussian by a generator seeded with `seed` (the
+//! build runs a submission on ML-Agents' `continuous_actions`, a sampled action), or are its
+//! mean with [`ActionMode::Mean`]: the same checkpoint and seed give the same table.
+//!
+//! The score ([`Track1Score`]) is the leaderboard's: ASR the mean success rate over the five
+//! conditions (`overall_rate`), MSR the lowest one (`min_rate`, naming `worst_condition`),
+//! score ½·ASR + ½·MSR.
 
 use burn::prelude::*;
 use forage_sim::render::RenderConfig;
@@ -34,8 +39,8 @@ pub struct EvalConfig {
     pub distance: f32,
     /// Arena seeds are `seed + arena id`; the action noise is seeded by it too. Default 0.
     pub seed: u64,
-    /// Sample actions from the policy's Gaussian instead of taking its mean. Default false.
-    pub stochastic: bool,
+    /// How actions come from the policy. Default [`ActionMode::Sampled`], as the build acts.
+    pub actions: ActionMode,
     /// The renderer. Default [`RenderConfig::default`].
     pub render: RenderConfig,
 }
@@ -48,10 +53,88 @@ impl Default for EvalConfig {
             arenas_per_condition: 10,
             distance: 5.0,
             seed: 0,
-            stochastic: false,
+            actions: ActionMode::Sampled,
             render: RenderConfig::default(),
         }
     }
+}
+
+/// How an evaluation turns the policy's Gaussian into actions.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionMode {
+    /// Mean plus std times seeded normal noise: what the competition's build does with an
+    /// ONNX agent's `continuous_actions`, so the comparable figure.
+    #[default]
+    Sampled,
+    /// The mean alone (often a little better, and not what the leaderboard measured).
+    Mean,
+}
+
+impl ActionMode {
+    /// Its name on the command line and in tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            ActionMode::Sampled => "sampled",
+            ActionMode::Mean => "mean",
+        }
+    }
+}
+
+/// The leaderboard's Track 1 summary of per-condition success rates (the organisers' files:
+/// `overall_rate`, `min_rate`, `worst_type`, `score`; the winner's row 0.968, 0.94, 0.954).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Track1Score {
+    /// ASR: the mean of the conditions' success rates (each condition counts once, whatever
+    /// its episodes).
+    pub overall_rate: f64,
+    /// MSR: the lowest condition's success rate.
+    pub min_rate: f64,
+    /// The condition with `min_rate` (the first in table order on a tie).
+    pub worst_condition: &'static str,
+    /// ½·ASR + ½·MSR.
+    pub score: f64,
+    /// Whether all five conditions were evaluated: only then is this the leaderboard's figure.
+    pub all_conditions: bool,
+}
+
+impl Track1Score {
+    /// The summary of `(condition, success rate)` rows; `None` for no rows.
+    pub fn of(rates: &[(Condition, f64)]) -> Option<Track1Score> {
+        let (&(first, _), _) = rates.split_first()?;
+        let overall_rate = rates.iter().map(|(_, r)| r).sum::<f64>() / rates.len() as f64;
+        let (worst, min_rate) =
+            rates.iter().fold(
+                (first, f64::INFINITY),
+                |(w, m), &(c, r)| {
+                    if r < m {
+                        (c, r)
+                    } else {
+                        (w, m)
+                    }
+                },
+            );
+        Some(Track1Score {
+            overall_rate,
+            min_rate,
+            worst_condition: worst.name(),
+            score: 0.5 * overall_rate + 0.5 * min_rate,
+            all_conditions: Condition::ALL
+                .iter()
+                .all(|c| rates.iter().any(|(r, _)| r == c)),
+        })
+    }
+}
+
+/// The mean success rate over the training pair (normal, fog) evaluated: what a competitor
+/// without a held-out set can rank checkpoints by. Not a Track 1 figure.
+pub fn training_rate(rates: &[(Condition, f64)]) -> Option<f64> {
+    let training: Vec<f64> = rates
+        .iter()
+        .filter(|(c, _)| !c.is_held_out())
+        .map(|&(_, r)| r)
+        .collect();
+    (!training.is_empty()).then(|| training.iter().sum::<f64>() / training.len() as f64)
 }
 
 /// Why an evaluation could not run.
@@ -73,7 +156,7 @@ pub enum EvalError {
 pub struct ConditionScore {
     /// Its name.
     pub condition: &'static str,
-    /// Whether Track 1 holds it out of training (it counts towards MSR).
+    /// Whether Track 1 holds it out of training.
     pub held_out: bool,
     /// Episodes counted.
     pub episodes: usize,
@@ -94,12 +177,13 @@ pub struct EvalReport {
     pub distance: f32,
     /// One row per condition, in the order asked for.
     pub conditions: Vec<ConditionScore>,
-    /// Mean success rate over the training conditions (normal, fog) evaluated.
-    pub asr: Option<f64>,
-    /// Mean success rate over the held-out conditions (clutter, contrast, RDK) evaluated.
-    pub msr: Option<f64>,
-    /// ½·ASR + ½·MSR, when both are there.
-    pub track1: Option<f64>,
+    /// How actions were drawn.
+    pub actions: ActionMode,
+    /// The leaderboard's ASR, MSR and score over the conditions evaluated.
+    #[serde(flatten)]
+    pub track1: Track1Score,
+    /// [`training_rate`]: normal and fog only (not a Track 1 figure).
+    pub training_rate: Option<f64>,
     /// Decisions stepped (all arenas).
     pub decisions: u64,
 }
@@ -123,13 +207,23 @@ impl EvalReport {
                 if c.held_out { "  (held out)" } else { "" }
             );
         }
-        let pct = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{:.1}%", 100.0 * v));
+        let t = &self.track1;
         s += &format!(
-            "ASR (normal, fog) {}   MSR (held out) {}   Track 1 = ½·ASR + ½·MSR {}\n",
-            pct(self.asr),
-            pct(self.msr),
-            self.track1.map_or("-".to_string(), |v| format!("{:.4}", v))
+            "{} ({} actions): ASR {:.1}%   MSR {:.1}% ({})   score ½·ASR + ½·MSR {:.4}\n",
+            if t.all_conditions {
+                "Track 1"
+            } else {
+                "over these conditions only, not Track 1"
+            },
+            self.actions.name(),
+            100.0 * t.overall_rate,
+            100.0 * t.min_rate,
+            t.worst_condition,
+            t.score
         );
+        if let Some(r) = self.training_rate {
+            s += &format!("training pair (normal, fog) mean {:.1}%\n", 100.0 * r);
+        }
         s
     }
 }
@@ -203,7 +297,7 @@ pub fn evaluate<B: Backend>(
         }
         for (i, a) in actions.iter_mut().enumerate() {
             for d in 0..3 {
-                let noise = if config.stochastic {
+                let noise = if config.actions == ActionMode::Sampled {
                     std[d] * rng.sample::<f32, _>(StandardNormal)
                 } else {
                     0.0
@@ -252,21 +346,18 @@ pub fn evaluate<B: Backend>(
             }
         })
         .collect();
-    let mean_of = |held_out: bool| {
-        let rates: Vec<f64> = conditions
-            .iter()
-            .filter(|c| c.held_out == held_out)
-            .map(|c| c.success_rate)
-            .collect();
-        (!rates.is_empty()).then(|| rates.iter().sum::<f64>() / rates.len() as f64)
-    };
-    let (asr, msr) = (mean_of(false), mean_of(true));
+    let rates: Vec<(Condition, f64)> = config
+        .conditions
+        .iter()
+        .zip(&conditions)
+        .map(|(&c, score)| (c, score.success_rate))
+        .collect();
     Ok(EvalReport {
         distance: config.distance,
         conditions,
-        asr,
-        msr,
-        track1: asr.zip(msr).map(|(a, m)| 0.5 * a + 0.5 * m),
+        actions: config.actions,
+        track1: Track1Score::of(&rates).expect("at least one condition"),
+        training_rate: training_rate(&rates),
         decisions,
     })
 }
@@ -298,10 +389,77 @@ mod tests {
         assert_eq!(a.conditions.len(), 2);
         assert!(a.conditions.iter().all(|c| c.episodes == 1));
         assert!(!a.conditions[0].held_out && a.conditions[1].held_out);
-        let (asr, msr) = (a.asr.unwrap(), a.msr.unwrap());
-        assert_eq!(a.track1, Some(0.5 * asr + 0.5 * msr));
+        assert_eq!(a.actions, ActionMode::Sampled);
+        assert!(!a.track1.all_conditions);
         let b = evaluate(&policy, &norm, &config, &device).unwrap();
         assert_eq!(format!("{a:?}"), format!("{b:?}"));
+    }
+
+    #[test]
+    fn sampled_actions_differ_from_the_mean_and_repeat_for_a_seed() {
+        // An untrained policy seldom reaches the target, so success rates may not tell the
+        // modes apart: the episodes' lengths and returns do, through the actions' noise.
+        let device = Default::default();
+        let policy = PolicyConfig::new(ModelKind::Simple).init::<NdArray>(&device);
+        let norm = ObsNorm::new(false);
+        let mut config = quick(4, vec![Condition::Normal]);
+        config.arenas_per_condition = 4;
+        config.episodes = 4;
+        let run = |config: &EvalConfig| evaluate(&policy, &norm, config, &device).unwrap();
+        let sampled = run(&config);
+        assert_eq!(format!("{sampled:?}"), format!("{:?}", run(&config)));
+        config.actions = ActionMode::Mean;
+        let mean = run(&config);
+        assert_ne!(
+            format!("{:?}", sampled.conditions),
+            format!("{:?}", mean.conditions),
+            "sampled actions behaved as the mean"
+        );
+    }
+
+    fn rates(table: &[(Condition, f64)]) -> Track1Score {
+        Track1Score::of(table).unwrap()
+    }
+
+    #[test]
+    fn track1_is_the_leaderboards_mean_and_minimum_over_all_five() {
+        use Condition::*;
+        // The example: the old split (normal+fog against the held-out mean) said 0.80.
+        let t = rates(&[
+            (Normal, 1.0),
+            (Fog, 1.0),
+            (Clutter, 0.9),
+            (Contrast, 0.06),
+            (Rdk, 0.86),
+        ]);
+        assert!((t.overall_rate - 0.764).abs() < 1e-12, "{t:?}");
+        assert_eq!((t.min_rate, t.worst_condition), (0.06, "contrast"));
+        assert!((t.score - 0.412).abs() < 1e-12, "{t:?}");
+        assert!(t.all_conditions);
+        // The winner's leaderboard row: 0.968 and 0.94 give 0.954.
+        let t = rates(&[
+            (Normal, 1.0),
+            (Fog, 0.98),
+            (Clutter, 0.96),
+            (Contrast, 0.96),
+            (Rdk, 0.94),
+        ]);
+        assert!((t.overall_rate - 0.968).abs() < 1e-12);
+        assert_eq!((t.min_rate, t.worst_condition), (0.94, "rdk"));
+        assert!((t.score - 0.954).abs() < 1e-12);
+        // A tie names the first in table order; a partial table says it is partial.
+        let t = rates(&[(Fog, 0.5), (Rdk, 0.5), (Normal, 0.75)]);
+        assert_eq!((t.min_rate, t.worst_condition), (0.5, "fog"));
+        assert!(!t.all_conditions);
+        assert!(Track1Score::of(&[]).is_none());
+    }
+
+    #[test]
+    fn the_training_pair_rate_ignores_held_out_conditions() {
+        use Condition::*;
+        let table = [(Normal, 0.9), (Clutter, 0.1), (Fog, 0.7), (Contrast, 0.0)];
+        assert!((training_rate(&table).unwrap() - 0.8).abs() < 1e-12);
+        assert_eq!(training_rate(&[(Rdk, 1.0)]), None);
     }
 
     #[test]

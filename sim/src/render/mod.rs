@@ -29,7 +29,10 @@ use serde::Serialize;
 
 use crate::ArenaBatch;
 
-pub use config::{FogConfig, PerturbationStrength, RenderConfig, RendererChoice};
+pub use config::{
+    ContrastConfig, FogConfig, PerturbationLook, PerturbationProfile, PerturbationStrength,
+    RdkConfig, RenderConfig, RendererChoice,
+};
 pub use error::RenderError;
 pub use gpu::{list_adapters, quiet_headless_mesa, AdapterSummary, BackendChoice, GpuContext};
 

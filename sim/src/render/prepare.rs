@@ -59,6 +59,23 @@ pub struct SceneUniforms {
     pub fog_half: [f32; 3],
     /// Simulated seconds per decision (the perturbations' clock).
     pub seconds_per_decision: f32,
+    /// The grey fog scatters towards.
+    pub fog_grey: f32,
+    /// The fog puffs' spatial frequency, per unit.
+    pub fog_puff_frequency: f32,
+    /// The fog puffs' drift along +z, units a second.
+    pub fog_drift: f32,
+    /// 1 where contrast arenas keep a flat ground plane, 0 where the walls reach below the
+    /// horizon instead.
+    pub contrast_keeps_ground: f32,
+    /// Contrast's `mod` at noise 0 and at noise 1.
+    pub contrast_mod: [f32; 2],
+    /// Contrast's noise cell, pixels wide and high.
+    pub contrast_cell: [f32; 2],
+    /// Contrast's noise slices a second.
+    pub contrast_frames_per_second: f32,
+    /// Unused (the shader's vec4 alignment).
+    pub pad: [f32; 3],
 }
 
 /// One arena's frame as the pixels see it (the shader's `Arena`).
@@ -162,7 +179,8 @@ impl Scene {
             layout_trees.push((offset, layout.trees.len() as u32));
         }
         let tan_h = camera.half_horizontal_fov().tan();
-        let fog = &config.fog;
+        let look = &config.perturbations;
+        let (fog, contrast) = (&look.fog, &look.contrast);
         let uniforms = SceneUniforms {
             tan_h,
             tan_v: (camera.vertical_fov_deg.to_radians() * 0.5).tan(),
@@ -182,12 +200,20 @@ impl Scene {
             clutter_strength: config.strength.clutter,
             contrast_strength: config.strength.contrast,
             rdk_strength: config.strength.rdk,
-            rdk_coherence: config.rdk_coherence,
-            rdk_density: config.rdk_density,
+            rdk_coherence: look.rdk.coherence,
+            rdk_density: look.rdk.density,
             fog_centre: fog.centre.to_array(),
             fog_strength: config.strength.fog,
             fog_half: fog.half_extents.to_array(),
             seconds_per_decision: task.tick_seconds * task.decision_period as f32,
+            fog_grey: fog.grey,
+            fog_puff_frequency: fog.puff_frequency,
+            fog_drift: fog.drift,
+            contrast_keeps_ground: if contrast.keep_ground { 1.0 } else { 0.0 },
+            contrast_mod: [contrast.mod_low, contrast.mod_high],
+            contrast_cell: contrast.cell_px,
+            contrast_frames_per_second: contrast.frames_per_second,
+            pad: [0.0; 3],
         };
         let width = camera.width as usize;
         Scene {

@@ -10,7 +10,8 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use forage_sim::bench::{self, RenderWork};
 use forage_sim::render::{
-    list_adapters, resolve, AdapterSummary, BackendChoice, RenderConfig, Renderer, RendererChoice,
+    list_adapters, resolve, AdapterSummary, BackendChoice, PerturbationLook, PerturbationProfile,
+    RenderConfig, Renderer, RendererChoice,
 };
 use forage_sim::snapshot::{contact_sheet, write_gif, Wanderer};
 use forage_sim::{
@@ -30,6 +31,10 @@ struct Cli {
     /// machine. No effect on a GPU's own threads.
     #[arg(long, global = true)]
     render_threads: Option<usize>,
+    /// The perturbations' look: calibrated to the competition's build, or harsh (forage's
+    /// first look: white fog, contrast that inverts and all but erases the image).
+    #[arg(long, global = true, value_enum, default_value_t = PerturbationProfile::Calibrated)]
+    perturbation_profile: PerturbationProfile,
     #[command(subcommand)]
     command: Option<Command>,
     #[command(flatten)]
@@ -165,17 +170,21 @@ fn main() -> Result<()> {
         }
         None => RenderConfig::default().threads,
     };
+    let base = RenderConfig {
+        threads,
+        perturbations: PerturbationLook::of(cli.perturbation_profile),
+        ..RenderConfig::default()
+    };
     let render = |renderer: RendererChoice, backend: BackendChoice| RenderConfig {
         renderer,
         backend,
-        threads,
-        ..RenderConfig::default()
+        ..base.clone()
     };
     match cli.command {
-        None => serve::run_serve(&cli.serve, threads),
-        Some(Command::Serve(args)) => serve::run_serve(&args, threads),
+        None => serve::run_serve(&cli.serve, &base),
+        Some(Command::Serve(args)) => serve::run_serve(&args, &base),
         Some(Command::Client(args)) => serve::run_client(&args),
-        Some(Command::Bench(args)) if args.render => run_render_bench(&args, threads),
+        Some(Command::Bench(args)) if args.render => run_render_bench(&args, &base),
         Some(Command::Bench(args)) if args.ipc => serve::run_ipc_bench(&serve::IpcBench {
             envs: args.envs.clone().unwrap_or_else(|| vec![16, 64, 256]),
             threads: *args.threads.first().context("--threads needs a value")?,
@@ -234,7 +243,7 @@ fn run_physics_bench(args: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
-fn run_render_bench(args: &BenchArgs, render_threads: usize) -> Result<()> {
+fn run_render_bench(args: &BenchArgs, base: &RenderConfig) -> Result<()> {
     let duration = duration(args.seconds)?;
     let envs = args.envs.clone().unwrap_or_else(|| vec![1, 16, 64, 256]);
     let conditions = args
@@ -253,8 +262,7 @@ fn run_render_bench(args: &BenchArgs, render_threads: usize) -> Result<()> {
         let config = RenderConfig {
             renderer,
             backend: args.backend,
-            threads: render_threads,
-            ..RenderConfig::default()
+            ..base.clone()
         };
         bench::render(n, threads, work, physics, config, duration)
             .map_err(|e| anyhow::anyhow!("{e}"))

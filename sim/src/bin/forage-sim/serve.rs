@@ -94,7 +94,7 @@ impl Part {
 
 /// The run's arenas in `halves` parts, arena ids (and so seeds, maps and conditions) as in one
 /// batch of all of them; the renderers share one device.
-fn parts(args: &ServeArgs, render_threads: usize) -> Result<Vec<Part>> {
+fn parts(args: &ServeArgs, base: &RenderConfig) -> Result<Vec<Part>> {
     if args.split == 0 || !args.envs.is_multiple_of(args.split) {
         anyhow::bail!(
             "--split {} does not divide --envs {}: expected a part count of 1 or more that \
@@ -118,8 +118,7 @@ fn parts(args: &ServeArgs, render_threads: usize) -> Result<Vec<Part>> {
         let config = RenderConfig {
             renderer: args.renderer,
             backend: args.backend,
-            threads: render_threads,
-            ..RenderConfig::default()
+            ..base.clone()
         };
         let renderer = match parts.first() {
             Some(first) => first.renderer.beside(config, &batch),
@@ -132,8 +131,8 @@ fn parts(args: &ServeArgs, render_threads: usize) -> Result<Vec<Part>> {
 }
 
 /// Serves clients one after another until SIGINT/SIGTERM (or `--max-steps`).
-pub fn run_serve(args: &ServeArgs, render_threads: usize) -> Result<()> {
-    let mut parts = parts(args, render_threads)?;
+pub fn run_serve(args: &ServeArgs, base: &RenderConfig) -> Result<()> {
+    let mut parts = parts(args, base)?;
     let camera = &parts[0].batch.config().task.camera;
     let shape = Shape {
         arenas: args.envs,

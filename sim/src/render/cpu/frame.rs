@@ -47,6 +47,9 @@ pub fn draw(scene: &Scene, tables: &Tables, s: &mut Scratch, out: &mut [u8]) {
     let u = s.uniforms;
     let condition = u.condition;
     let hidden_terrain = condition == u32::from(Condition::Contrast.code());
+    // Contrast without a ground plane (the build disables its terrain): sky everywhere, and
+    // the walls reach below the horizon.
+    let groundless = hidden_terrain && scene.uniforms.contrast_keeps_ground == 0.0;
     for ((dx, dz), &cu) in s
         .dir_x
         .iter_mut()
@@ -57,8 +60,13 @@ pub fn draw(scene: &Scene, tables: &Tables, s: &mut Scratch, out: &mut [u8]) {
         *dx = u.forward_x + -u.forward_z * cu;
         *dz = u.forward_z + u.forward_x * cu;
     }
-    background(scene, tables, s, hidden_terrain);
-    walls(scene, s);
+    if groundless {
+        s.grey.copy_from_slice(&tables.sky);
+        s.depth.fill(scene.uniforms.far);
+    } else {
+        background(scene, tables, s, hidden_terrain);
+    }
+    walls(scene, s, groundless);
     if !hidden_terrain {
         trees(scene, s);
     }
@@ -201,26 +209,31 @@ fn row_of(su: &SceneUniforms, v: f32, height: usize) -> f32 {
 }
 
 /// The far walls, a column at a time: the rows whose ray meets the wall between its foot and
-/// its top, where nothing nearer was seen.
+/// its top, where nothing nearer was seen. `bottomless` walls reach below the ground (the
+/// shader's `walls_hit` with `wall_floor` below every ray).
 // A phase a frame calls once, out of line (profiles show its cost) and compiled for AVX2
 // too (picked at run time).
 #[multiversion(targets("x86_64+avx2+fma"))]
-fn walls(scene: &Scene, s: &mut Scratch) {
+fn walls(scene: &Scene, s: &mut Scratch, bottomless: bool) {
     let su = &scene.uniforms;
     let ey = s.uniforms.eye[1];
     let (w, h) = (scene.width, scene.height);
+    let floor = if bottomless { f32::MIN } else { 0.0 };
     for col in 0..w {
         let head = s.heads[col];
         let t = head.wall_t;
         // Rows from the wall's top to its foot, a row of margin each side; tested exactly.
         let top = row_of(su, (su.wall_height - ey) / t, h);
-        let foot = row_of(su, -ey / t, h);
         let r0 = (floor_i32(top) - 1).clamp(0, h as i32) as usize;
-        let r1 = (floor_i32(foot) + 2).clamp(0, h as i32) as usize;
+        let r1 = if bottomless {
+            h
+        } else {
+            (floor_i32(row_of(su, -ey / t, h)) + 2).clamp(0, h as i32) as usize
+        };
         for row in r0..r1 {
             let i = row * w + col;
             let y = ey + t * scene.row_v[row];
-            if t < s.depth[i] && y >= 0.0 && y <= su.wall_height {
+            if t < s.depth[i] && y >= floor && y <= su.wall_height {
                 s.depth[i] = t;
                 s.grey[i] = head.wall_grey;
             }

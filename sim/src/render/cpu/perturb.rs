@@ -20,8 +20,8 @@ pub fn clutter(scene: &Scene, s: &mut Scratch) {
     }
 }
 
-/// Fog (condition 1): the light the ray's path through the fog box scatters towards white,
-/// in puffs 2 to 3 units across drifting along +z. The box's slabs in x and z depend on the
+/// Fog (condition 1): the light the ray's path through the fog box scatters towards the
+/// fog's grey, in puffs (2 to 3 units across by default) drifting along +z. The box's slabs in x and z depend on the
 /// column alone, the slab in y on the row alone.
 #[multiversion(targets("x86_64+avx2+fma"))]
 pub fn fog(scene: &Scene, tables: &Tables, s: &mut Scratch) {
@@ -46,7 +46,8 @@ pub fn fog(scene: &Scene, tables: &Tables, s: &mut Scratch) {
         s.column_far[col] = x_far.min(z_far);
     }
     let extinction = su.fog_density * su.fog_strength;
-    let drift = seconds * 0.5;
+    let drift = seconds * su.fog_drift;
+    let (frequency, fog_grey) = (su.fog_puff_frequency, su.fog_grey);
     let (mid_x, mid_z, path) = (&mut s.row_a, &mut s.row_b, &mut s.row_c);
     for row in 0..h {
         let v = scene.row_v[row];
@@ -70,38 +71,42 @@ pub fn fog(scene: &Scene, tables: &Tables, s: &mut Scratch) {
         }
         for (mx, &mz) in mid_x.iter_mut().zip(mid_z.iter()) {
             // The puff, written over the midpoint's x.
-            *mx = tables.grass.smooth(*mx * 1.6, mz * 1.6 + drift);
+            *mx = tables.grass.smooth(*mx * frequency, mz * frequency + drift);
         }
         let greys = s.grey[base..base + w]
             .iter_mut()
             .zip(mid_x.iter().zip(path.iter()));
         for (grey, (&puff, &path)) in greys {
             let amount = 1.0 - exp_neg(-extinction * path * (0.5 + puff));
-            *grey = mix(*grey, 0.96, amount);
+            *grey = mix(*grey, fog_grey, amount);
         }
     }
 }
 
-/// Contrast reduction (condition 4): `out = (noise - 0.5) * image + 0.5`, the noise in cells
-/// of 6 pixels and re-drawn 5 times a second (the terrain was already hidden).
+/// Contrast reduction (condition 4): `out = (mod - 0.5) * image + 0.5`, `mod` the grass
+/// noise mapped onto `[mod_low, mod_high]`, one texel a cell of `contrast_cell` pixels, at
+/// an offset redrawn `contrast_frames_per_second` times a second (the terrain was already
+/// hidden; see `ContrastConfig`).
 #[multiversion(targets("x86_64+avx2+fma"))]
 pub fn contrast(scene: &Scene, tables: &Tables, s: &mut Scratch) {
     let su = &scene.uniforms;
     let u = &s.uniforms;
     let w = scene.width;
-    let tick = (u.seconds(su) * 5.0) as u32;
+    let tick = (u.seconds(su) * su.contrast_frames_per_second) as u32;
     let shift = hash(u.seed ^ tick.wrapping_mul(0x9e37_79b9));
     let (sx, sy) = ((shift & 255) as f32, ((shift >> 8) & 255) as f32);
     let strength = su.contrast_strength;
+    let [low, high] = su.contrast_mod;
+    let [cell_w, cell_h] = su.contrast_cell;
     // The noise coordinates of each column, once (a division per pixel cost a fifth).
     for (col, x) in s.column_near.iter_mut().enumerate() {
-        *x = col as f32 / 6.0 + sx;
+        *x = col as f32 / cell_w + sx;
     }
     for (row, greys) in s.grey.chunks_exact_mut(w).enumerate() {
-        let y = row as f32 / 6.0 + sy;
+        let y = row as f32 / cell_h + sy;
         for (g, &x) in greys.iter_mut().zip(&s.column_near) {
-            let n = tables.grass.smooth(x, y);
-            *g = mix(*g, (n - 0.5) * *g + 0.5, strength);
+            let m = low + (high - low) * tables.grass.smooth(x, y);
+            *g = mix(*g, (m - 0.5) * *g + 0.5, strength);
         }
     }
 }

@@ -4,10 +4,21 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use burn::tensor::backend::AutodiffBackend;
-use forage_sim::render::{BackendChoice, RenderConfig, RendererChoice};
+use forage_sim::render::{
+    BackendChoice, PerturbationLook, PerturbationProfile, RenderConfig, RendererChoice,
+};
 use forage_sim::Condition;
 use forage_train::checkpoint;
-use forage_train::eval::{evaluate, EvalConfig, EvalReport};
+use forage_train::eval::{evaluate, ActionMode, EvalConfig, EvalReport};
+
+/// What `--all-checkpoints` ranks by.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum RankBy {
+    /// The leaderboard's Track 1 score, ½·ASR + ½·MSR over the conditions evaluated.
+    Score,
+    /// The mean success rate on normal and fog, for a competitor who holds nothing out.
+    Training,
+}
 
 #[derive(clap::Args)]
 pub struct EvalArgs {
@@ -30,12 +41,17 @@ pub struct EvalArgs {
     /// Arena seeds are seed + arena id.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Sample actions from the policy instead of taking its mean.
-    #[arg(long)]
-    stochastic: bool,
+    /// Actions: sampled from the policy's Gaussian (as the competition's build acts, seeded
+    /// by --seed) or its mean.
+    #[arg(long, value_enum, default_value_t = ActionMode::Sampled)]
+    actions: ActionMode,
     /// Rank every checkpoint of the run folder (the best is often not the last).
     #[arg(long)]
     all_checkpoints: bool,
+    /// What --all-checkpoints ranks by: the leaderboard's score, or the training pair's
+    /// (normal, fog) mean success rate.
+    #[arg(long, value_enum, default_value_t = RankBy::Score)]
+    rank_by: RankBy,
     /// One JSON object per checkpoint instead of tables.
     #[arg(long)]
     json: bool,
@@ -45,6 +61,10 @@ pub struct EvalArgs {
     /// Adapter of the wgpu renderer.
     #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
     backend: BackendChoice,
+    /// The perturbations' look: calibrated to the competition's build, or harsh (forage's
+    /// first look, for reproducing earlier tables).
+    #[arg(long, value_enum, default_value_t = PerturbationProfile::Calibrated)]
+    perturbation_profile: PerturbationProfile,
 }
 
 fn conditions(list: &str) -> Result<Vec<Condition>> {
@@ -71,25 +91,27 @@ fn one<B: AutodiffBackend>(path: &Path, config: &EvalConfig) -> Result<(u64, Eva
     Ok((meta.step, report))
 }
 
-fn json_line(path: &Path, step: u64, report: &EvalReport) -> Result<String> {
+fn json_line(
+    path: &Path,
+    step: u64,
+    report: &EvalReport,
+    profile: PerturbationProfile,
+) -> Result<String> {
     let mut value = serde_json::to_value(report)?;
     value["checkpoint"] = path.display().to_string().into();
     value["step"] = step.into();
+    value["perturbation_profile"] = profile.name().into();
     Ok(serde_json::to_string(&value)?)
 }
 
-/// The number a run's checkpoints are ranked by: the Track 1 score, or the mean success rate
-/// when only one side of it was evaluated.
-fn rank_score(report: &EvalReport) -> f64 {
-    report.track1.unwrap_or_else(|| {
-        let n = report.conditions.len().max(1) as f64;
-        report
-            .conditions
-            .iter()
-            .map(|c| c.success_rate)
-            .sum::<f64>()
-            / n
-    })
+/// The number a run's checkpoints are ranked by.
+fn rank_score(report: &EvalReport, by: RankBy) -> Result<f64> {
+    match by {
+        RankBy::Score => Ok(report.track1.score),
+        RankBy::Training => report
+            .training_rate
+            .context("no training condition (normal, fog) was evaluated"),
+    }
 }
 
 pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
@@ -99,13 +121,20 @@ pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
         arenas_per_condition: args.arenas_per_condition,
         distance: args.distance,
         seed: args.seed,
-        stochastic: args.stochastic,
+        actions: args.actions,
         render: RenderConfig {
             renderer: args.renderer,
             backend: args.backend,
+            perturbations: PerturbationLook::of(args.perturbation_profile),
             ..RenderConfig::default()
         },
     };
+    if args.rank_by == RankBy::Training && config.conditions.iter().all(|c| c.is_held_out()) {
+        bail!(
+            "--rank-by training needs normal or fog among --conditions {:?}: none was evaluated",
+            args.conditions
+        );
+    }
     let paths = if args.all_checkpoints {
         if !args.checkpoint.is_dir() {
             bail!(
@@ -125,9 +154,12 @@ pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
     for path in &paths {
         let started = std::time::Instant::now();
         let (step, report) = one::<B>(path, &config)?;
-        let score = rank_score(&report);
+        let score = rank_score(&report, args.rank_by)?;
         if args.json {
-            println!("{}", json_line(path, step, &report)?);
+            println!(
+                "{}",
+                json_line(path, step, &report, args.perturbation_profile)?
+            );
         } else if args.all_checkpoints {
             let rates: Vec<String> = report
                 .conditions
@@ -135,18 +167,23 @@ pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
                 .map(|c| format!("{} {:.0}%", c.condition, 100.0 * c.success_rate))
                 .collect();
             println!(
-                "step {step:>9}  {}  score {score:.4}  ({:.0} s)",
+                "step {step:>9}  {}  ASR {:.1}%  MSR {:.1}%  score {:.4}  ({:.0} s)",
                 rates.join("  "),
+                100.0 * report.track1.overall_rate,
+                100.0 * report.track1.min_rate,
+                report.track1.score,
                 started.elapsed().as_secs_f64()
             );
         } else {
             println!(
-                "{} (step {step}), d = {}, {} episodes per condition, {} actions, seed {}:",
+                "{} (step {step}), d = {}, {} episodes per condition, {} actions, seed {}, {} \
+                 perturbations:",
                 path.display(),
                 config.distance,
                 report.conditions.first().map_or(0, |c| c.episodes),
-                if config.stochastic { "sampled" } else { "mean" },
-                config.seed
+                config.actions.name(),
+                config.seed,
+                args.perturbation_profile.name()
             );
             print!("{}", report.table());
         }
@@ -157,7 +194,11 @@ pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
     if let (true, false, Some((score, path, step, report))) =
         (args.all_checkpoints, args.json, best)
     {
-        println!("best: {} (step {step}, score {score:.4})", path.display());
+        let by = match args.rank_by {
+            RankBy::Score => "score",
+            RankBy::Training => "training-pair rate",
+        };
+        println!("best: {} (step {step}, {by} {score:.4})", path.display());
         print!("{}", report.table());
     }
     Ok(())

@@ -11,7 +11,9 @@ use anyhow::{bail, Context, Result};
 use burn::backend::{Autodiff, NdArray};
 use clap::{Parser, Subcommand};
 use forage_ipc::RecvError;
-use forage_sim::render::{BackendChoice, RenderConfig, RendererChoice};
+use forage_sim::render::{
+    BackendChoice, PerturbationLook, PerturbationProfile, RenderConfig, RendererChoice,
+};
 use forage_sim::{BatchConfig, ConditionSchedule, CurriculumMode};
 use forage_train::checkpoint;
 use forage_train::env::{EnvError, InProcessEnv, IpcEnv, VecEnv};
@@ -160,6 +162,10 @@ struct TrainArgs {
     /// Adapter of the in-process wgpu renderer.
     #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
     backend: BackendChoice,
+    /// The perturbations' look in the in-process arenas: calibrated to the competition's
+    /// build, or harsh (forage's first look). Over --ipc the simulator's flag decides.
+    #[arg(long, value_enum, default_value_t = PerturbationProfile::Calibrated)]
+    perturbation_profile: PerturbationProfile,
     /// The 2-core CI mode: 8 arenas, small buffers, a short run, modest thread counts.
     #[arg(long)]
     ci: bool,
@@ -306,6 +312,7 @@ fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
             threads: args
                 .render_threads
                 .unwrap_or(RenderConfig::default().threads),
+            perturbations: PerturbationLook::of(args.perturbation_profile),
             ..RenderConfig::default()
         };
         Box::new(InProcessEnv::new(config, render).context("the in-process arenas")?)
