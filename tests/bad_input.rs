@@ -180,7 +180,12 @@ fn the_command_line_refuses_bad_values_with_a_message_and_a_non_zero_exit() {
         assert!(!output.status.success(), "{args:?} succeeded");
         let stderr = String::from_utf8_lossy(&output.stderr);
         assert!(stderr.contains(needle), "{args:?}: {stderr}");
-        assert!(output.stdout.is_empty() || !args.contains(&"--json"));
+        // Refused before any work: nothing on stdout (no half-printed table or JSON line).
+        assert!(
+            output.stdout.is_empty(),
+            "{args:?} printed {}",
+            String::from_utf8_lossy(&output.stdout)
+        );
     }
 }
 

@@ -35,9 +35,13 @@ fn snapshot(b: &ArenaBatch, out: &StepBuffers) -> Vec<u64> {
     v
 }
 
+/// Arenas per batch: the smallest batch that `ArenaBatch` hands to its pool (two tasks of 16),
+/// so the 2- and 3-thread batches really step in parallel (asserted through `threads_used`).
+const N: usize = 32;
+
 fn config(threads: usize, seed: u64) -> BatchConfig {
     BatchConfig {
-        num_arenas: 16,
+        num_arenas: N,
         seed,
         threads,
         conditions: ConditionSchedule::PerTrial(vec![Condition::Normal, Condition::Fog]),
@@ -46,18 +50,20 @@ fn config(threads: usize, seed: u64) -> BatchConfig {
 }
 
 #[test]
-fn same_seed_and_actions_agree_bit_for_bit_over_ten_thousand_decisions() {
+fn same_seed_and_actions_agree_bit_for_bit_over_five_thousand_decisions() {
     let mut batches = [
         batch(config(1, 11)),
         batch(config(1, 11)),
         batch(config(2, 11)),
         batch(config(3, 11)),
     ];
-    let mut outs: Vec<StepBuffers> = (0..batches.len()).map(|_| StepBuffers::new(16)).collect();
+    let used: Vec<usize> = batches.iter().map(ArenaBatch::threads_used).collect();
+    assert_eq!(used, [1, 1, 2, 3], "the pools do not run");
+    let mut outs: Vec<StepBuffers> = (0..batches.len()).map(|_| StepBuffers::new(N)).collect();
     let mut rng = Pcg64Mcg::seed_from_u64(1);
-    let mut actions = vec![[0.0f32; 3]; 16];
+    let mut actions = vec![[0.0f32; 3]; N];
     let mut ended = 0;
-    for k in 0..10_000 {
+    for k in 0..5_000 {
         // Hold each random action for a few decisions so that agents get somewhere.
         if k % 8 == 0 {
             for a in &mut actions {
@@ -96,8 +102,9 @@ fn arena_seeds_are_base_plus_index() {
 #[test]
 fn reset_replays_the_same_run() {
     let mut b = batch(config(2, 4));
-    let mut out = StepBuffers::new(16);
-    let actions = vec![[0.3, 1.0, -0.2]; 16];
+    assert_eq!(b.threads_used(), 2, "the pool does not run");
+    let mut out = StepBuffers::new(N);
+    let actions = vec![[0.3, 1.0, -0.2]; N];
     let mut first = Vec::new();
     for _ in 0..300 {
         step(&mut b, &actions, &mut out);

@@ -12,6 +12,14 @@ use crate::scene::SceneLayout;
 /// Fewest arenas one pool task steps: finer splitting costs more in hand-offs than it gains.
 const MIN_ARENAS_PER_TASK: usize = 16;
 
+/// The pool a step of `arenas` arenas hands them to, if any.
+fn step_pool(pool: &Option<rayon::ThreadPool>, arenas: usize) -> Option<&rayon::ThreadPool> {
+    // Handing a step to the pool costs ~16 us: below two chunks' worth of arenas it is
+    // faster on the caller's thread (forage-sim bench: N = 16 at 754k decisions/s inline,
+    // 685k pooled).
+    pool.as_ref().filter(|_| arenas >= 2 * MIN_ARENAS_PER_TASK)
+}
+
 /// The changing part of an [`ArenaBatch`] ([`ArenaBatch::state`]), serialisable.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BatchState {
@@ -172,6 +180,12 @@ impl ArenaBatch {
         self.arenas[arena].place_agent(&ctx, x, z, yaw);
     }
 
+    /// Threads a [`step`](Self::step) of this batch runs on: the pool's when it has one and
+    /// the batch is large enough to split (two tasks of at least 16 arenas), else 1.
+    pub fn threads_used(&self) -> usize {
+        step_pool(&self.pool, self.arenas.len()).map_or(1, |p| p.current_num_threads())
+    }
+
     /// Applies one action per arena for one decision and writes the results into `out`.
     /// Arenas whose trial ends reset themselves.
     ///
@@ -216,11 +230,7 @@ impl ArenaBatch {
                 *condition = arena.condition().code();
                 (*ret, *len) = r.finished.unwrap_or((0.0, 0));
             };
-        // Handing a step to the pool costs ~16 us: below two chunks' worth of arenas it is
-        // faster on the caller's thread (forage-sim bench: N = 16 at 754k decisions/s inline,
-        // 685k pooled).
-        let pool = self.pool.as_ref().filter(|_| n >= 2 * MIN_ARENAS_PER_TASK);
-        match pool {
+        match step_pool(&self.pool, n) {
             None => self
                 .arenas
                 .iter_mut()

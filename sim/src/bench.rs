@@ -18,8 +18,11 @@ pub struct PhysicsBenchResult {
     pub bench: &'static str,
     /// Arenas in the batch.
     pub envs: usize,
-    /// Stepping threads.
+    /// Stepping threads the steps ran on: a batch under 32 arenas steps on the caller's
+    /// thread whatever was asked ([`ArenaBatch::threads_used`]).
     pub threads: usize,
+    /// Stepping threads asked for.
+    pub threads_requested: usize,
     /// Condition code name (physics ignores it; kept for the common line format).
     pub condition: &'static str,
     /// Decisions per second, summed over arenas.
@@ -84,10 +87,13 @@ pub fn physics(
     let seconds = start.elapsed().as_secs_f64();
     let decisions = steps * envs as u64;
     let sps = decisions as f64 / seconds;
+    let threads_requested = threads;
+    let threads = batch.threads_used();
     Ok(PhysicsBenchResult {
         bench: "physics",
         envs,
         threads,
+        threads_requested,
         condition: "normal",
         sps,
         batch_steps_per_s: steps as f64 / seconds,
@@ -114,7 +120,8 @@ pub struct RenderBenchResult {
     pub bench: &'static str,
     /// Arenas in the batch.
     pub envs: usize,
-    /// Physics threads (`step` only; 0 otherwise).
+    /// Physics threads the steps ran on (`step` only; 0 otherwise; see
+    /// [`ArenaBatch::threads_used`]).
     pub threads: usize,
     /// Condition name (`"none"` for render-empty).
     pub condition: &'static str,
@@ -189,7 +196,11 @@ pub fn render(
             (RenderWork::Scene(_), false) => "render",
         },
         envs,
-        threads: if with_physics { threads } else { 0 },
+        threads: if with_physics {
+            batch.threads_used()
+        } else {
+            0
+        },
         condition: match work {
             RenderWork::Scene(c) => c.name(),
             RenderWork::Empty => "none",

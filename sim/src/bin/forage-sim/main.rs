@@ -216,6 +216,19 @@ fn run_physics_bench(args: &BenchArgs) -> Result<()> {
         .envs
         .clone()
         .unwrap_or_else(|| vec![1, 16, 64, 256, 1024]);
+    // Every setting checked before the table's header, so a refusal prints nothing.
+    for (&n, &threads) in envs
+        .iter()
+        .flat_map(|n| args.threads.iter().map(move |t| (n, t)))
+    {
+        BatchConfig {
+            num_arenas: n,
+            threads,
+            ..BatchConfig::default()
+        }
+        .validate()
+        .with_context(|| format!("benchmark of {n} arenas on {threads} threads"))?;
+    }
     if !args.json {
         println!(
             "physics + rules, random actions, default scene, {:.1} s each",
@@ -225,6 +238,7 @@ fn run_physics_bench(args: &BenchArgs) -> Result<()> {
             "{:>6} {:>8} {:>14} {:>14} {:>16}",
             "envs", "threads", "decisions/s", "batch steps/s", "us/decision/thr"
         );
+        println!("(threads: those the steps ran on; a batch under 32 arenas steps on one)");
     }
     for &n in &envs {
         for &threads in &args.threads {
