@@ -172,17 +172,27 @@ fn rendering_is_deterministic_byte_for_byte(r: RendererChoice) {
 
 fn fog_lowers_the_targets_contrast(r: RendererChoice) {
     // From 3 units on (5 is the evaluation's distance): nearer, the target stands in thin fog
-    // and far hills behind it, fogged brighter, keep 70% of its contrast.
-    for distance in [3.0, 5.0] {
-        let (_, clear, a, other) = posed_pair(on(r), Condition::Normal, distance);
-        let (_, foggy, fa, fother) = posed_pair(on(r), Condition::Fog, distance);
-        assert_eq!((a, other), (fa, fother), "same seeds pick the same pair");
-        let (_, clear) = target_pixels(&clear, a, other);
-        let (_, foggy) = target_pixels(&foggy, a, other);
-        assert!(
-            foggy < 0.7 * clear,
-            "at {distance}: target contrast {foggy} in fog, {clear} in the clear"
-        );
+    // and far hills behind it, fogged brighter, keep 70% of its contrast. Under both looks,
+    // and the target stays in sight (measured at 5 units: 4.9 grey levels calibrated, 11.1
+    // harsh, 42.8 clear).
+    for profile in [PerturbationProfile::Calibrated, PerturbationProfile::Harsh] {
+        for distance in [3.0, 5.0] {
+            let look = with_profile(r, profile);
+            let (_, clear, a, other) = posed_pair(look.clone(), Condition::Normal, distance);
+            let (_, foggy, fa, fother) = posed_pair(look, Condition::Fog, distance);
+            assert_eq!((a, other), (fa, fother), "same seeds pick the same pair");
+            let (_, clear) = target_pixels(&clear, a, other);
+            let (_, foggy) = target_pixels(&foggy, a, other);
+            eprintln!(
+                "{} at {distance}: target contrast {foggy:.1} in fog, {clear:.1} in the clear",
+                profile.name()
+            );
+            assert!(
+                foggy < 0.7 * clear && foggy > 3.0,
+                "{} at {distance}: target contrast {foggy} in fog, {clear} in the clear",
+                profile.name()
+            );
+        }
     }
 }
 

@@ -417,6 +417,24 @@ mod tests {
         );
     }
 
+    #[test]
+    fn each_arena_counts_its_quota_of_episodes() {
+        // 5 episodes over 2 arenas a condition: 3 each (rounded up), 6 per condition, however
+        // many more a quick arena finishes meanwhile.
+        let device = Default::default();
+        let policy = PolicyConfig::new(ModelKind::Simple).init::<NdArray>(&device);
+        let norm = ObsNorm::new(false);
+        let mut config = quick(8, vec![Condition::Normal, Condition::Rdk]);
+        config.arenas_per_condition = 2;
+        config.episodes = 5;
+        let report = evaluate(&policy, &norm, &config, &device).unwrap();
+        let counted: Vec<usize> = report.conditions.iter().map(|c| c.episodes).collect();
+        assert_eq!(counted, [6, 6]);
+        for c in &report.conditions {
+            assert_eq!(c.success_rate, c.successes as f64 / 6.0);
+        }
+    }
+
     fn rates(table: &[(Condition, f64)]) -> Track1Score {
         Track1Score::of(table).unwrap()
     }
