@@ -44,7 +44,8 @@ pub struct IterationStats {
     pub success_rate: f64,
     /// Episodes finished so far.
     pub episodes: u64,
-    /// Mean curriculum distance over the arenas (in-process only; NaN over IPC).
+    /// Mean curriculum distance over the arenas (in-process, and over IPC from the step's
+    /// distance column; NaN where the environment does not know it).
     pub curriculum_distance: f64,
     /// Learning rate used.
     pub learning_rate: f64,
@@ -124,6 +125,47 @@ pub struct Trainer<B: AutodiffBackend> {
     env_actions: Vec<[f32; 3]>,
     episodes: std::collections::VecDeque<(f32, bool)>,
     episode_count: u64,
+}
+
+/// What one minibatch step measured (summed over an update, then averaged).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MinibatchStats {
+    /// Clipped surrogate loss.
+    pub policy_loss: f64,
+    /// Value loss.
+    pub value_loss: f64,
+    /// Mean entropy of the policy.
+    pub entropy: f64,
+    /// Approximate KL divergence from the rollout's policy.
+    pub approx_kl: f64,
+    /// Share of samples whose ratio was clipped.
+    pub clip_fraction: f64,
+    /// Gradient norm before clipping.
+    pub grad_norm: f64,
+}
+
+impl MinibatchStats {
+    fn add(&mut self, o: &MinibatchStats) {
+        self.policy_loss += o.policy_loss;
+        self.value_loss += o.value_loss;
+        self.entropy += o.entropy;
+        self.approx_kl += o.approx_kl;
+        self.clip_fraction += o.clip_fraction;
+        self.grad_norm += o.grad_norm;
+    }
+
+    /// These sums divided by `count` (at least 1).
+    fn mean_over(&self, count: usize) -> MinibatchStats {
+        let k = count.max(1) as f64;
+        MinibatchStats {
+            policy_loss: self.policy_loss / k,
+            value_loss: self.value_loss / k,
+            entropy: self.entropy / k,
+            approx_kl: self.approx_kl / k,
+            clip_fraction: self.clip_fraction / k,
+            grad_norm: self.grad_norm / k,
+        }
+    }
 }
 
 /// Why training stopped.
@@ -301,6 +343,57 @@ impl<B: AutodiffBackend> Trainer<B> {
         checkpoint::save(path, &meta, &self.model, &self.optimizer)
     }
 
+    /// One minibatch of the update, the same step training and `forage-train bench` time:
+    /// the rollout samples `picks` (indices into the last rollout, `batch_size` of them)
+    /// gathered into tensors, their advantages normalised (when `normalize_advantages`), the
+    /// PPO loss, backward, global-norm clipping and an Adam step at `learning_rate`.
+    pub fn minibatch_step(&mut self, picks: &[usize], learning_rate: f64) -> MinibatchStats {
+        let batch = picks.len();
+        let device = self.device.clone();
+        let x = picked_frames_tensor::<B>(&self.norm, &self.frames, picks, self.frame, &device);
+        let pick = |v: &dyn Fn(usize) -> f32| -> Vec<f32> { picks.iter().map(|&i| v(i)).collect() };
+        let mut adv = pick(&|i| self.advantages[i]);
+        if self.ppo.normalize_advantages {
+            let m = adv.iter().sum::<f32>() / batch as f32;
+            let s = (adv.iter().map(|a| (a - m).powi(2)).sum::<f32>() / batch as f32).sqrt();
+            adv.iter_mut().for_each(|a| *a = (*a - m) / (s + 1e-8));
+        }
+        let t1 = |v: Vec<f32>| Tensor::<B, 1>::from_floats(v.as_slice(), &device);
+        let actions: Vec<f32> = picks.iter().flat_map(|&i| self.actions[i]).collect();
+        // [batch, 3]
+        let actions = Tensor::<B, 1>::from_floats(actions.as_slice(), &device).reshape([batch, 3]);
+        let (mean, values) = self.model.forward(x);
+        let log_std = self.model.log_std.val();
+        let loss = ppo_loss(
+            LossInputs {
+                new_log_prob: gaussian_log_prob(mean, log_std.clone(), actions),
+                old_log_prob: t1(pick(&|i| self.log_probs[i])),
+                advantages: t1(adv),
+                new_values: values,
+                old_values: t1(pick(&|i| self.records[i].value)),
+                returns: t1(pick(&|i| self.returns[i])),
+                entropy: gaussian_entropy(log_std),
+            },
+            self.ppo.epsilon,
+            self.ppo.clip_value_loss,
+            self.ppo.value_coef,
+            self.ppo.beta,
+        );
+        let mut grads = GradientsParams::from_grads(loss.total.backward(), &self.model);
+        let grad_norm = clip_global_norm(&self.model, &mut grads, self.ppo.max_grad_norm);
+        self.model = self
+            .optimizer
+            .step(learning_rate, self.model.clone(), grads);
+        MinibatchStats {
+            policy_loss: loss.policy,
+            value_loss: loss.value,
+            entropy: loss.entropy,
+            approx_kl: loss.approx_kl,
+            clip_fraction: loss.clip_fraction,
+            grad_norm,
+        }
+    }
+
     /// One PPO iteration: a rollout of `buffer_size` decisions from `env`, then the update.
     pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<IterationStats, TrainError> {
         let started = Instant::now();
@@ -389,7 +482,7 @@ impl<B: AutodiffBackend> Trainer<B> {
         // 3. Update.
         let update_start = Instant::now();
         let lr = self.ppo.learning_rate_at(self.step);
-        let mut sums = [0.0f64; 6];
+        let mut sums = MinibatchStats::default();
         let mut minibatches = 0usize;
         let total = steps * n;
         let mut order: Vec<usize> = (0..total).collect();
@@ -397,53 +490,7 @@ impl<B: AutodiffBackend> Trainer<B> {
         for _ in 0..self.ppo.num_epoch {
             order.shuffle(&mut self.rng);
             for chunk in order.chunks_exact(batch) {
-                let device = self.device.clone();
-                let x =
-                    picked_frames_tensor::<B>(&self.norm, &self.frames, chunk, self.frame, &device);
-                let pick = |v: &dyn Fn(usize) -> f32| -> Vec<f32> {
-                    chunk.iter().map(|&i| v(i)).collect()
-                };
-                let mut adv = pick(&|i| self.advantages[i]);
-                if self.ppo.normalize_advantages {
-                    let m = adv.iter().sum::<f32>() / batch as f32;
-                    let s =
-                        (adv.iter().map(|a| (a - m).powi(2)).sum::<f32>() / batch as f32).sqrt();
-                    adv.iter_mut().for_each(|a| *a = (*a - m) / (s + 1e-8));
-                }
-                let t1 = |v: Vec<f32>| Tensor::<B, 1>::from_floats(v.as_slice(), &device);
-                let actions: Vec<f32> = chunk.iter().flat_map(|&i| self.actions[i]).collect();
-                let actions =
-                    Tensor::<B, 1>::from_floats(actions.as_slice(), &device).reshape([batch, 3]);
-                let (mean, values) = self.model.forward(x);
-                let log_std = self.model.log_std.val();
-                let loss = ppo_loss(
-                    LossInputs {
-                        new_log_prob: gaussian_log_prob(mean, log_std.clone(), actions),
-                        old_log_prob: t1(pick(&|i| self.log_probs[i])),
-                        advantages: t1(adv),
-                        new_values: values,
-                        old_values: t1(pick(&|i| self.records[i].value)),
-                        returns: t1(pick(&|i| self.returns[i])),
-                        entropy: gaussian_entropy(log_std),
-                    },
-                    self.ppo.epsilon,
-                    self.ppo.clip_value_loss,
-                    self.ppo.value_coef,
-                    self.ppo.beta,
-                );
-                let mut grads = GradientsParams::from_grads(loss.total.backward(), &self.model);
-                let norm = clip_global_norm(&self.model, &mut grads, self.ppo.max_grad_norm);
-                self.model = self.optimizer.step(lr, self.model.clone(), grads);
-                for (s, v) in sums.iter_mut().zip([
-                    loss.policy,
-                    loss.value,
-                    loss.entropy,
-                    loss.approx_kl,
-                    loss.clip_fraction,
-                    norm,
-                ]) {
-                    *s += v;
-                }
+                sums.add(&self.minibatch_step(chunk, lr));
                 minibatches += 1;
             }
         }
@@ -453,7 +500,7 @@ impl<B: AutodiffBackend> Trainer<B> {
         let update_s = update_start.elapsed().as_secs_f64();
         let seconds = started.elapsed().as_secs_f64();
         self.wall_seconds += seconds;
-        let m = minibatches.max(1) as f64;
+        let m = sums.mean_over(minibatches);
         let (ret, succ) = if self.episodes.is_empty() {
             (f64::NAN, f64::NAN)
         } else {
@@ -473,13 +520,13 @@ impl<B: AutodiffBackend> Trainer<B> {
             episodes: self.episode_count,
             curriculum_distance: env.curriculum_distance().map_or(f64::NAN, |d| d as f64),
             learning_rate: lr,
-            policy_loss: sums[0] / m,
-            value_loss: sums[1] / m,
-            entropy: sums[2] / m,
-            approx_kl: sums[3] / m,
-            clip_fraction: sums[4] / m,
+            policy_loss: m.policy_loss,
+            value_loss: m.value_loss,
+            entropy: m.entropy,
+            approx_kl: m.approx_kl,
+            clip_fraction: m.clip_fraction,
             explained_variance,
-            grad_norm: sums[5] / m,
+            grad_norm: m.grad_norm,
             env_seconds: env_s,
             infer_seconds: infer_s,
             update_seconds: update_s,

@@ -1,20 +1,17 @@
-//! `forage-train bench`: forward of a batch of 64 and a train step (forward, PPO loss,
-//! backward, global-norm clipping, Adam) of a batch of 128 per model, and the split of one
-//! PPO iteration.
+//! `forage-train bench`: forward of a batch of 64 and a train step of a batch of 128 per
+//! model (`Trainer::minibatch_step`, the step training takes: gather, advantage
+//! normalisation, PPO loss, backward, global-norm clipping, Adam), and the split of one PPO
+//! iteration.
 
 use std::time::Instant;
 
 use anyhow::Result;
 use burn::module::AutodiffModule;
-use burn::optim::{AdamConfig, GradientsParams, Optimizer};
 use burn::tensor::backend::AutodiffBackend;
-use burn::tensor::Tensor;
 use forage_sim::render::RenderConfig;
 use forage_sim::BatchConfig;
 use forage_train::env::InProcessEnv;
 use forage_train::model::{ModelKind, ObsNorm, PolicyConfig};
-use forage_train::ppo::clip::clip_global_norm;
-use forage_train::ppo::loss::{gaussian_entropy, gaussian_log_prob, ppo_loss, LossInputs};
 use forage_train::ppo::PpoConfig;
 use forage_train::train::{frames_tensor, Trainer};
 
@@ -69,41 +66,24 @@ pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
                 forward.push(t.elapsed().as_secs_f64() * 1e3);
             }
         }
-        let f128 = frames(128);
-        let ppo = PpoConfig::new();
-        let actions = Tensor::<B, 2>::zeros([128, 3], &device);
-        let mut optim = AdamConfig::new().with_epsilon(1e-5).init::<B, _>();
-        let mut model = model;
+        // The minibatch step training takes (`Trainer::minibatch_step`: gather from the
+        // rollout, advantage normalisation, loss, backward, clipping, Adam), on a rollout of
+        // 1,024 blank samples.
+        let ppo = PpoConfig::new().with_buffer_size(1024);
+        let learning_rate = ppo.learning_rate;
+        let mut trainer = Trainer::<B>::new(PolicyConfig::new(kind), ppo, 16, [h, w], 0, &device)?;
+        let picks: Vec<usize> = (0..128).map(|i| i * 7 % 1024).collect();
         let mut step = Vec::new();
         for rep in 0..=args.reps.clamp(1, 3) {
             let t = Instant::now();
-            let x = frames_tensor::<B>(&norm, &f128, [h, w], &device);
-            // The PPO minibatch step as `Trainer::iterate` takes it, on made-up targets.
-            let (mean, values) = model.forward(x);
-            let log_std = model.log_std.val();
-            let column = |v: f32| Tensor::<B, 1>::full([128], v, &device);
-            let loss = ppo_loss(
-                LossInputs {
-                    new_log_prob: gaussian_log_prob(mean, log_std.clone(), actions.clone()),
-                    old_log_prob: column(-3.0),
-                    advantages: column(0.5),
-                    new_values: values,
-                    old_values: column(0.1),
-                    returns: column(1.0),
-                    entropy: gaussian_entropy(log_std),
-                },
-                ppo.epsilon,
-                ppo.clip_value_loss,
-                ppo.value_coef,
-                ppo.beta,
-            );
-            let mut grads = GradientsParams::from_grads(loss.total.backward(), &model);
-            clip_global_norm(&model, &mut grads, ppo.max_grad_norm);
-            model = optim.step(ppo.learning_rate, model, grads);
-            let _ = model.log_std.val().into_data();
+            let stats = trainer.minibatch_step(&picks, learning_rate);
             if rep > 0 {
                 step.push(t.elapsed().as_secs_f64() * 1e3);
             }
+            anyhow::ensure!(
+                stats.policy_loss.is_finite(),
+                "the bench's loss is not finite"
+            );
         }
         let (fwd, train) = (median(forward), median(step));
         if args.json {
