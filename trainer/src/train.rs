@@ -582,3 +582,53 @@ fn explained_variance(records: &[StepRecord], returns: &[f32]) -> f64 {
         1.0 - var_d / var_r
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::InProcessEnv;
+    use crate::model::ModelKind;
+    use burn::backend::{Autodiff, NdArray};
+    use forage_sim::render::{RenderConfig, RendererChoice};
+    use forage_sim::BatchConfig;
+
+    #[test]
+    fn the_first_minibatch_sees_the_rollouts_own_policy() {
+        // One minibatch of the whole rollout, one epoch: the update's log-probabilities are
+        // those the rollout recorded (its hand formula against `loss.rs`), so every ratio is
+        // 1: no clipping, approx-KL 0.
+        let device = Default::default();
+        let mut env = InProcessEnv::new(
+            BatchConfig {
+                num_arenas: 4,
+                ..BatchConfig::default()
+            },
+            RenderConfig {
+                renderer: RendererChoice::Cpu,
+                ..RenderConfig::default()
+            },
+        )
+        .unwrap();
+        let ppo = PpoConfig::new()
+            .with_buffer_size(32)
+            .with_batch_size(32)
+            .with_num_epoch(1);
+        let frame = env.frame_size();
+        let mut trainer = Trainer::<Autodiff<NdArray>>::new(
+            PolicyConfig::new(ModelKind::Simple),
+            ppo,
+            4,
+            frame,
+            3,
+            &device,
+        )
+        .unwrap();
+        let stats = trainer.iterate(&mut env).unwrap();
+        assert!(
+            stats.approx_kl.abs() < 1e-5,
+            "approx-KL {}",
+            stats.approx_kl
+        );
+        assert_eq!(stats.clip_fraction, 0.0);
+    }
+}
