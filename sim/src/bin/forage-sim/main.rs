@@ -238,7 +238,7 @@ fn run_physics_bench(args: &BenchArgs) -> Result<()> {
             "{:>6} {:>8} {:>14} {:>14} {:>16}",
             "envs", "threads", "decisions/s", "batch steps/s", "us/decision/thr"
         );
-        println!("(threads: those the steps ran on; a batch under 32 arenas steps on one)");
+        println!("(threads: those the steps ran on, \"1 of 2\" where a batch under 32 arenas steps on one)");
     }
     for &n in &envs {
         for &threads in &args.threads {
@@ -247,9 +247,14 @@ fn run_physics_bench(args: &BenchArgs) -> Result<()> {
             if args.json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
+                let threads = if r.threads == r.threads_requested {
+                    r.threads.to_string()
+                } else {
+                    format!("{} of {}", r.threads, r.threads_requested)
+                };
                 println!(
                     "{:>6} {:>8} {:>14.0} {:>14.1} {:>16.2}",
-                    r.envs, r.threads, r.sps, r.batch_steps_per_s, r.us_per_decision_thread
+                    r.envs, threads, r.sps, r.batch_steps_per_s, r.us_per_decision_thread
                 );
             }
         }
