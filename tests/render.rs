@@ -338,6 +338,71 @@ fn contrast_reduces_the_targets_contrast_without_inverting_it(r: RendererChoice)
     }
 }
 
+fn clutter_blobs_float_between_start_and_target_and_scale_with_strength(r: RendererChoice) {
+    // The same seeds and poses with and without clutter: where the frames differ are the
+    // blobs. Facing the target from the start they are in view; facing away, none are; half
+    // the strength draws fewer of them; a standing agent sees them where they were (they
+    // bob by 5 cm only).
+    let pose = |condition: Condition, yaw_offset: f32| {
+        let mut b = eval_batch(4, 5, 3.0, ConditionSchedule::Fixed(condition));
+        face_targets(&mut b);
+        for i in 0..b.len() {
+            let yaw = b.arenas()[i].yaw() + yaw_offset;
+            b.place_agent(i, 0.0, 0.0, yaw);
+        }
+        b
+    };
+    let blob_pixels = |config: RenderConfig, yaw_offset: f32| {
+        let clear = render(&pose(Condition::Normal, yaw_offset), config.clone());
+        let cluttered = render(&pose(Condition::Clutter, yaw_offset), config);
+        let differ: Vec<bool> = clear.iter().zip(&cluttered).map(|(a, b)| a != b).collect();
+        differ
+    };
+    let count = |mask: &[bool]| mask.iter().filter(|&&d| d).count();
+    let ahead = blob_pixels(on(r), 0.0);
+    let behind = blob_pixels(on(r), std::f32::consts::PI);
+    assert!(
+        count(&ahead) > 4 * 100,
+        "{} blob pixels in 4 frames",
+        count(&ahead)
+    );
+    assert_eq!(count(&behind), 0, "blobs behind the start");
+    let half = blob_pixels(
+        RenderConfig {
+            strength: PerturbationStrength {
+                clutter: 0.5,
+                ..PerturbationStrength::default()
+            },
+            ..on(r)
+        },
+        0.0,
+    );
+    assert!(
+        count(&half) < count(&ahead) && count(&half) > 0,
+        "half strength: {} pixels against {}",
+        count(&half),
+        count(&ahead)
+    );
+    // One decision standing still: the same blobs, bobbing a little (their shading changes
+    // everywhere, so compare where they are: the masks against the clear frames, which a
+    // standing agent leaves as they were).
+    let clear = render(&pose(Condition::Normal, 0.0), on(r));
+    let mut b = pose(Condition::Clutter, 0.0);
+    let first = render(&b, on(r));
+    let mut out = StepBuffers::new(b.len());
+    b.step(&[[0.0; 3]; 4], &mut out.as_outputs()).unwrap();
+    let next = render(&b, on(r));
+    let mask = |f: &[u8]| -> Vec<bool> { f.iter().zip(&clear).map(|(a, b)| a != b).collect() };
+    let (m0, m1) = (mask(&first), mask(&next));
+    let both = m0.iter().zip(&m1).filter(|(a, b)| **a && **b).count();
+    let either = m0.iter().zip(&m1).filter(|(a, b)| **a || **b).count();
+    let iou = both as f64 / either.max(1) as f64;
+    assert!(
+        iou > 0.8,
+        "the blobs moved in one standing decision: IoU {iou:.2}"
+    );
+}
+
 /// The harsh profile is forage's first look, byte for byte: the CPU renderer's frames of a
 /// mixed batch hash (FNV-1a) to what the renderer gave before the perturbations were
 /// calibrated (commit 79b91b4; `render_frames CONDITION 5 1 harsh` gives that commit's
@@ -545,6 +610,7 @@ on_both_backends!(
     fog_lowers_the_targets_contrast,
     contrast_mode_hides_the_terrain,
     contrast_reduces_the_targets_contrast_without_inverting_it,
+    clutter_blobs_float_between_start_and_target_and_scale_with_strength,
     rdk_dots_move_from_step_to_step_and_normal_frames_do_not,
     conditions_never_leak_into_neighbouring_tiles,
     a_wrong_frame_buffer_or_batch_is_refused,
