@@ -294,12 +294,19 @@ impl Scene {
             spans: out.spans,
         };
         columns::build(&view, &candidates[..count], &self.shapes, &mut columns);
-        *out.ground_band = terrain::build(
-            &batch.layouts()[arena.layout()].relief,
-            &view,
-            &mut *columns.heads,
-            out.ground,
-        );
+        // Contrast without a ground plane draws no ground on either backend: no march.
+        let groundless =
+            arena.condition() == Condition::Contrast && self.uniforms.contrast_keeps_ground == 0.0;
+        *out.ground_band = if groundless {
+            0..0
+        } else {
+            terrain::build(
+                &batch.layouts()[arena.layout()].relief,
+                &view,
+                &mut *columns.heads,
+                out.ground,
+            )
+        };
         let start = Vec3::new(start.x, camera.eye_height, start.y);
         let uniforms = ArenaUniforms {
             eye: eye.to_array(),
