@@ -5,17 +5,26 @@ use wgpu::{Adapter, AdapterInfo, Backends, DeviceType};
 
 use crate::render::RenderError;
 
-/// Gives Mesa a private `XDG_RUNTIME_DIR` where none is set: its Vulkan loader probes for a
-/// Wayland display and, finding none on a headless box, prints an error per adapter it opens.
-/// Call it first thing in `main`, before any other thread runs (it sets an environment
-/// variable).
+/// Gives Mesa a private `XDG_RUNTIME_DIR` where none is set: its Vulkan device-select layer
+/// (`VK_LAYER_MESA_device_select`) calls `wl_display_connect` on every adapter enumeration,
+/// and on a headless box without the variable libwayland prints "error: XDG_RUNTIME_DIR is
+/// invalid or not set" each time, which reads as a failure. With an empty directory the
+/// connect fails silently.
+///
+/// It sets an environment variable, so it runs once, before this process's first Vulkan call
+/// (every instance is made through [`instance`], which calls it). Binaries also call it first
+/// thing in `main`, before any other thread runs; test binaries rely on the call in
+/// [`instance`], made before any thread of theirs enters Mesa.
 pub fn quiet_headless_mesa() {
-    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
-        let dir = std::env::temp_dir().join("forage-xdg");
-        if std::fs::create_dir_all(&dir).is_ok() {
-            std::env::set_var("XDG_RUNTIME_DIR", &dir);
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+            let dir = std::env::temp_dir().join("forage-xdg");
+            if std::fs::create_dir_all(&dir).is_ok() {
+                std::env::set_var("XDG_RUNTIME_DIR", &dir);
+            }
         }
-    }
+    });
 }
 
 /// Which graphics API to render through.
@@ -80,6 +89,7 @@ fn rank(info: &AdapterInfo) -> (u8, u8) {
 }
 
 fn instance(choice: BackendChoice) -> wgpu::Instance {
+    quiet_headless_mesa();
     let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
     desc.backends = choice.backends();
     wgpu::Instance::new(desc)
