@@ -96,12 +96,24 @@ fn frames_over_ipc_equal_the_in_process_renderers() {
     let mut walker = Wanderer::new(n, 3);
 
     renderer.render(&batch, &mut frames).unwrap();
-    assert!(
-        client.recv().unwrap().frames() == frames,
-        "first observation"
-    );
-    for step in 1..=30 {
-        let actions = walker.actions().to_vec();
+    batch.observe(&mut out.as_outputs()).unwrap();
+    {
+        let first = client.recv().unwrap();
+        assert!(first.frames() == frames, "first observation");
+        assert_eq!(
+            first.columns(),
+            out.columns(),
+            "first observation's columns"
+        );
+    }
+    // Even arenas walk to their targets (trials end in success, episodes return), odd ones
+    // wander: every column takes non-zero values that the comparison then covers.
+    let (mut successes, mut ended) = (0, 0);
+    for step in 1..=60 {
+        let mut actions = walker.actions().to_vec();
+        for (i, a) in actions.iter_mut().enumerate().step_by(2) {
+            *a = common::walk_to_target(&batch.arenas()[i]);
+        }
         client.send(&actions).unwrap();
         let got = client.recv().unwrap();
         batch.step(&actions, &mut out.as_outputs()).unwrap();
@@ -109,10 +121,16 @@ fn frames_over_ipc_equal_the_in_process_renderers() {
         let view = got.view();
         assert_eq!(view.header.step, step);
         assert!(view.frames == frames, "step {step}: frames differ");
-        assert_eq!(view.rewards, &out.rewards[..], "step {step}: rewards");
-        assert_eq!(view.terminated, &out.terminated[..]);
-        assert_eq!(view.condition, &out.condition[..]);
+        // All eight per-arena columns: rewards, episode return and length, distance,
+        // terminated, truncated, success, condition.
+        assert_eq!(view.columns, out.columns(), "step {step}: columns differ");
+        successes += out.success.iter().filter(|&&s| s != 0).count();
+        ended += out.episode_length.iter().filter(|&&l| l != 0).count();
     }
+    assert!(
+        successes > 0 && ended > 0,
+        "the run should end trials: {successes} successes, {ended} episodes"
+    );
 }
 
 #[test]
@@ -137,6 +155,7 @@ fn split_mode_serves_two_halves_in_turn_with_the_frames_of_one_batch() {
     let mut out = StepBuffers::new(n);
     let mut walker = Wanderer::new(n, 5);
     renderer.render(&batch, &mut frames).unwrap();
+    batch.observe(&mut out.as_outputs()).unwrap();
     for step in 0..12u64 {
         let actions = walker.actions().to_vec();
         for half in 0..2 {
@@ -147,10 +166,11 @@ fn split_mode_serves_two_halves_in_turn_with_the_frames_of_one_batch() {
                 got.frames() == &frames[arenas.start * frame..arenas.end * frame],
                 "step {step}, half {half}: frames differ"
             );
-            if step > 0 {
-                assert_eq!(got.rewards(), &out.rewards[arenas.clone()]);
-                assert_eq!(got.view().terminated, &out.terminated[arenas.clone()]);
-            }
+            assert_eq!(
+                got.columns(),
+                out.columns().arenas(arenas.clone()),
+                "step {step}, half {half}: columns differ"
+            );
             drop(got);
             client.send(&actions[arenas]).unwrap();
         }

@@ -334,9 +334,9 @@ impl Batch {
         self.view().frames
     }
 
-    /// Reward per arena.
-    pub fn rewards(&self) -> &[f32] {
-        self.view().rewards
+    /// The per-arena results of the step.
+    pub fn columns(&self) -> crate::StepResults<'_> {
+        self.view().columns
     }
 
     /// The step counter of this batch's part (0: the first observation).

@@ -19,9 +19,11 @@
 
 pub mod channel;
 pub mod client;
+pub mod columns;
 pub mod protocol;
 pub mod server;
 
 pub use client::{Batch, Client, ClientBuilder, ConnectError, RecvError, SendError};
+pub use columns::{StepBuffers, StepColumns, StepOutputs, StepResults};
 pub use protocol::{Shape, StepSlots, StepView, ACTION_DIMS, PROTOCOL_VERSION};
 pub use server::{Actions, ServeError, Server, ServerBuilder, ServerCreateError};

@@ -5,18 +5,21 @@
 //! | section | type | count |
 //! | --- | --- | --- |
 //! | [`Header`] | 64 bytes | 1 |
-//! | rewards | f32 | N |
-//! | episode returns (on the step an episode ends, else 0) | f32 | N |
-//! | episode lengths (likewise) | u32 | N |
-//! | curriculum distance of each arena's next trial | f32 | N |
-//! | terminated, truncated, success, condition code | u8 | N each |
+//! | the [`StepColumns`] in field order: rewards, episode returns, episode lengths, curriculum distance, terminated, truncated, success, condition code | f32, f32, u32, f32, u8, u8, u8, u8 | N each |
 //! | frames, frame-major, row-major (an `[N, 1, height, width]` u8 tensor) | u8 | N·height·width |
 //!
 //! Every section starts on a 64-byte boundary. An action message is a [`Header`] followed by
 //! N·[`ACTION_DIMS`] f32. Both layouts are computed in one place, [`StepLayout`] and
 //! [`ActionLayout`], and both sides use them.
 
+use std::fmt::Debug;
+
 use bytemuck::{Pod, Zeroable};
+
+use crate::columns::{
+    ColumnMaker, ColumnVisitor, Slices, SlicesMut, StepBuffers, StepColumns, StepOutputs,
+    StepResults,
+};
 
 /// First word of every message: "FRG2" little-endian.
 pub const MAGIC: u32 = u32::from_le_bytes(*b"FRG2");
@@ -155,50 +158,63 @@ pub struct Shape {
     pub width: usize,
 }
 
-/// Byte offsets of a step message's sections.
+/// Byte layout of a step message: the header, the [`StepColumns`] in field order, the frames,
+/// each section on an [`ALIGN`] boundary.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct StepLayout {
     /// The batch shape.
     pub shape: Shape,
-    rewards: usize,
-    episode_return: usize,
-    episode_length: usize,
-    distance: usize,
-    terminated: usize,
-    truncated: usize,
-    success: usize,
-    condition: usize,
     frames: usize,
     /// Total bytes.
     pub len: usize,
+}
+
+/// Cuts the columns' sections off the front of a message, in field order.
+struct Carve<B> {
+    rest: B,
+    arenas: usize,
+}
+
+fn column_bytes<T>(arenas: usize) -> usize {
+    align(std::mem::size_of::<T>() * arenas)
+}
+
+impl<'a> ColumnMaker<SlicesMut<'a>> for Carve<&'a mut [u8]> {
+    fn make<T: Pod + Debug + PartialEq>(&mut self, _: &'static str) -> &'a mut [T] {
+        let (column, rest) =
+            std::mem::take(&mut self.rest).split_at_mut(column_bytes::<T>(self.arenas));
+        self.rest = rest;
+        &mut bytemuck::cast_slice_mut(column)[..self.arenas]
+    }
+}
+
+impl<'a> ColumnMaker<Slices<'a>> for Carve<&'a [u8]> {
+    fn make<T: Pod + Debug + PartialEq>(&mut self, _: &'static str) -> &'a [T] {
+        let (column, rest) = self.rest.split_at(column_bytes::<T>(self.arenas));
+        self.rest = rest;
+        &bytemuck::cast_slice(column)[..self.arenas]
+    }
+}
+
+/// Adds up the columns' section sizes.
+struct ColumnsLen(usize);
+impl ColumnVisitor for ColumnsLen {
+    fn visit<T: Pod>(&mut self, _: &'static str, column: &[T]) {
+        self.0 += column_bytes::<T>(column.len());
+    }
 }
 
 impl StepLayout {
     /// The layout for `shape`.
     pub fn new(shape: Shape) -> StepLayout {
         let n = shape.arenas;
-        let rewards = ALIGN;
-        let episode_return = rewards + align(4 * n);
-        let episode_length = episode_return + align(4 * n);
-        let distance = episode_length + align(4 * n);
-        let terminated = distance + align(4 * n);
-        let truncated = terminated + align(n);
-        let success = truncated + align(n);
-        let condition = success + align(n);
-        let frames = condition + align(n);
-        let len = frames + align(n * shape.height * shape.width);
+        let mut columns = ColumnsLen(0);
+        StepBuffers::new(n).columns().visit(&mut columns);
+        let frames = ALIGN + columns.0;
         StepLayout {
             shape,
-            rewards,
-            episode_return,
-            episode_length,
-            distance,
-            terminated,
-            truncated,
-            success,
-            condition,
             frames,
-            len,
+            len: frames + align(n * shape.height * shape.width),
         }
     }
 
@@ -208,49 +224,33 @@ impl StepLayout {
     /// payloads; see the services in `server.rs`).
     pub fn split_mut<'a>(&self, bytes: &'a mut [u8]) -> StepSlots<'a> {
         assert_eq!(bytes.len(), self.len, "step message length");
-        let n = self.shape.arenas;
-        let (head, rest) = bytes.split_at_mut(self.rewards);
-        let (rewards, rest) = rest.split_at_mut(self.episode_return - self.rewards);
-        let (episode_return, rest) = rest.split_at_mut(self.episode_length - self.episode_return);
-        let (episode_length, rest) = rest.split_at_mut(self.distance - self.episode_length);
-        let (distance, rest) = rest.split_at_mut(self.terminated - self.distance);
-        let (terminated, rest) = rest.split_at_mut(self.truncated - self.terminated);
-        let (truncated, rest) = rest.split_at_mut(self.success - self.truncated);
-        let (success, rest) = rest.split_at_mut(self.condition - self.success);
-        let (condition, frames) = rest.split_at_mut(self.frames - self.condition);
+        let (head, rest) = bytes.split_at_mut(ALIGN);
+        let (columns, frames) = rest.split_at_mut(self.frames - ALIGN);
         StepSlots {
             header: bytemuck::from_bytes_mut(head),
-            rewards: &mut bytemuck::cast_slice_mut(rewards)[..n],
-            episode_return: &mut bytemuck::cast_slice_mut(episode_return)[..n],
-            episode_length: &mut bytemuck::cast_slice_mut(episode_length)[..n],
-            distance: &mut bytemuck::cast_slice_mut(distance)[..n],
-            terminated: &mut terminated[..n],
-            truncated: &mut truncated[..n],
-            success: &mut success[..n],
-            condition: &mut condition[..n],
-            frames: &mut frames[..n * self.shape.height * self.shape.width],
+            columns: StepColumns::build(&mut Carve {
+                rest: columns,
+                arenas: self.shape.arenas,
+            }),
+            frames: &mut frames[..self.frame_bytes()],
         }
     }
 
     /// Reads a step message's sections in place.
     pub fn split<'a>(&self, bytes: &'a [u8]) -> StepView<'a> {
         assert_eq!(bytes.len(), self.len, "step message length");
-        let n = self.shape.arenas;
-        let f32s = |at: usize| -> &'a [f32] { bytemuck::cast_slice(&bytes[at..at + 4 * n]) };
         StepView {
             header: bytemuck::from_bytes(&bytes[..ALIGN]),
-            rewards: f32s(self.rewards),
-            episode_return: f32s(self.episode_return),
-            episode_length: bytemuck::cast_slice(
-                &bytes[self.episode_length..self.episode_length + 4 * n],
-            ),
-            distance: f32s(self.distance),
-            terminated: &bytes[self.terminated..][..n],
-            truncated: &bytes[self.truncated..][..n],
-            success: &bytes[self.success..][..n],
-            condition: &bytes[self.condition..][..n],
-            frames: &bytes[self.frames..][..n * self.shape.height * self.shape.width],
+            columns: StepColumns::build(&mut Carve {
+                rest: &bytes[ALIGN..self.frames],
+                arenas: self.shape.arenas,
+            }),
+            frames: &bytes[self.frames..][..self.frame_bytes()],
         }
+    }
+
+    fn frame_bytes(&self) -> usize {
+        self.shape.arenas * self.shape.height * self.shape.width
     }
 }
 
@@ -258,22 +258,8 @@ impl StepLayout {
 pub struct StepSlots<'a> {
     /// The header.
     pub header: &'a mut Header,
-    /// Reward of this decision, per arena.
-    pub rewards: &'a mut [f32],
-    /// Return of the episode that ended on this decision; 0 while it runs.
-    pub episode_return: &'a mut [f32],
-    /// Length in decisions of the episode that ended on this decision; 0 while it runs.
-    pub episode_length: &'a mut [u32],
-    /// Target distance of each arena's next trial, as its curriculum stands.
-    pub distance: &'a mut [f32],
-    /// 1 where the trial ended (target reached or timed out).
-    pub terminated: &'a mut [u8],
-    /// 1 where the episode hit its tick cap.
-    pub truncated: &'a mut [u8],
-    /// 1 where the trial ended at the target.
-    pub success: &'a mut [u8],
-    /// Condition code (0, 1, 2, 4, 5) of each arena's trial.
-    pub condition: &'a mut [u8],
+    /// The per-arena results (what `forage_sim::ArenaBatch::step` writes).
+    pub columns: StepOutputs<'a>,
     /// Every frame, frame-major, row-major.
     pub frames: &'a mut [u8],
 }
@@ -283,23 +269,9 @@ pub struct StepSlots<'a> {
 pub struct StepView<'a> {
     /// The header.
     pub header: &'a Header,
-    /// See [`StepSlots::rewards`].
-    pub rewards: &'a [f32],
-    /// See [`StepSlots::episode_return`].
-    pub episode_return: &'a [f32],
-    /// See [`StepSlots::episode_length`].
-    pub episode_length: &'a [u32],
-    /// See [`StepSlots::distance`].
-    pub distance: &'a [f32],
-    /// See [`StepSlots::terminated`].
-    pub terminated: &'a [u8],
-    /// See [`StepSlots::truncated`].
-    pub truncated: &'a [u8],
-    /// See [`StepSlots::success`].
-    pub success: &'a [u8],
-    /// See [`StepSlots::condition`].
-    pub condition: &'a [u8],
-    /// See [`StepSlots::frames`].
+    /// The per-arena results.
+    pub columns: StepResults<'a>,
+    /// Every frame, frame-major, row-major.
     pub frames: &'a [u8],
 }
 
@@ -351,45 +323,48 @@ mod tests {
             height: 86,
             width: 155,
         });
-        let offsets = [
-            layout.rewards,
-            layout.episode_return,
-            layout.episode_length,
-            layout.distance,
-            layout.terminated,
-            layout.truncated,
-            layout.success,
-            layout.condition,
-            layout.frames,
-            layout.len,
-        ];
-        assert!(offsets.iter().all(|o| o % ALIGN == 0), "{offsets:?}");
-        assert!(offsets.windows(2).all(|w| w[0] < w[1]));
-        assert!(layout.len - layout.frames >= 5 * 86 * 155);
+        // Header, eight column sections of one 64-byte block each (5 arenas), the frames.
+        assert_eq!(layout.frames, 9 * ALIGN);
+        assert_eq!(layout.len, layout.frames + align(5 * 86 * 155));
 
         let mut words = aligned(layout.len);
         let bytes = &mut bytemuck::cast_slice_mut(&mut words)[..layout.len];
+        let base = bytes.as_ptr() as usize;
         let slots = layout.split_mut(bytes);
+        let starts = [
+            slots.columns.rewards.as_ptr() as usize,
+            slots.columns.episode_return.as_ptr() as usize,
+            slots.columns.episode_length.as_ptr() as usize,
+            slots.columns.distance.as_ptr() as usize,
+            slots.columns.terminated.as_ptr() as usize,
+            slots.columns.truncated.as_ptr() as usize,
+            slots.columns.success.as_ptr() as usize,
+            slots.columns.condition.as_ptr() as usize,
+            slots.frames.as_ptr() as usize,
+        ]
+        .map(|p| p - base);
+        assert_eq!(starts, [64, 128, 192, 256, 320, 384, 448, 512, 576]);
         *slots.header = Header::new(MessageKind::Step);
-        slots.rewards[4] = 20.0;
-        slots.episode_return[0] = -1.5;
-        slots.episode_length[2] = 77;
-        slots.distance[3] = 4.5;
-        slots.terminated[1] = 1;
-        slots.truncated[3] = 1;
-        slots.success[4] = 1;
-        slots.condition[2] = 5;
+        slots.columns.rewards[4] = 20.0;
+        slots.columns.episode_return[0] = -1.5;
+        slots.columns.episode_length[2] = 77;
+        slots.columns.distance[3] = 4.5;
+        slots.columns.terminated[1] = 1;
+        slots.columns.truncated[3] = 1;
+        slots.columns.success[4] = 1;
+        slots.columns.condition[2] = 5;
         slots.frames[5 * 86 * 155 - 1] = 9;
         let view = layout.split(bytes);
+        let c = view.columns;
         assert_eq!(view.header.kind(), Some(MessageKind::Step));
-        assert_eq!(view.rewards, &[0.0, 0.0, 0.0, 0.0, 20.0]);
-        assert_eq!(view.episode_return[0], -1.5);
-        assert_eq!(view.episode_length, &[0, 0, 77, 0, 0]);
-        assert_eq!(view.distance, &[0.0, 0.0, 0.0, 4.5, 0.0]);
-        assert_eq!(view.terminated, &[0, 1, 0, 0, 0]);
-        assert_eq!(view.truncated, &[0, 0, 0, 1, 0]);
-        assert_eq!(view.success, &[0, 0, 0, 0, 1]);
-        assert_eq!(view.condition, &[0, 0, 5, 0, 0]);
+        assert_eq!(c.rewards, &[0.0, 0.0, 0.0, 0.0, 20.0]);
+        assert_eq!(c.episode_return[0], -1.5);
+        assert_eq!(c.episode_length, &[0, 0, 77, 0, 0]);
+        assert_eq!(c.distance, &[0.0, 0.0, 0.0, 4.5, 0.0]);
+        assert_eq!(c.terminated, &[0, 1, 0, 0, 0]);
+        assert_eq!(c.truncated, &[0, 0, 0, 1, 0]);
+        assert_eq!(c.success, &[0, 0, 0, 0, 1]);
+        assert_eq!(c.condition, &[0, 0, 5, 0, 0]);
         assert_eq!(view.frames[5 * 86 * 155 - 1], 9);
         assert_eq!(view.frames.len(), 5 * 86 * 155);
     }

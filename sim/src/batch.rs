@@ -44,6 +44,8 @@ pub struct ArenaBatch {
     /// `None` with one thread: stepping then runs on the caller's thread, with no hand-off
     /// and no allocation at all (rayon's job queue allocates a block every 63 hand-offs).
     pool: Option<rayon::ThreadPool>,
+    /// Scratch: each arena's result of the step in progress.
+    decisions: Vec<DecisionResult>,
 }
 
 impl ArenaBatch {
@@ -85,6 +87,7 @@ impl ArenaBatch {
             worlds,
             arenas: Vec::new(),
             pool,
+            decisions: Vec::new(),
         };
         batch.reset();
         Ok(batch)
@@ -104,6 +107,7 @@ impl ArenaBatch {
                 Arena::new(id, seed.wrapping_add(id as u64), layout_of(i), &ctx)
             })
             .collect();
+        self.decisions = vec![DecisionResult::default(); self.arenas.len()];
     }
 
     /// Every arena's state (poses, targets, clocks, RNGs, curricula): with the config, all
@@ -198,7 +202,7 @@ impl ArenaBatch {
                 expected: n,
             });
         }
-        out.check_len(n)?;
+        check_len(out, n)?;
         if let Some(arena) = actions
             .iter()
             .position(|a| !a.iter().all(|v| v.is_finite()))
@@ -209,60 +213,71 @@ impl ArenaBatch {
             });
         }
 
+        // Phase 1: every arena decides, on the pool where the batch is large enough.
         let ctx = context(&self.config, &self.layouts, &self.worlds);
-        let step_one =
-            |(arena, action, reward, terminated, truncated, success, condition, ret, len): (
-                &mut Arena,
-                &[f32; 3],
-                &mut f32,
-                &mut u8,
-                &mut u8,
-                &mut u8,
-                &mut u8,
-                &mut f32,
-                &mut u32,
-            )| {
-                let r: DecisionResult = arena.decide(&ctx, *action);
-                *reward = r.reward;
-                *terminated = u8::from(r.terminated);
-                *truncated = u8::from(r.truncated);
-                *success = u8::from(r.success);
-                *condition = arena.condition().code();
-                (*ret, *len) = r.finished.unwrap_or((0.0, 0));
-            };
+        let decide = |((arena, action), result): ((&mut Arena, &[f32; 3]), &mut DecisionResult)| {
+            *result = arena.decide(&ctx, *action);
+        };
         match step_pool(&self.pool, n) {
             None => self
                 .arenas
                 .iter_mut()
                 .zip(actions)
-                .zip(out.rewards.iter_mut())
-                .zip(out.terminated.iter_mut())
-                .zip(out.truncated.iter_mut())
-                .zip(out.success.iter_mut())
-                .zip(out.condition.iter_mut())
-                .zip(out.episode_return.iter_mut())
-                .zip(out.episode_length.iter_mut())
-                .for_each(|((((((((a, b), c), d), e), f), g), h), i)| {
-                    step_one((a, b, c, d, e, f, g, h, i))
-                }),
+                .zip(self.decisions.iter_mut())
+                .for_each(decide),
             Some(pool) => pool.install(|| {
-                (
-                    self.arenas.par_iter_mut(),
-                    actions.par_iter(),
-                    out.rewards.par_iter_mut(),
-                    out.terminated.par_iter_mut(),
-                    out.truncated.par_iter_mut(),
-                    out.success.par_iter_mut(),
-                    out.condition.par_iter_mut(),
-                    out.episode_return.par_iter_mut(),
-                    out.episode_length.par_iter_mut(),
-                )
-                    .into_par_iter()
+                self.arenas
+                    .par_iter_mut()
+                    .zip(actions.par_iter())
+                    .zip(self.decisions.par_iter_mut())
                     .with_min_len(MIN_ARENAS_PER_TASK)
-                    .for_each(step_one)
+                    .for_each(decide)
             }),
         }
+
+        // Phase 2: the results into the caller's columns (the arena has already reset where
+        // its trial ended, so condition and distance are the next trial's).
+        for (i, (arena, r)) in self.arenas.iter().zip(&self.decisions).enumerate() {
+            out.rewards[i] = r.reward;
+            (out.episode_return[i], out.episode_length[i]) = r.finished.unwrap_or((0.0, 0));
+            out.terminated[i] = u8::from(r.terminated);
+            out.truncated[i] = u8::from(r.truncated);
+            out.success[i] = u8::from(r.success);
+            write_trial(arena, i, out);
+        }
         Ok(())
+    }
+
+    /// The columns of the first observation, before any step: zero results, each arena's
+    /// condition and target distance.
+    pub fn observe(&self, out: &mut StepOutputs) -> Result<(), StepError> {
+        check_len(out, self.arenas.len())?;
+        for (i, arena) in self.arenas.iter().enumerate() {
+            out.rewards[i] = 0.0;
+            (out.episode_return[i], out.episode_length[i]) = (0.0, 0);
+            out.terminated[i] = 0;
+            out.truncated[i] = 0;
+            out.success[i] = 0;
+            write_trial(arena, i, out);
+        }
+        Ok(())
+    }
+}
+
+/// The columns that describe arena `i`'s current trial.
+fn write_trial(arena: &Arena, i: usize, out: &mut StepOutputs) {
+    out.condition[i] = arena.condition().code();
+    out.distance[i] = arena.curriculum().distance();
+}
+
+fn check_len(out: &StepOutputs, expected: usize) -> Result<(), StepError> {
+    match out.columns().wrong_length(expected) {
+        None => Ok(()),
+        Some((buffer, got)) => Err(StepError::OutputLength {
+            buffer,
+            got,
+            expected,
+        }),
     }
 }
 

@@ -26,4 +26,4 @@ pub use condition::{Condition, ConditionSchedule, UnknownCondition};
 pub use config::{BatchConfig, LayoutMode, TaskConfig, MAX_ARENAS};
 pub use curriculum::{CurriculumConfig, CurriculumMode};
 pub use error::{BatchError, StepError};
-pub use outputs::{StepBuffers, StepOutputs};
+pub use outputs::{StepBuffers, StepColumns, StepOutputs, StepResults};

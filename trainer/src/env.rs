@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use forage_ipc::{Batch, Client, ClientBuilder};
 use forage_sim::render::{RenderConfig, Renderer};
-use forage_sim::{ArenaBatch, BatchConfig, StepBuffers};
+use forage_sim::{ArenaBatch, BatchConfig, StepBuffers, StepResults};
 
 /// Why an environment failed.
 #[derive(Debug, thiserror::Error)]
@@ -45,16 +45,8 @@ pub enum EnvError {
 pub struct Observation<'a> {
     /// `[arenas, height, width]` u8, frame-major.
     pub frames: &'a [u8],
-    /// Rewards of the last decision.
-    pub rewards: &'a [f32],
-    /// 1 where the trial ended by the task (the frame is the next trial's first).
-    pub terminated: &'a [u8],
-    /// 1 where the episode was cut by its time limit.
-    pub truncated: &'a [u8],
-    /// 1 where the trial ended with the target reached.
-    pub success: &'a [u8],
-    /// Return of the episode that ended here (0 elsewhere).
-    pub episode_return: &'a [f32],
+    /// The step's per-arena results (rewards, ends of trials, conditions, distances).
+    pub columns: StepResults<'a>,
 }
 
 /// N arenas stepped together, EnvPool-style: auto-reset, seed = base + arena id.
@@ -67,9 +59,10 @@ pub trait VecEnv {
     fn observe(&self) -> Observation<'_>;
     /// One decision per arena: `[strafe, forward, yaw]`, each in [-1, 1].
     fn step(&mut self, actions: &[[f32; 3]]) -> Result<(), EnvError>;
-    /// Mean curriculum distance over the arenas, where known (in-process only).
-    fn curriculum_distance(&self) -> Option<f32> {
-        None
+    /// Mean curriculum distance over the arenas (the step's distance column).
+    fn curriculum_distance(&self) -> f32 {
+        let distance = self.observe().columns.distance;
+        distance.iter().sum::<f32>() / distance.len().max(1) as f32
     }
     /// The arenas' state as JSON, where this side owns it (in-process; over IPC the server
     /// does), for checkpoints.
@@ -102,7 +95,8 @@ impl InProcessEnv {
         let mut renderer = Renderer::new(render, &batch)?;
         let mut frames = vec![0u8; batch.len() * renderer.frame_bytes()];
         renderer.render(&batch, &mut frames)?;
-        let out = StepBuffers::new(batch.len());
+        let mut out = StepBuffers::new(batch.len());
+        batch.observe(&mut out.as_outputs())?;
         Ok(InProcessEnv {
             batch,
             renderer,
@@ -125,11 +119,7 @@ impl VecEnv for InProcessEnv {
     fn observe(&self) -> Observation<'_> {
         Observation {
             frames: &self.frames,
-            rewards: &self.out.rewards,
-            terminated: &self.out.terminated,
-            truncated: &self.out.truncated,
-            success: &self.out.success,
-            episode_return: &self.out.episode_return,
+            columns: self.out.columns(),
         }
     }
 
@@ -146,19 +136,9 @@ impl VecEnv for InProcessEnv {
     fn restore_state(&mut self, state: &str) -> Result<(), EnvError> {
         let state = serde_json::from_str(state).map_err(|e| EnvError::State(e.to_string()))?;
         self.batch.restore(state)?;
+        self.batch.observe(&mut self.out.as_outputs())?;
         self.renderer.render(&self.batch, &mut self.frames)?;
         Ok(())
-    }
-
-    fn curriculum_distance(&self) -> Option<f32> {
-        let arenas = self.batch.arenas();
-        Some(
-            arenas
-                .iter()
-                .map(|a| a.curriculum().distance())
-                .sum::<f32>()
-                / arenas.len() as f32,
-        )
     }
 }
 
@@ -211,11 +191,7 @@ impl VecEnv for IpcEnv {
             .view();
         Observation {
             frames: view.frames,
-            rewards: view.rewards,
-            terminated: view.terminated,
-            truncated: view.truncated,
-            success: view.success,
-            episode_return: view.episode_return,
+            columns: view.columns,
         }
     }
 
@@ -225,11 +201,6 @@ impl VecEnv for IpcEnv {
         self.client.send(actions)?;
         self.current = Some(self.client.recv()?);
         Ok(())
-    }
-
-    fn curriculum_distance(&self) -> Option<f32> {
-        let distance = self.current.as_ref()?.view().distance;
-        Some(distance.iter().sum::<f32>() / distance.len().max(1) as f32)
     }
 
     fn stop_requested(&self) -> bool {

@@ -307,10 +307,10 @@ pub fn evaluate<B: Backend>(
         }
         env.step(&actions)?;
         decisions += arenas as u64;
-        let obs = env.observe();
+        let obs = env.observe().columns;
         for (i, t) in tallies.iter_mut().enumerate() {
             t.running += 1;
-            if obs.terminated[i] == 0 && obs.truncated[i] == 0 {
+            if !obs.done(i) {
                 continue;
             }
             if t.episodes < per_arena {

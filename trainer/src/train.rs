@@ -44,8 +44,8 @@ pub struct IterationStats {
     pub success_rate: f64,
     /// Episodes finished so far.
     pub episodes: u64,
-    /// Mean curriculum distance over the arenas (in-process, and over IPC from the step's
-    /// distance column; NaN where the environment does not know it).
+    /// Mean curriculum distance over the arenas (the step's distance column, in-process and
+    /// over IPC alike).
     pub curriculum_distance: f64,
     /// Learning rate used.
     pub learning_rate: f64,
@@ -441,7 +441,7 @@ impl<B: AutodiffBackend> Trainer<B> {
             let env_start = Instant::now();
             env.step(&self.env_actions)?;
             env_s += env_start.elapsed().as_secs_f64();
-            let obs = env.observe();
+            let obs = env.observe().columns;
             for i in 0..n {
                 let r = &mut self.records[at + i];
                 r.reward = obs.rewards[i] * self.ppo.reward_scale as f32;
@@ -518,7 +518,7 @@ impl<B: AutodiffBackend> Trainer<B> {
             mean_return: ret,
             success_rate: succ,
             episodes: self.episode_count,
-            curriculum_distance: env.curriculum_distance().map_or(f64::NAN, |d| d as f64),
+            curriculum_distance: f64::from(env.curriculum_distance()),
             learning_rate: lr,
             policy_loss: m.policy_loss,
             value_loss: m.value_loss,

@@ -8,7 +8,7 @@ use forage_ipc::{ClientBuilder, RecvError, ServeError, ServerBuilder, Shape, Ste
 use forage_sim::bench::RenderBenchResult;
 use forage_sim::render::{BackendChoice, RenderConfig, Renderer, RendererChoice};
 use forage_sim::snapshot::Wanderer;
-use forage_sim::{ArenaBatch, BatchConfig, ConditionSchedule, StepError, StepOutputs};
+use forage_sim::{ArenaBatch, BatchConfig, ConditionSchedule, StepError};
 
 /// What `forage-sim` serves.
 #[derive(clap::Args, Clone)]
@@ -57,36 +57,16 @@ struct Part {
 }
 
 impl Part {
-    /// Writes this part's conditions and its current frames: the first observation.
+    /// Writes this part's first observation: its columns and its current frames.
     fn observe(&mut self, slots: &mut StepSlots) -> Result<()> {
-        for (slot, arena) in slots.condition.iter_mut().zip(self.batch.arenas()) {
-            *slot = arena.condition().code();
-        }
-        self.write_distances(slots.distance);
+        self.batch.observe(&mut slots.columns)?;
         self.renderer.render(&self.batch, slots.frames)?;
         Ok(())
     }
 
-    /// Each arena's curriculum distance, which the step outputs do not carry.
-    fn write_distances(&self, distance: &mut [f32]) {
-        for (slot, arena) in distance.iter_mut().zip(self.batch.arenas()) {
-            *slot = arena.curriculum().distance();
-        }
-    }
-
     /// Steps the part with `actions` and renders the result, all straight into `slots`.
     fn step(&mut self, actions: &[[f32; 3]], slots: &mut StepSlots) -> Result<()> {
-        let mut out = StepOutputs {
-            rewards: slots.rewards,
-            terminated: slots.terminated,
-            truncated: slots.truncated,
-            success: slots.success,
-            condition: slots.condition,
-            episode_return: slots.episode_return,
-            episode_length: slots.episode_length,
-        };
-        self.batch.step(actions, &mut out)?;
-        self.write_distances(slots.distance);
+        self.batch.step(actions, &mut slots.columns)?;
         self.renderer.render(&self.batch, slots.frames)?;
         Ok(())
     }
