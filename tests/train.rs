@@ -81,6 +81,94 @@ fn in_process_and_ipc_runs_with_one_seed_learn_the_same() {
 }
 
 #[test]
+fn a_sigtermed_ipc_run_writes_a_checkpoint_that_resumes() {
+    let base = std::env::temp_dir().join(format!("forage-train-sigterm-{}", std::process::id()));
+    let run = format!("test-sigterm-{}", std::process::id());
+    let mut server = Command::new(binary("forage-sim"))
+        .args(["--envs", "4", "--seed", "3", "--run", &run, "--quiet"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("forage-sim starts");
+    let log = base.join("train.log");
+    std::fs::create_dir_all(&base).unwrap();
+    // A run far longer than the test, with no periodic checkpoint before the signal.
+    let mut trainer = Command::new(binary("forage-train"))
+        .args(["--ipc", "--run", &run, "--envs", "4", "--buffer-size", "32"])
+        .args([
+            "--batch-size",
+            "16",
+            "--num-epoch",
+            "1",
+            "--seed",
+            "3",
+            "--quiet",
+        ])
+        .args(["--steps", "100000000", "--checkpoint-interval", "100000000"])
+        .arg("--out")
+        .arg(&base)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .expect("forage-train starts");
+    // Two updates done (the quiet progress lines), then SIGTERM.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
+    while std::fs::read_to_string(&log)
+        .unwrap_or_default()
+        .matches("forage-train: step")
+        .count()
+        < 2
+    {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no progress: {}",
+            std::fs::read_to_string(&log).unwrap_or_default()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let kill = Command::new("kill")
+        .args(["-TERM", &trainer.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    let status = trainer.wait().unwrap();
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(status.success(), "exit {status}: {text}");
+    let step: u64 = text
+        .split("stopped by a signal at step ")
+        .nth(1)
+        .and_then(|rest| rest.split(';').next())
+        .and_then(|n| n.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no stop line: {text}"));
+    assert!(
+        step >= 64,
+        "stopped at step {step}, after two updates of 32"
+    );
+    let checkpoint = base.join(format!("checkpoints/step-{step:010}.ckpt"));
+    assert!(checkpoint.is_file(), "no {}", checkpoint.display());
+    // The checkpoint loads: a resumed run (on the same server) goes on from that step.
+    let resumed = base.join("resumed");
+    train(
+        &resumed,
+        &[
+            "--ipc",
+            "--run",
+            &run,
+            "--resume",
+            checkpoint.to_str().unwrap(),
+            "--steps",
+            &(step + 32).to_string(),
+        ],
+    );
+    assert!(resumed
+        .join(format!("checkpoints/step-{:010}.ckpt", step + 32))
+        .is_file());
+    let _ = server.kill();
+    let _ = server.wait();
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+#[test]
 fn a_resumed_run_continues_the_straight_one_exactly() {
     let base = std::env::temp_dir().join(format!("forage-train-resume-{}", std::process::id()));
     let (straight, resumed) = (base.join("straight"), base.join("resumed"));

@@ -80,6 +80,12 @@ pub enum RecvError {
         /// Its process id.
         pid: u32,
     },
+    /// The simulator said goodbye: it shut down cleanly (SIGINT, SIGTERM, `--max-steps`).
+    #[error("the simulator (pid {pid}) shut down")]
+    ServerStopped {
+        /// Its process id.
+        pid: u32,
+    },
     /// The simulator refused our last actions.
     #[error("the simulator refused the actions: {why}")]
     Refused {
@@ -412,13 +418,18 @@ impl Client {
         let header: Header = *bytemuck::from_bytes(&bytes[..ALIGN]);
         match header.kind() {
             Some(MessageKind::Step) => {}
-            Some(MessageKind::Goodbye) => return Err(RecvError::ServerGone { pid: header.pid }),
+            Some(MessageKind::Goodbye) => return Err(RecvError::ServerStopped { pid: header.pid }),
             Some(MessageKind::Rejected) => {
                 return Err(RecvError::Refused {
                     why: match RejectReason::from_u32(header.reason) {
                         Some(RejectReason::NonFiniteAction) => {
                             format!("arena {} got a NaN or infinite action", header.detail)
                         }
+                        Some(RejectReason::BadActions) => format!(
+                            "a malformed action message (wrong arena count, length or part; \
+                             detail {})",
+                            header.detail
+                        ),
                         _ => format!("reason {} ({})", header.reason, header.detail),
                     },
                 })
@@ -481,6 +492,42 @@ impl Client {
         })
     }
 
+    /// Sends an action message whose header and actions `forge` may rewrite after they are
+    /// filled in as [`Client::send`] would (tests of the server's refusals use it).
+    #[doc(hidden)]
+    pub fn send_forged(
+        &mut self,
+        actions: &[[f32; ACTION_DIMS]],
+        forge: impl FnOnce(&mut Header),
+    ) -> Result<(), SendError> {
+        let mut sample = self
+            .actions
+            .loan_slice(self.action_layout.len)
+            .map_err(|e| SendError::Ipc(format!("loan of an action message: {e:?}")))?;
+        let (header, slots) = self.action_layout.split_mut(sample.payload_mut());
+        slots.copy_from_slice(actions);
+        *header = self.action_header(MessageKind::Actions);
+        forge(header);
+        sample
+            .send()
+            .map_err(|e| SendError::Ipc(format!("send of an action message: {e:?}")))?;
+        self.actions_ready
+            .notify()
+            .map_err(|e| SendError::Ipc(format!("action notification: {e:?}")))?;
+        Ok(())
+    }
+
+    /// The header of this client's next message of `kind`.
+    fn action_header(&self, kind: MessageKind) -> Header {
+        Header {
+            arena_count: self.action_layout.arenas as u32,
+            step: self.last_step,
+            half: self.last_half,
+            halves: self.halves as u32,
+            ..Header::new(kind)
+        }
+    }
+
     /// Loans an action message, lets `write` fill the actions, checks them (with `check`),
     /// stamps the header, sends it and wakes the server.
     fn send_message(
@@ -504,13 +551,7 @@ impl Client {
                 action: actions[arena],
             });
         }
-        *header = Header {
-            arena_count: self.action_layout.arenas as u32,
-            step: self.last_step,
-            half: self.last_half,
-            halves: self.halves as u32,
-            ..Header::new(kind)
-        };
+        *header = self.action_header(kind);
         sample
             .send()
             .map_err(|e| SendError::Ipc(format!("send of an action message: {e:?}")))?;

@@ -409,6 +409,25 @@ impl Drop for ServerChild {
     }
 }
 
+/// SIGKILLs the server and times how long `client` takes to notice (its liveness check of a
+/// silent peer): the latency the IPC tests leave to this benchmark instead of asserting it.
+fn death_noticed_ms(client: &mut forage_ipc::Client, mut server: ServerChild) -> Result<f64> {
+    server.0.kill().context("killing the server")?;
+    server.0.wait().context("waiting for the killed server")?;
+    let killed = Instant::now();
+    let actions = vec![[0.0f32; 3]; client.shape().arenas];
+    // A part already published may still be read first (split mode).
+    for _ in 0..=client.halves() {
+        let _ = client.send(&actions);
+        match client.recv() {
+            Ok(_) => continue,
+            Err(RecvError::ServerGone { .. }) => return Ok(killed.elapsed().as_secs_f64() * 1e3),
+            Err(e) => anyhow::bail!("after the server was killed the client got: {e}"),
+        }
+    }
+    anyhow::bail!("the client kept receiving steps from a killed server")
+}
+
 /// Runs [`IpcBench`], printing a table (or JSON lines `step` and `ipc`).
 pub fn run_ipc_bench(b: &IpcBench) -> Result<()> {
     let duration = Duration::from_secs_f64(b.seconds);
@@ -422,8 +441,13 @@ pub fn run_ipc_bench(b: &IpcBench) -> Result<()> {
             b.seconds
         );
         println!(
-            "{:>6} {:>8} {:>14} {:>14} {:>7} {:>10} {:>10}",
-            "envs", "renderer", "in-process/s", "ipc/s", "ratio", "p50 us", "p99 us"
+            "{:>6} {:>8} {:>14} {:>14} {:>7} {:>10} {:>10} {:>10}",
+            "envs", "renderer", "in-process/s", "ipc/s", "ratio", "p50 us", "p99 us", "death ms"
+        );
+        println!(
+            "(death ms: from a SIGKILL of the server to the client's ServerGone, the liveness \
+             check after {} ms of silence)",
+            forage_ipc::channel::LIVENESS_CHECK.as_millis()
         );
     }
     let cases = b
@@ -498,8 +522,8 @@ pub fn run_ipc_bench(b: &IpcBench) -> Result<()> {
                 .with_context(|| format!("serving {n} arenas {}", in_log()))?;
             rounds.push((alone, ipc));
         }
+        let noticed_ms = death_noticed_ms(&mut client, server)?;
         drop(client);
-        drop(server);
         let _ = std::fs::remove_file(&log);
         let median = |f: &dyn Fn(&(RenderBenchResult, Measured)) -> f64| {
             let mut v: Vec<f64> = rounds.iter().map(f).collect();
@@ -528,11 +552,12 @@ pub fn run_ipc_bench(b: &IpcBench) -> Result<()> {
                     "p50_us": ipc.p50_us, "p99_us": ipc.p99_us, "ratio": ratio,
                     "split": b.split, "spin": b.spin, "steps": ipc.steps,
                     "renderer": before.renderer, "adapter": before.adapter,
+                    "server_death_noticed_ms": noticed_ms,
                 })
             );
         } else {
             println!(
-                "{n:>6} {:>8} {in_process:>14.0} {:>14.0} {ratio:>7.2} {:>10.0} {:>10.0}",
+                "{n:>6} {:>8} {in_process:>14.0} {:>14.0} {ratio:>7.2} {:>10.0} {:>10.0} {noticed_ms:>10.0}",
                 before.renderer, ipc.sps, ipc.p50_us, ipc.p99_us
             );
         }

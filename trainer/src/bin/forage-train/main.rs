@@ -100,7 +100,8 @@ struct TrainArgs {
     /// The network.
     #[arg(long, value_enum, default_value_t = ModelKind::SimpleGluNorm)]
     model: ModelKind,
-    /// Decisions to train for (all arenas together); the learning rate reaches 0 there.
+    /// Decisions to train for (all arenas together); the learning rate reaches 0 there. With
+    /// --resume: the checkpoint's run length unless given.
     #[arg(long, default_value_t = 1_750_000)]
     steps: u64,
     /// Seed of the weights, the action sampling and (in-process) the arenas.
@@ -324,7 +325,17 @@ fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
         Some(from) => {
             let path = checkpoint::resolve(from)?;
             eprintln!("forage-train: resuming from {}", path.display());
-            Trainer::<Backend>::resume(&path, env.as_mut(), &device)?
+            let mut trainer = Trainer::<Backend>::resume(&path, env.as_mut(), &device)?;
+            // The run's own length unless --steps says otherwise (then the learning rate's
+            // linear schedule ends at the new length).
+            if given("steps") && args.steps != trainer.ppo.max_steps {
+                eprintln!(
+                    "forage-train: --steps {} replaces the run's {} decisions",
+                    args.steps, trainer.ppo.max_steps
+                );
+                trainer.ppo.max_steps = args.steps;
+            }
+            trainer
         }
         None => {
             let mut ppo = PpoConfig::new().with_max_steps(args.steps);
