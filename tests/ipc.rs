@@ -436,3 +436,34 @@ fn sigterm_and_sigint_make_the_server_say_goodbye_and_exit_cleanly() {
         assert!(exit.success(), "SIG{signal}: the server exited with {exit}");
     }
 }
+
+#[test]
+fn the_library_server_serves_on_a_thread_and_stops_after_max_steps() {
+    use forage_sim::serve::{serve, ServeConfig, ServeSummary};
+    let run = run_name("library");
+    let config = ServeConfig {
+        arenas: 2,
+        run: run.clone(),
+        max_steps: 3,
+        progress: false,
+        ..ServeConfig::default()
+    };
+    let server = std::thread::spawn(move || serve(&config));
+    let mut client = connect(&run);
+    assert_eq!(client.recv().unwrap().step(), 0);
+    for step in 1..=3 {
+        client.send(&[[0.0, 1.0, 0.0]; 2]).unwrap();
+        assert_eq!(client.recv().unwrap().step(), step);
+    }
+    // The third step was the last: a goodbye follows it.
+    let err = client.recv().err().expect("the server stopped");
+    assert!(matches!(err, RecvError::ServerStopped { .. }), "{err:?}");
+    let summary = server.join().unwrap().expect("a clean stop");
+    assert_eq!(
+        summary,
+        ServeSummary {
+            clients: 1,
+            decisions: 6
+        }
+    );
+}

@@ -18,6 +18,7 @@ pub mod outputs;
 pub mod physics;
 pub mod render;
 pub mod scene;
+pub mod serve;
 pub mod snapshot;
 
 pub use arena::Arena;

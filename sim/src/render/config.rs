@@ -6,7 +6,8 @@ use serde::{Deserialize, Serialize};
 use super::gpu::BackendChoice;
 
 /// Which renderer draws the frames.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum RendererChoice {
     /// `wgpu` on a discrete or integrated GPU, `cpu` otherwise (see [`super::resolve`]).
@@ -32,7 +33,8 @@ impl RendererChoice {
 
 /// Which look the four perturbations have: a named set of [`PerturbationLook`]s, so that
 /// results under either can be reproduced.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum PerturbationProfile {
     /// Calibrated to what is known of the competition's build (see [`PerturbationLook`]).

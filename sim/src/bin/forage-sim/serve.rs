@@ -1,14 +1,15 @@
-//! `forage-sim [--envs N]`: the simulator as a shared-memory server, and `forage-sim client`,
-//! a random-action client that measures it.
+//! `forage-sim [--envs N]`'s flags (the loop itself is the library's `forage_sim::serve`),
+//! `forage-sim client`, a random-action client that measures a server, and `bench --ipc`.
 
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use forage_ipc::{ClientBuilder, RecvError, ServeError, ServerBuilder, Shape, StepSlots};
+use forage_ipc::{ClientBuilder, RecvError};
 use forage_sim::bench::RenderBenchResult;
-use forage_sim::render::{BackendChoice, RenderConfig, Renderer, RendererChoice};
+use forage_sim::render::{BackendChoice, RenderConfig, RendererChoice};
+use forage_sim::serve::ServeConfig;
 use forage_sim::snapshot::Wanderer;
-use forage_sim::{ArenaBatch, BatchConfig, ConditionSchedule, StepError};
+use forage_sim::ConditionSchedule;
 
 /// What `forage-sim` serves.
 #[derive(clap::Args, Clone)]
@@ -50,152 +51,31 @@ pub struct ServeArgs {
     pub quiet: bool,
 }
 
-/// One part of the served arenas: its batch and its renderer (lock-step has one part).
-struct Part {
-    batch: ArenaBatch,
-    renderer: Renderer,
-}
-
-impl Part {
-    /// Writes this part's first observation: its columns and its current frames.
-    fn observe(&mut self, slots: &mut StepSlots) -> Result<()> {
-        self.batch.observe(&mut slots.columns)?;
-        self.renderer.render(&self.batch, slots.frames)?;
-        Ok(())
-    }
-
-    /// Steps the part with `actions` and renders the result, all straight into `slots`.
-    fn step(&mut self, actions: &[[f32; 3]], slots: &mut StepSlots) -> Result<()> {
-        self.batch.step(actions, &mut slots.columns)?;
-        self.renderer.render(&self.batch, slots.frames)?;
-        Ok(())
-    }
-}
-
-/// The run's arenas in `halves` parts, arena ids (and so seeds, maps and conditions) as in one
-/// batch of all of them; the renderers share one device.
-fn parts(args: &ServeArgs, base: &RenderConfig) -> Result<Vec<Part>> {
-    if args.split == 0 || !args.envs.is_multiple_of(args.split) {
-        anyhow::bail!(
-            "--split {} does not divide --envs {}: expected a part count of 1 or more that \
-             divides the arena count",
-            args.split,
-            args.envs
-        );
-    }
-    let size = args.envs / args.split;
-    let mut parts: Vec<Part> = Vec::with_capacity(args.split);
-    for h in 0..args.split {
-        let batch = ArenaBatch::new(BatchConfig {
-            num_arenas: size,
-            first_arena: h * size,
-            seed: args.seed,
-            conditions: ConditionSchedule::parse(&args.condition).context("--condition")?,
-            threads: args.threads,
-            ..BatchConfig::default()
+impl ServeArgs {
+    /// The library's [`ServeConfig`] for these flags, rendering as `base` says otherwise.
+    fn config(&self, base: &RenderConfig) -> Result<ServeConfig> {
+        Ok(ServeConfig {
+            arenas: self.envs,
+            seed: self.seed,
+            conditions: ConditionSchedule::parse(&self.condition).context("--condition")?,
+            run: self.run.clone(),
+            threads: self.threads,
+            spin: self.spin,
+            render: RenderConfig {
+                renderer: self.renderer,
+                backend: self.backend,
+                ..base.clone()
+            },
+            parts: self.split,
+            max_steps: self.max_steps,
+            progress: !self.quiet,
         })
-        .context("the arena batch")?;
-        let config = RenderConfig {
-            renderer: args.renderer,
-            backend: args.backend,
-            ..base.clone()
-        };
-        let renderer = match parts.first() {
-            Some(first) => first.renderer.beside(config, &batch),
-            None => Renderer::new(config, &batch),
-        }
-        .context("the renderer")?;
-        parts.push(Part { batch, renderer });
     }
-    Ok(parts)
 }
 
-/// Serves clients one after another until SIGINT/SIGTERM (or `--max-steps`).
+/// `forage-sim [--envs N]`: serves until SIGINT/SIGTERM (or `--max-steps`).
 pub fn run_serve(args: &ServeArgs, base: &RenderConfig) -> Result<()> {
-    let mut parts = parts(args, base)?;
-    let camera = &parts[0].batch.config().task.camera;
-    let shape = Shape {
-        arenas: args.envs,
-        height: camera.height as usize,
-        width: camera.width as usize,
-    };
-    let mut server = ServerBuilder::new(&args.run, shape)
-        .spin(args.spin)
-        .split(args.split)
-        .create()?;
-    eprintln!(
-        "forage-sim: serving {} arenas{} on run {:?} (renderer: {}); waiting for a client",
-        args.envs,
-        if args.split > 1 {
-            format!(" in {} parts of {}", args.split, args.envs / args.split)
-        } else {
-            String::new()
-        },
-        args.run,
-        {
-            let info = parts[0].renderer.info();
-            format!("{}, {}", info.renderer, info.adapter)
-        }
-    );
-    let part_arenas = (args.envs / args.split) as u64;
-    let mut served = 0u64;
-    loop {
-        let pid = match server.accept() {
-            Ok(pid) => pid,
-            Err(ServeError::Terminated) => break,
-            Err(e) => return Err(e).context("waiting for a client"),
-        };
-        eprintln!("forage-sim: client {pid} connected");
-        // The first observation of every part: the batch as it stands.
-        for (h, part) in parts.iter_mut().enumerate() {
-            server.publish(h, |slots| part.observe(slots))??;
-        }
-        let mut window = (Instant::now(), 0u64);
-        loop {
-            let actions = match server.recv_actions() {
-                Ok(a) => a,
-                Err(ServeError::Terminated) => {
-                    server.say_goodbye();
-                    return Ok(());
-                }
-                Err(e @ (ServeError::ClientGone { .. } | ServeError::ClientRefused { .. })) => {
-                    eprintln!("forage-sim: {e}; waiting for another client");
-                    break;
-                }
-                Err(e) => return Err(e.into()),
-            };
-            let h = actions.half();
-            let part = &mut parts[h];
-            let stepped = server.publish(h, |slots| part.step(actions.actions(), slots))?;
-            drop(actions);
-            if let Err(e) = stepped {
-                // A bad action changes nothing (the batch checks all before it steps any):
-                // the client is told, the batch waits for the next one.
-                if let Some(&StepError::NonFiniteAction { arena, .. }) = e.downcast_ref() {
-                    let refusal = server.refuse_actions(h * part_arenas as usize + arena)?;
-                    eprintln!("forage-sim: {refusal}; waiting for another client");
-                    break;
-                }
-                return Err(e);
-            }
-            served += part_arenas;
-            window.1 += part_arenas;
-            let elapsed = window.0.elapsed();
-            if !args.quiet && elapsed >= Duration::from_secs(5) {
-                eprintln!(
-                    "forage-sim: step {} of client {pid}, {:.0} decisions/s",
-                    server.step(),
-                    window.1 as f64 / elapsed.as_secs_f64()
-                );
-                window = (Instant::now(), 0);
-            }
-            if args.max_steps > 0 && served >= args.max_steps * args.envs as u64 {
-                server.say_goodbye();
-                return Ok(());
-            }
-        }
-    }
-    server.say_goodbye();
+    forage_sim::serve::serve(&args.config(base)?)?;
     Ok(())
 }
 

@@ -28,7 +28,8 @@ pub fn quiet_headless_mesa() {
 }
 
 /// Which graphics API to render through.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum BackendChoice {
     /// A discrete or integrated GPU if there is one, else the CPU adapter (lavapipe/llvmpipe).
     #[default]
