@@ -185,7 +185,10 @@ fn a_resumed_run_continues_the_straight_one_exactly() {
     );
     let halfway = straight.join("checkpoints/step-0000000064.ckpt");
     assert!(halfway.is_file());
-    train(&resumed, &["--resume", halfway.to_str().unwrap()]);
+    train(
+        &resumed,
+        &["--resume", halfway.to_str().unwrap(), "--steps", "128"],
+    );
     let (a, b) = (learning_columns(&straight), learning_columns(&resumed));
     assert_eq!(a.len(), 4, "four updates");
     assert_eq!(

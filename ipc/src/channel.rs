@@ -13,6 +13,11 @@ pub(crate) type Subscriber = iceoryx2::port::subscriber::Subscriber<Ipc, [u8], (
 pub(crate) type Notifier = iceoryx2::port::notifier::Notifier<Ipc>;
 pub(crate) type Listener = iceoryx2::port::listener::Listener<Ipc>;
 
+/// Node name of a server (`forage-sim`): a peer looks for it by this name and pid.
+pub const SERVER_ROLE: &str = "forage-sim";
+/// Node name of a client.
+pub const CLIENT_ROLE: &str = "forage-client";
+
 /// How long a side waits in silence before it checks that its peer still lives.
 pub const LIVENESS_CHECK: Duration = Duration::from_millis(200);
 /// Longest sleep of one wait on an event (so that signals and liveness are seen in time).

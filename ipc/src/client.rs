@@ -7,15 +7,12 @@ use iceoryx2::prelude::*;
 
 use crate::channel::{
     self, node, wait_for, Ipc, Listener, Notifier, Publisher, Services, Subscriber, WaitEnd,
+    CLIENT_ROLE, SERVER_ROLE,
 };
 use crate::protocol::{
     ActionLayout, Header, MessageKind, RejectReason, Shape, StepLayout, StepView, ACTION_DIMS,
     ALIGN, MAGIC, PROTOCOL_VERSION,
 };
-use crate::server::SERVER_ROLE;
-
-/// Node name of a client.
-pub const CLIENT_ROLE: &str = "forage-client";
 
 /// Why a client could not connect.
 #[derive(Debug, thiserror::Error)]

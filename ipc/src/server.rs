@@ -7,14 +7,12 @@ use iceoryx2::prelude::*;
 
 use crate::channel::{
     self, node, wait_for, Ipc, Listener, Notifier, Publisher, Services, Subscriber, WaitEnd,
+    CLIENT_ROLE, SERVER_ROLE,
 };
 use crate::protocol::{
     ActionLayout, Header, MessageKind, RejectReason, Shape, StepLayout, StepSlots, ACTION_DIMS,
     PROTOCOL_VERSION,
 };
-
-/// Node name of a server.
-pub const SERVER_ROLE: &str = "forage-sim";
 
 /// Why a server could not start.
 #[derive(Debug, thiserror::Error)]
@@ -420,7 +418,7 @@ impl Server {
             &self.node,
             &self.actions_ready,
             self.spin,
-            peer.map(|pid| (crate::client::CLIENT_ROLE, pid)),
+            peer.map(|pid| (CLIENT_ROLE, pid)),
             None,
             || actions.receive().map_err(|e| format!("{e:?}")),
         )

@@ -16,7 +16,7 @@ use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
 use crate::model::{ObsNorm, Policy, PolicyConfig};
-use crate::ppo::PpoConfig;
+use crate::ppo::{policy_adam, PolicyAdam, PpoConfig};
 
 const MAGIC: &[u8; 8] = b"FORAGECK";
 const FORMAT_VERSION: u32 = 1;
@@ -109,13 +109,14 @@ pub struct CheckpointMeta {
 }
 
 /// A loaded checkpoint.
-pub struct Loaded<B: AutodiffBackend, O> {
+pub struct Loaded<B: AutodiffBackend> {
     /// Its settings and counters.
     pub meta: CheckpointMeta,
     /// The network with its weights.
     pub model: Policy<B>,
-    /// The optimiser with its state, when one was given to load into.
-    pub optimizer: Option<O>,
+    /// The optimiser with its state (made with the checkpoint's own settings), when asked
+    /// for.
+    pub optimizer: Option<PolicyAdam<B>>,
 }
 
 fn fnv1a(parts: &[&[u8]]) -> u64 {
@@ -180,18 +181,19 @@ pub fn load_policy<B: AutodiffBackend>(
     path: &Path,
     device: &B::Device,
 ) -> Result<(Policy<B::InnerBackend>, CheckpointMeta), CheckpointError> {
-    let loaded = load::<B, crate::train::Adapter<B>>(path, None, None, device)?;
+    let loaded = load::<B>(path, None, false, device)?;
     Ok((loaded.model.valid(), loaded.meta))
 }
 
-/// Reads `path`, checking magic, version, lengths, checksum and (if given) the model kind,
-/// and loads the optimiser state into `optimizer` if one is given.
-pub fn load<B: AutodiffBackend, O: Optimizer<Policy<B>, B>>(
+/// Reads `path` once, checking magic, version, lengths, checksum and (if given) the model
+/// kind, and with `with_optimizer` also the optimiser state (into an Adam made with the
+/// checkpoint's PPO settings).
+pub fn load<B: AutodiffBackend>(
     path: &Path,
     expected_model: Option<&PolicyConfig>,
-    optimizer: Option<O>,
+    with_optimizer: bool,
     device: &B::Device,
-) -> Result<Loaded<B, O>, CheckpointError> {
+) -> Result<Loaded<B>, CheckpointError> {
     let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
         path: path.to_path_buf(),
         source,
@@ -255,13 +257,12 @@ pub fn load<B: AutodiffBackend, O: Optimizer<Policy<B>, B>>(
     let record = Recorder::<B>::load(&Rec::default(), model_bytes.to_vec(), device)
         .map_err(|e| record_err("model", e))?;
     let model = meta.model.init::<B>(device).load_record(record);
-    let optimizer = match optimizer {
-        Some(o) => {
-            let record = Recorder::<B>::load(&Rec::default(), optim_bytes.to_vec(), device)
-                .map_err(|e| record_err("optimiser", e))?;
-            Some(o.load_record(record))
-        }
-        None => None,
+    let optimizer = if with_optimizer {
+        let record = Recorder::<B>::load(&Rec::default(), optim_bytes.to_vec(), device)
+            .map_err(|e| record_err("optimiser", e))?;
+        Some(policy_adam::<B>(&meta.ppo).load_record(record))
+    } else {
+        None
     };
     Ok(Loaded {
         meta,
@@ -367,7 +368,7 @@ mod tests {
         let bad = dir.join("bad.ckpt");
         let refuse = |b: &[u8]| {
             std::fs::write(&bad, b).unwrap();
-            load::<B, crate::train::Adapter<B>>(&bad, None, None, &Default::default())
+            load::<B>(&bad, None, false, &Default::default())
                 .err()
                 .expect("refused")
                 .to_string()
@@ -380,11 +381,10 @@ mod tests {
         assert!(refuse(&flipped).contains("checksum mismatch"));
         assert!(refuse(b"PNG not a checkpoint").contains("not a forage checkpoint"));
         let other = PolicyConfig::new(ModelKind::Nature);
-        let err =
-            load::<B, crate::train::Adapter<B>>(&path, Some(&other), None, &Default::default())
-                .err()
-                .unwrap()
-                .to_string();
+        let err = load::<B>(&path, Some(&other), false, &Default::default())
+            .err()
+            .unwrap()
+            .to_string();
         assert!(
             err.contains("holds a simple-norm model, expected nature"),
             "{err}"

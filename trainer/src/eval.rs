@@ -23,7 +23,6 @@ use serde::Serialize;
 
 use crate::env::{EnvError, InProcessEnv, VecEnv};
 use crate::model::{ObsNorm, Policy};
-use crate::train::frames_tensor;
 
 /// What to evaluate on.
 #[derive(Clone, Debug)]
@@ -289,7 +288,7 @@ pub fn evaluate<B: Backend>(
     let mut actions = vec![[0.0f32; 3]; arenas];
     let mut decisions = 0u64;
     while tallies.iter().any(|t| t.episodes < per_arena) {
-        let x = frames_tensor::<B>(norm, env.observe().frames, frame, device);
+        let x = norm.frames_tensor::<B>(env.observe().frames, frame, device);
         let (mean, _) = policy.forward(x);
         let mean: Vec<f32> = mean.into_data().to_vec().expect("f32 means");
         if mean.iter().any(|m| !m.is_finite()) {

@@ -4,8 +4,7 @@
 use std::time::Instant;
 
 use burn::module::AutodiffModule;
-use burn::optim::adaptor::OptimizerAdaptor;
-use burn::optim::{Adam, AdamConfig, GradientsParams, Optimizer};
+use burn::optim::{GradientsParams, Optimizer};
 use burn::prelude::*;
 use burn::tensor::backend::AutodiffBackend;
 use rand::seq::SliceRandom;
@@ -20,7 +19,7 @@ use crate::model::{ObsNorm, Policy, PolicyConfig};
 use crate::ppo::clip::clip_global_norm;
 use crate::ppo::gae::{gae, Discount, StepRecord};
 use crate::ppo::loss::{gaussian_entropy, gaussian_log_prob, ppo_loss, LossInputs};
-use crate::ppo::PpoConfig;
+use crate::ppo::{policy_adam, PolicyAdam, PpoConfig};
 
 /// ln(2π), for the log-probability of sampled actions.
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
@@ -91,14 +90,11 @@ impl IterationStats {
     }
 }
 
-/// The optimiser: Adam through burn's module adaptor.
-pub type Adapter<B> = OptimizerAdaptor<Adam, Policy<B>, B>;
-
 /// The learner: network, optimiser, observation statistics, RNG and the rollout storage.
 pub struct Trainer<B: AutodiffBackend> {
     /// The network.
     pub model: Policy<B>,
-    optimizer: Adapter<B>,
+    optimizer: PolicyAdam<B>,
     /// Observation statistics.
     pub norm: ObsNorm,
     rng: Pcg64Mcg,
@@ -200,7 +196,7 @@ impl<B: AutodiffBackend> Trainer<B> {
         let norm = ObsNorm::new(model_config.kind.normalises());
         Ok(Self::assemble(
             model,
-            Self::optimizer(&ppo),
+            policy_adam(&ppo),
             norm,
             Pcg64Mcg::seed_from_u64(seed),
             model_config,
@@ -211,16 +207,10 @@ impl<B: AutodiffBackend> Trainer<B> {
         ))
     }
 
-    fn optimizer(ppo: &PpoConfig) -> Adapter<B> {
-        AdamConfig::new()
-            .with_epsilon(ppo.adam_epsilon as f32)
-            .init::<B, Policy<B>>()
-    }
-
     #[allow(clippy::too_many_arguments)]
     fn assemble(
         model: Policy<B>,
-        optimizer: Adapter<B>,
+        optimizer: PolicyAdam<B>,
         norm: ObsNorm,
         rng: Pcg64Mcg,
         model_config: PolicyConfig,
@@ -278,15 +268,9 @@ impl<B: AutodiffBackend> Trainer<B> {
         frame: [usize; 2],
         device: &B::Device,
     ) -> Result<(Self, Option<String>), TrainError> {
-        let loaded = checkpoint::load::<B, Adapter<B>>(path, None, None, device)?;
+        let loaded = checkpoint::load::<B>(path, None, true, device)?;
         let ppo = loaded.meta.ppo.clone();
         ppo.validate(arenas).map_err(TrainError::Config)?;
-        let loaded = checkpoint::load::<B, Adapter<B>>(
-            path,
-            Some(&loaded.meta.model),
-            Some(Self::optimizer(&ppo)),
-            device,
-        )?;
         let meta = loaded.meta;
         let mut t = Self::assemble(
             loaded.model,
@@ -312,7 +296,7 @@ impl<B: AutodiffBackend> Trainer<B> {
     /// models normalise. Optimiser state, counters and the learning-rate schedule start anew.
     /// Returns the parts taken.
     pub fn init_from(&mut self, path: &std::path::Path) -> Result<Vec<&'static str>, TrainError> {
-        let loaded = checkpoint::load::<B, Adapter<B>>(path, None, None, &self.device)?;
+        let loaded = checkpoint::load::<B>(path, None, false, &self.device)?;
         let fresh = self.model.clone();
         let (model, mut taken) = fresh
             .adopt(&self.model_config, loaded.model, &loaded.meta.model)
@@ -350,7 +334,9 @@ impl<B: AutodiffBackend> Trainer<B> {
     pub fn minibatch_step(&mut self, picks: &[usize], learning_rate: f64) -> MinibatchStats {
         let batch = picks.len();
         let device = self.device.clone();
-        let x = picked_frames_tensor::<B>(&self.norm, &self.frames, picks, self.frame, &device);
+        let x = self
+            .norm
+            .picked_frames_tensor::<B>(&self.frames, picks, self.frame, &device);
         let pick = |v: &dyn Fn(usize) -> f32| -> Vec<f32> { picks.iter().map(|&i| v(i)).collect() };
         let mut adv = pick(&|i| self.advantages[i]);
         if self.ppo.normalize_advantages {
@@ -414,7 +400,9 @@ impl<B: AutodiffBackend> Trainer<B> {
             let obs = env.observe();
             // Read in place (shared memory over IPC): once into the input tensor, once into
             // the rollout the update trains on.
-            let x = frames_tensor::<B::InnerBackend>(&self.norm, obs.frames, self.frame, &inner);
+            let x = self
+                .norm
+                .frames_tensor::<B::InnerBackend>(obs.frames, self.frame, &inner);
             self.frames[at * pixels..(at + n) * pixels].copy_from_slice(obs.frames);
             let (mean, value) = policy.forward(x);
             let mean: Vec<f32> = mean.into_data().to_vec().unwrap();
@@ -462,7 +450,8 @@ impl<B: AutodiffBackend> Trainer<B> {
         // 2. Advantages, bootstrapped from the values of the observations after the rollout.
         let infer_start = Instant::now();
         let x =
-            frames_tensor::<B::InnerBackend>(&self.norm, env.observe().frames, self.frame, &inner);
+            self.norm
+                .frames_tensor::<B::InnerBackend>(env.observe().frames, self.frame, &inner);
         let last_values: Vec<f32> = policy.forward(x).1.into_data().to_vec().unwrap();
         infer_s += infer_start.elapsed().as_secs_f64();
         gae(
@@ -532,40 +521,6 @@ impl<B: AutodiffBackend> Trainer<B> {
             update_seconds: update_s,
         })
     }
-}
-
-/// `frames` (u8, `[batch, h, w]`) as a normalised `[batch, 1, h, w]` tensor, converted
-/// straight into the tensor's buffer: the one pass over the pixels.
-pub fn frames_tensor<B: Backend>(
-    norm: &ObsNorm,
-    frames: &[u8],
-    [h, w]: [usize; 2],
-    device: &B::Device,
-) -> Tensor<B, 4> {
-    let mut data = vec![0.0f32; frames.len()];
-    norm.convert(frames, &mut data);
-    Tensor::from_data(
-        TensorData::new(data, [frames.len() / (h * w), 1, h, w]),
-        device,
-    )
-}
-
-/// The frames of rollout samples `picks` (each `h·w` bytes at its index in `store`) as one
-/// normalised `[picks, 1, h, w]` tensor, converted from the rollout straight into the
-/// tensor's buffer (no gathered copy of the bytes first).
-pub fn picked_frames_tensor<B: Backend>(
-    norm: &ObsNorm,
-    store: &[u8],
-    picks: &[usize],
-    [h, w]: [usize; 2],
-    device: &B::Device,
-) -> Tensor<B, 4> {
-    let pixels = h * w;
-    let mut data = vec![0.0f32; picks.len() * pixels];
-    for (out, &i) in data.chunks_exact_mut(pixels).zip(picks) {
-        norm.convert(&store[i * pixels..(i + 1) * pixels], out);
-    }
-    Tensor::from_data(TensorData::new(data, [picks.len(), 1, h, w]), device)
 }
 
 /// 1 − Var(R − V) / Var(R) (NaN when the returns do not vary).

@@ -1,6 +1,7 @@
 //! Running observation normalisation (the seed's "Norm"): one mean and standard deviation
 //! over every pixel (the frames have one channel), folded into the u8 → f32 conversion.
 
+use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Added to the standard deviation (the seed's ε).
@@ -81,6 +82,40 @@ impl ObsNorm {
         self.mean += delta * n / total;
         self.var = m2 / total;
         self.count = total;
+    }
+
+    /// `frames` (u8, `[batch, h, w]`) as a normalised `[batch, 1, h, w]` tensor, converted
+    /// straight into the tensor's buffer: the one pass over the pixels.
+    pub fn frames_tensor<B: Backend>(
+        &self,
+        frames: &[u8],
+        [h, w]: [usize; 2],
+        device: &B::Device,
+    ) -> Tensor<B, 4> {
+        let mut data = vec![0.0f32; frames.len()];
+        self.convert(frames, &mut data);
+        Tensor::from_data(
+            TensorData::new(data, [frames.len() / (h * w), 1, h, w]),
+            device,
+        )
+    }
+
+    /// The frames of rollout samples `picks` (each `h·w` bytes at its index in `store`) as
+    /// one normalised `[picks, 1, h, w]` tensor, converted from the rollout straight into the
+    /// tensor's buffer (no gathered copy of the bytes first).
+    pub fn picked_frames_tensor<B: Backend>(
+        &self,
+        store: &[u8],
+        picks: &[usize],
+        [h, w]: [usize; 2],
+        device: &B::Device,
+    ) -> Tensor<B, 4> {
+        let pixels = h * w;
+        let mut data = vec![0.0f32; picks.len() * pixels];
+        for (out, &i) in data.chunks_exact_mut(pixels).zip(picks) {
+            self.convert(&store[i * pixels..(i + 1) * pixels], out);
+        }
+        Tensor::from_data(TensorData::new(data, [picks.len(), 1, h, w]), device)
     }
 }
 

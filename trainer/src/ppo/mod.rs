@@ -1,9 +1,12 @@
 //! PPO, CleanRL-style: settings ([`PpoConfig`]), advantages ([`gae`]), the loss ([`loss`]),
-//! global gradient clipping ([`clip`]) and the learning-rate schedule.
+//! global gradient clipping ([`clip`]), the optimiser ([`optimizer`]) and the learning-rate
+//! schedule.
 
 pub mod clip;
 pub mod config;
 pub mod gae;
 pub mod loss;
+pub mod optimizer;
 
 pub use config::{LrSchedule, PpoConfig};
+pub use optimizer::{policy_adam, PolicyAdam};

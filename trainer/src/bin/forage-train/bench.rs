@@ -13,7 +13,7 @@ use forage_sim::BatchConfig;
 use forage_train::env::InProcessEnv;
 use forage_train::model::{ModelKind, ObsNorm, PolicyConfig};
 use forage_train::ppo::PpoConfig;
-use forage_train::train::{frames_tensor, Trainer};
+use forage_train::train::Trainer;
 
 #[derive(clap::Args)]
 pub struct BenchArgs {
@@ -59,7 +59,7 @@ pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
         let mut forward = Vec::new();
         for rep in 0..=args.reps {
             let t = Instant::now();
-            let x = frames_tensor::<B::InnerBackend>(&norm, &f64s, [h, w], &device);
+            let x = norm.frames_tensor::<B::InnerBackend>(&f64s, [h, w], &device);
             let (mean, _) = inference.forward(x);
             let _ = mean.into_data();
             if rep > 0 {
