@@ -461,6 +461,144 @@ fn rdk_dots_move_from_step_to_step_and_normal_frames_do_not(r: RendererChoice) {
     }
 }
 
+/// The 3×3 lattice cells of an RDK frame that hold a dot: cells all black or all white
+/// where the frame without dots (`clear`) is not; whole cells only (51 × 28).
+fn rdk_dots(rdk: &[u8], clear: &[u8]) -> Vec<Option<u8>> {
+    let (cols, rows) = (W / 3, H / 3);
+    let mut dots = vec![None; cols * rows];
+    for cy in 0..rows {
+        for cx in 0..cols {
+            let cell = (0..9).map(|k| (cx * 3 + k % 3, cy * 3 + k / 3));
+            let first = rdk[cy * 3 * W + cx * 3];
+            let uniform = cell.clone().all(|(c, r)| rdk[r * W + c] == first);
+            let changed = cell
+                .clone()
+                .any(|(c, r)| rdk[r * W + c] != clear[r * W + c]);
+            if uniform && changed && (first == 0 || first == 255) {
+                dots[cy * cols + cx] = Some(first);
+            }
+        }
+    }
+    dots
+}
+
+fn rdk_density_follows_its_setting_and_strength_and_coherence_its_share(r: RendererChoice) {
+    // A standing agent: frames of decisions 1 and 2 (the RDK field changes each decision)
+    // against the same pose without dots.
+    let frames = |config: RenderConfig| {
+        let mut clear = eval_batch(1, 8, 4.0, ConditionSchedule::Fixed(Condition::Normal));
+        let mut dotted = eval_batch(1, 8, 4.0, ConditionSchedule::Fixed(Condition::Rdk));
+        let mut out = Vec::new();
+        for b in [&mut clear, &mut dotted] {
+            b.place_agent(0, 0.0, 0.0, 2.0);
+            let mut drawer = renderer(b, config.clone());
+            let mut pair = vec![0u8; 2 * W * H];
+            for t in 0..2 {
+                b.step(&[[0.0; 3]], &mut StepBuffers::new(1).as_outputs())
+                    .unwrap();
+                drawer.render(b, &mut pair[t * W * H..][..W * H]).unwrap();
+            }
+            out.push(pair);
+        }
+        let (clear, dotted) = (&out[0], &out[1]);
+        [0, 1].map(|t| rdk_dots(frame(dotted, t), frame(clear, t)))
+    };
+    let share = |dots: &[Option<u8>]| dots.iter().flatten().count() as f64 / dots.len() as f64;
+    // Dots of decision 1 found again, same colour, one cell to the right at decision 2.
+    let drifted = |[now, next]: &[Vec<Option<u8>>; 2]| {
+        let cols = W / 3;
+        let (mut found, mut kept) = (0, 0);
+        for (i, dot) in now.iter().enumerate() {
+            if dot.is_some() && i % cols + 1 < cols {
+                found += 1;
+                kept += usize::from(next[i + 1] == *dot);
+            }
+        }
+        kept as f64 / found.max(1) as f64
+    };
+    let with = |coherence: f32, density: f32, strength: f32| {
+        let mut config = on(r);
+        config.perturbations.rdk.coherence = coherence;
+        config.perturbations.rdk.density = density;
+        config.strength.rdk = strength;
+        frames(config)
+    };
+
+    // Density: the share of cells holding a dot (1,428 cells: ±0.03 is over 3 sd).
+    let default = with(0.5, 0.15, 1.0);
+    let d = share(&default[0]);
+    assert!((0.12..0.18).contains(&d), "density 0.15 gave {d:.3}");
+    let d = share(&with(0.5, 0.3, 1.0)[0]);
+    assert!((0.26..0.34).contains(&d), "density 0.3 gave {d:.3}");
+    let d = share(&with(0.5, 0.3, 0.5)[0]);
+    assert!(
+        (0.12..0.18).contains(&d),
+        "density 0.3 at strength 0.5 gave {d:.3}"
+    );
+    // Coherence: all cells drift together, none do, or half of them (a dot survives the
+    // drift when both its cell and the next are coherent, 1/4, or by chance, ~7%).
+    let all = drifted(&with(1.0, 0.15, 1.0));
+    assert!(all > 0.95, "coherence 1: {all:.3} of the dots drifted");
+    let none = drifted(&with(0.0, 0.15, 1.0));
+    assert!(none < 0.15, "coherence 0: {none:.3} of the dots drifted");
+    let half = drifted(&default);
+    assert!(
+        (0.2..0.42).contains(&half),
+        "coherence 0.5: {half:.3} of the dots drifted"
+    );
+}
+
+fn strength_zero_removes_each_perturbation(r: RendererChoice) {
+    // "0 removes it": at strength 0 every condition draws the normal frame, byte for byte.
+    let zero = RenderConfig {
+        strength: PerturbationStrength {
+            fog: 0.0,
+            clutter: 0.0,
+            contrast: 0.0,
+            rdk: 0.0,
+        },
+        ..on(r)
+    };
+    let posed = |c: Condition| {
+        let mut b = eval_batch(2, 12, 3.0, ConditionSchedule::Fixed(c));
+        face_targets(&mut b);
+        b
+    };
+    let normal = render(&posed(Condition::Normal), zero.clone());
+    for c in [Condition::Fog, Condition::Clutter, Condition::Rdk] {
+        let f = render(&posed(c), zero.clone());
+        let off = f.iter().zip(&normal).filter(|(a, b)| a != b).count();
+        assert_eq!(
+            off, 0,
+            "{c:?} at strength 0: {off} pixels differ from normal"
+        );
+        // And at strength 1 it does draw something.
+        let full = render(&posed(c), on(r));
+        assert!(full != normal, "{c:?} at strength 1 draws nothing");
+    }
+    // Contrast's scene has no ground at any strength (the build disables the terrain in
+    // case 4), so its strength-0 frame is not the normal one: what strength 0 removes is the
+    // moving noise modulation, so a standing agent's frames stop changing.
+    let still_frames = |config: RenderConfig| {
+        let mut b = posed(Condition::Contrast);
+        let mut drawer = renderer(&b, config);
+        let mut pair = vec![0u8; 2 * 2 * W * H];
+        for t in 0..2 {
+            for _ in 0..3 {
+                b.step(&[[0.0; 3]; 2], &mut StepBuffers::new(2).as_outputs())
+                    .unwrap();
+            }
+            drawer
+                .render(&b, &mut pair[t * 2 * W * H..][..2 * W * H])
+                .unwrap();
+        }
+        let (a, b) = pair.split_at(2 * W * H);
+        a == b
+    };
+    assert!(still_frames(zero), "contrast at strength 0 still moves");
+    assert!(!still_frames(on(r)), "contrast at strength 1 does not move");
+}
+
 fn conditions_never_leak_into_neighbouring_tiles(r: RendererChoice) {
     let n = Condition::ALL.len();
     let mut mixed = eval_batch(
@@ -612,6 +750,8 @@ on_both_backends!(
     contrast_reduces_the_targets_contrast_without_inverting_it,
     clutter_blobs_float_between_start_and_target_and_scale_with_strength,
     rdk_dots_move_from_step_to_step_and_normal_frames_do_not,
+    rdk_density_follows_its_setting_and_strength_and_coherence_its_share,
+    strength_zero_removes_each_perturbation,
     conditions_never_leak_into_neighbouring_tiles,
     a_wrong_frame_buffer_or_batch_is_refused,
     hills_rise_above_the_horizon_and_the_clearing_stays_flat,
