@@ -3,7 +3,8 @@
 
 use std::time::{Duration, Instant};
 
-use iceoryx2::node::NodeView;
+use iceoryx2::node::{NodeView, NodeWaitFailure};
+use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::prelude::*;
 
 /// The iceoryx2 service type: inter-process, one thread per port.
@@ -33,6 +34,29 @@ pub struct RunNameError {
     pub name: String,
 }
 
+/// An iceoryx2 call that failed: which one, and iceoryx2's own typed error (the `source`,
+/// which a caller can downcast to the iceoryx2 type it names).
+#[derive(Debug, thiserror::Error)]
+#[error("{what}: {source}")]
+pub struct IpcFailure {
+    /// What was being done ("loan of a step message", "service forage/run/steps").
+    pub what: String,
+    /// iceoryx2's error.
+    #[source]
+    pub source: Box<dyn std::error::Error + Send + Sync>,
+}
+
+/// The `map_err` of an iceoryx2 call: its error as an [`IpcFailure`] of `what`.
+pub(crate) fn failed<E: std::error::Error + Send + Sync + 'static>(
+    what: impl Into<String>,
+) -> impl FnOnce(E) -> IpcFailure {
+    let what = what.into();
+    move |e| IpcFailure {
+        what,
+        source: Box::new(e),
+    }
+}
+
 /// Checks a run name: letters, digits, `-` and `_`, 1 to 64 of them.
 pub fn check_run_name(name: &str) -> Result<(), RunNameError> {
     let ok = (1..=64).contains(&name.len())
@@ -49,8 +73,9 @@ pub fn check_run_name(name: &str) -> Result<(), RunNameError> {
 }
 
 /// Service name of `what` in run `run`.
-fn service_name(run: &str, what: &str) -> Result<ServiceName, String> {
-    ServiceName::new(&format!("forage/{run}/{what}")).map_err(|e| format!("{e:?}"))
+fn service_name(run: &str, what: &str) -> Result<ServiceName, IpcFailure> {
+    let name = format!("forage/{run}/{what}");
+    ServiceName::new(&name).map_err(failed(format!("service name {name}")))
 }
 
 /// Silences iceoryx2's warning about a missing config file (it prints one per process) and
@@ -60,13 +85,13 @@ pub(crate) fn quiet_logs() {
 }
 
 /// The node of one side, named after its role so that the other side can find it.
-pub(crate) fn node(role: &str) -> Result<Node<Ipc>, String> {
+pub(crate) fn node(role: &str) -> Result<Node<Ipc>, IpcFailure> {
     quiet_logs();
-    let name = NodeName::new(role).map_err(|e| format!("{e:?}"))?;
+    let name = NodeName::new(role).map_err(failed(format!("node name {role}")))?;
     let node = NodeBuilder::new()
         .name(&name)
         .create::<Ipc>()
-        .map_err(|e| format!("{e:?}"))?;
+        .map_err(failed(format!("node {role}")))?;
     remove_dead_nodes();
     Ok(node)
 }
@@ -117,7 +142,7 @@ pub(crate) struct Services {
 
 impl Services {
     /// Opens the run's services, creating those that do not exist yet.
-    pub fn open_or_create(node: &Node<Ipc>, run: &str) -> Result<Services, String> {
+    pub fn open_or_create(node: &Node<Ipc>, run: &str) -> Result<Services, IpcFailure> {
         let pubsub = |what: &str| {
             node.service_builder(&service_name(run, what)?)
                 .publish_subscribe::<[u8]>()
@@ -128,7 +153,7 @@ impl Services {
                 .max_publishers(4)
                 .max_subscribers(4)
                 .open_or_create()
-                .map_err(|e| format!("service forage/{run}/{what}: {e:?}"))
+                .map_err(failed(format!("service forage/{run}/{what}")))
         };
         let event = |what: &str| {
             node.service_builder(&service_name(run, what)?)
@@ -136,7 +161,7 @@ impl Services {
                 .max_notifiers(4)
                 .max_listeners(4)
                 .open_or_create()
-                .map_err(|e| format!("service forage/{run}/{what}: {e:?}"))
+                .map_err(failed(format!("service forage/{run}/{what}")))
         };
         Ok(Services {
             steps: pubsub("steps")?,
@@ -156,7 +181,7 @@ pub(crate) enum WaitEnd {
     /// The deadline passed.
     TimedOut,
     /// iceoryx2 failed.
-    Failed(String),
+    Failed(IpcFailure),
 }
 
 /// Waits until `poll` yields something: on the listener (or spinning, with `spin`), checking
@@ -167,7 +192,7 @@ pub(crate) fn wait_for<T>(
     spin: bool,
     peer: Option<(&str, u32)>,
     deadline: Option<Instant>,
-    mut poll: impl FnMut() -> Result<Option<T>, String>,
+    mut poll: impl FnMut() -> Result<Option<T>, IpcFailure>,
 ) -> Result<T, WaitEnd> {
     let mut quiet_since = Instant::now();
     loop {
@@ -177,14 +202,15 @@ pub(crate) fn wait_for<T>(
         if spin {
             std::hint::spin_loop();
         } else {
-            if let Err(e) = listener.timed_wait(|_| {}, WAIT_SLICE) {
+            match listener.timed_wait(|_| {}, WAIT_SLICE) {
+                Ok(_) => {}
                 // A signal interrupts the wait: SIGINT/SIGTERM end it, others do not.
-                if termination_requested(node) {
-                    return Err(WaitEnd::Terminated);
+                Err(ListenerWaitError::InterruptSignal) => {
+                    if termination_requested(node) {
+                        return Err(WaitEnd::Terminated);
+                    }
                 }
-                if !format!("{e:?}").contains("Interrupt") {
-                    return Err(WaitEnd::Failed(format!("{e:?}")));
-                }
+                Err(e) => return Err(WaitEnd::Failed(failed("wait on an event")(e))),
             }
         }
         let now = Instant::now();
@@ -207,5 +233,8 @@ pub(crate) fn wait_for<T>(
 
 /// Whether SIGINT or SIGTERM asked this process to stop.
 pub(crate) fn termination_requested(node: &Node<Ipc>) -> bool {
-    node.wait(Duration::ZERO).is_err()
+    matches!(
+        node.wait(Duration::ZERO),
+        Err(NodeWaitFailure::TerminationRequest | NodeWaitFailure::Interrupt)
+    )
 }

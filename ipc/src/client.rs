@@ -6,8 +6,8 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::*;
 
 use crate::channel::{
-    self, node, wait_for, Ipc, Listener, Notifier, Publisher, Services, Subscriber, WaitEnd,
-    CLIENT_ROLE, SERVER_ROLE,
+    self, failed, node, wait_for, Ipc, IpcFailure, Listener, Notifier, Publisher, Services,
+    Subscriber, WaitEnd, CLIENT_ROLE, SERVER_ROLE,
 };
 use crate::protocol::{
     ActionLayout, Header, MessageKind, RejectReason, Shape, StepLayout, StepView, ACTION_DIMS,
@@ -59,12 +59,13 @@ pub enum ConnectError {
     #[error("asked to stop")]
     Terminated,
     /// iceoryx2 failed.
-    #[error("shared memory set-up for run {run:?} failed: {reason}")]
+    #[error("shared memory set-up for run {run:?} failed: {failure}")]
     Ipc {
         /// The run.
         run: String,
-        /// iceoryx2's report.
-        reason: String,
+        /// What iceoryx2 refused.
+        #[source]
+        failure: IpcFailure,
     },
 }
 
@@ -97,7 +98,7 @@ pub enum RecvError {
     Terminated,
     /// iceoryx2 failed.
     #[error("shared memory failed: {0}")]
-    Ipc(String),
+    Ipc(#[from] IpcFailure),
 }
 
 /// Why actions could not be sent.
@@ -121,7 +122,7 @@ pub enum SendError {
     },
     /// iceoryx2 failed.
     #[error("shared memory failed: {0}")]
-    Ipc(String),
+    Ipc(#[from] IpcFailure),
 }
 
 /// Settings of a client, built by [`ClientBuilder`].
@@ -175,9 +176,9 @@ impl ClientBuilder {
     pub fn connect(self) -> Result<Client, ConnectError> {
         channel::check_run_name(&self.run)?;
         let run = self.run.clone();
-        let ipc = |reason: String| ConnectError::Ipc {
+        let ipc = |failure: IpcFailure| ConnectError::Ipc {
             run: run.clone(),
-            reason,
+            failure,
         };
         let node = node(CLIENT_ROLE).map_err(ipc)?;
         let services = Services::open_or_create(&node, &self.run).map_err(ipc)?;
@@ -185,17 +186,17 @@ impl ClientBuilder {
             .steps
             .subscriber_builder()
             .create()
-            .map_err(|e| ipc(format!("step subscriber: {e:?}")))?;
+            .map_err(|e| ipc(failed("step subscriber")(e)))?;
         let steps_ready = services
             .steps_ready
             .listener_builder()
             .create()
-            .map_err(|e| ipc(format!("step listener: {e:?}")))?;
+            .map_err(|e| ipc(failed("step listener")(e)))?;
         let actions_ready = services
             .actions_ready
             .notifier_builder()
             .create()
-            .map_err(|e| ipc(format!("action notifier: {e:?}")))?;
+            .map_err(|e| ipc(failed("action notifier")(e)))?;
         // The action publisher's size depends on the server's arena count, which only its
         // answer tells: the hello goes out on a small publisher first.
         let hello_publisher = services
@@ -203,20 +204,20 @@ impl ClientBuilder {
             .publisher_builder()
             .initial_max_slice_len(ALIGN)
             .create()
-            .map_err(|e| ipc(format!("hello publisher: {e:?}")))?;
+            .map_err(|e| ipc(failed("hello publisher")(e)))?;
         let start = Instant::now();
         let deadline = start + self.timeout;
         let first = loop {
             // Messages sent before the server subscribes are lost: repeat until answered.
             let mut hello = hello_publisher
                 .loan_slice(ALIGN)
-                .map_err(|e| ipc(format!("hello: {e:?}")))?;
+                .map_err(|e| ipc(failed("hello")(e)))?;
             *bytemuck::from_bytes_mut::<Header>(hello.payload_mut()) = Header {
                 version: self.version,
                 arena_count: self.expected_arenas as u32,
                 ..Header::new(MessageKind::Hello)
             };
-            hello.send().map_err(|e| ipc(format!("hello: {e:?}")))?;
+            hello.send().map_err(|e| ipc(failed("hello")(e)))?;
             let _ = actions_ready.notify();
             let answer = wait_for(
                 &node,
@@ -224,7 +225,7 @@ impl ClientBuilder {
                 false,
                 None,
                 Some(Instant::now() + Duration::from_millis(250)),
-                || steps.receive().map_err(|e| format!("{e:?}")),
+                || steps.receive().map_err(failed("receive")),
             );
             match answer {
                 Ok(sample) => break sample,
@@ -279,7 +280,7 @@ impl ClientBuilder {
             .publisher_builder()
             .initial_max_slice_len(action_layout.len)
             .create()
-            .map_err(|e| ipc(format!("action publisher: {e:?}")))?;
+            .map_err(|e| ipc(failed("action publisher")(e)))?;
         Ok(Client {
             run: self.run,
             spin: self.spin,
@@ -398,7 +399,7 @@ impl Client {
                     self.spin,
                     Some((SERVER_ROLE, self.server)),
                     None,
-                    || steps.receive().map_err(|e| format!("{e:?}")),
+                    || steps.receive().map_err(failed("receive")),
                 )
                 .map_err(|end| match end {
                     WaitEnd::PeerGone => RecvError::ServerGone { pid: self.server },
@@ -467,7 +468,7 @@ impl Client {
         &mut self,
         write: impl FnOnce(&mut [[f32; ACTION_DIMS]]),
     ) -> Result<(), SendError> {
-        self.send_message(MessageKind::Actions, true, write)
+        self.send_message(MessageKind::Actions, true, write, |_| {})
     }
 
     /// Sends one action per arena (copied into the loaned sample).
@@ -484,34 +485,23 @@ impl Client {
     /// Sends a message with unchecked actions (tests of the server's refusal use it).
     #[doc(hidden)]
     pub fn send_unchecked(&mut self, actions: &[[f32; ACTION_DIMS]]) -> Result<(), SendError> {
-        self.send_message(MessageKind::Actions, false, |slots| {
-            slots.copy_from_slice(actions)
-        })
+        self.send_forged(actions, |_| {})
     }
 
-    /// Sends an action message whose header and actions `forge` may rewrite after they are
-    /// filled in as [`Client::send`] would (tests of the server's refusals use it).
+    /// Sends an action message whose header `forge` may rewrite after it is filled in as
+    /// [`Client::send`] would, unchecked (tests of the server's refusals use it).
     #[doc(hidden)]
     pub fn send_forged(
         &mut self,
         actions: &[[f32; ACTION_DIMS]],
         forge: impl FnOnce(&mut Header),
     ) -> Result<(), SendError> {
-        let mut sample = self
-            .actions
-            .loan_slice(self.action_layout.len)
-            .map_err(|e| SendError::Ipc(format!("loan of an action message: {e:?}")))?;
-        let (header, slots) = self.action_layout.split_mut(sample.payload_mut());
-        slots.copy_from_slice(actions);
-        *header = self.action_header(MessageKind::Actions);
-        forge(header);
-        sample
-            .send()
-            .map_err(|e| SendError::Ipc(format!("send of an action message: {e:?}")))?;
-        self.actions_ready
-            .notify()
-            .map_err(|e| SendError::Ipc(format!("action notification: {e:?}")))?;
-        Ok(())
+        self.send_message(
+            MessageKind::Actions,
+            false,
+            |slots| slots.copy_from_slice(actions),
+            forge,
+        )
     }
 
     /// The header of this client's next message of `kind`.
@@ -526,17 +516,19 @@ impl Client {
     }
 
     /// Loans an action message, lets `write` fill the actions, checks them (with `check`),
-    /// stamps the header, sends it and wakes the server.
+    /// stamps the header (then lets `forge` change it: tests only), sends it and wakes the
+    /// server.
     fn send_message(
         &mut self,
         kind: MessageKind,
         check: bool,
         write: impl FnOnce(&mut [[f32; ACTION_DIMS]]),
+        forge: impl FnOnce(&mut Header),
     ) -> Result<(), SendError> {
         let mut sample = self
             .actions
             .loan_slice(self.action_layout.len)
-            .map_err(|e| SendError::Ipc(format!("loan of an action message: {e:?}")))?;
+            .map_err(failed("loan of an action message"))?;
         let (header, actions) = self.action_layout.split_mut(sample.payload_mut());
         write(actions);
         if let Some(arena) = actions
@@ -549,12 +541,11 @@ impl Client {
             });
         }
         *header = self.action_header(kind);
-        sample
-            .send()
-            .map_err(|e| SendError::Ipc(format!("send of an action message: {e:?}")))?;
+        forge(header);
+        sample.send().map_err(failed("send of an action message"))?;
         self.actions_ready
             .notify()
-            .map_err(|e| SendError::Ipc(format!("action notification: {e:?}")))?;
+            .map_err(failed("action notification"))?;
         Ok(())
     }
 
@@ -567,6 +558,6 @@ impl Client {
 impl Drop for Client {
     /// Tells the simulator this client leaves, so it can serve the next one at once.
     fn drop(&mut self) {
-        let _ = self.send_message(MessageKind::Goodbye, false, |_| {});
+        let _ = self.send_message(MessageKind::Goodbye, false, |_| {}, |_| {});
     }
 }

@@ -6,8 +6,8 @@ use std::time::Duration;
 use iceoryx2::prelude::*;
 
 use crate::channel::{
-    self, node, wait_for, Ipc, Listener, Notifier, Publisher, Services, Subscriber, WaitEnd,
-    CLIENT_ROLE, SERVER_ROLE,
+    self, failed, node, wait_for, Ipc, IpcFailure, Listener, Notifier, Publisher, Services,
+    Subscriber, WaitEnd, CLIENT_ROLE, SERVER_ROLE,
 };
 use crate::protocol::{
     ActionLayout, Header, MessageKind, RejectReason, Shape, StepLayout, StepSlots, ACTION_DIMS,
@@ -32,12 +32,13 @@ pub enum ServerCreateError {
         halves: usize,
     },
     /// iceoryx2 refused a node, service or port.
-    #[error("shared memory set-up for run {run:?} failed: {reason}")]
+    #[error("shared memory set-up for run {run:?} failed: {failure}")]
     Ipc {
         /// The run.
         run: String,
-        /// iceoryx2's report.
-        reason: String,
+        /// What iceoryx2 refused.
+        #[source]
+        failure: IpcFailure,
     },
 }
 
@@ -63,7 +64,7 @@ pub enum ServeError {
     Terminated,
     /// iceoryx2 failed.
     #[error("shared memory failed: {0}")]
-    Ipc(String),
+    Ipc(#[from] IpcFailure),
 }
 
 /// Settings of a server, built by [`ServerBuilder`].
@@ -116,9 +117,9 @@ impl ServerBuilder {
             ..self.shape
         };
         let run = self.run.clone();
-        let ipc = |reason: String| ServerCreateError::Ipc {
+        let ipc = |failure: IpcFailure| ServerCreateError::Ipc {
             run: run.clone(),
-            reason,
+            failure,
         };
         let node = node(SERVER_ROLE).map_err(ipc)?;
         let services = Services::open_or_create(&node, &self.run).map_err(ipc)?;
@@ -129,22 +130,22 @@ impl ServerBuilder {
             .publisher_builder()
             .initial_max_slice_len(step_layout.len)
             .create()
-            .map_err(|e| ipc(format!("step publisher: {e:?}")))?;
+            .map_err(|e| ipc(failed("step publisher")(e)))?;
         let actions = services
             .actions
             .subscriber_builder()
             .create()
-            .map_err(|e| ipc(format!("action subscriber: {e:?}")))?;
+            .map_err(|e| ipc(failed("action subscriber")(e)))?;
         let steps_ready = services
             .steps_ready
             .notifier_builder()
             .create()
-            .map_err(|e| ipc(format!("step notifier: {e:?}")))?;
+            .map_err(|e| ipc(failed("step notifier")(e)))?;
         let actions_ready = services
             .actions_ready
             .listener_builder()
             .create()
-            .map_err(|e| ipc(format!("action listener: {e:?}")))?;
+            .map_err(|e| ipc(failed("action listener")(e)))?;
         Ok(Server {
             run: self.run,
             spin: self.spin,
@@ -318,18 +319,16 @@ impl Server {
         let mut sample = self
             .steps
             .loan_slice(self.step_layout.len)
-            .map_err(|e| ServeError::Ipc(format!("loan of a step message: {e:?}")))?;
+            .map_err(failed("loan of a step message"))?;
         let mut slots = self.step_layout.split_mut(sample.payload_mut());
         if let Err(e) = fill(&mut slots) {
             return Ok(Err(e));
         }
         *slots.header = header;
-        sample
-            .send()
-            .map_err(|e| ServeError::Ipc(format!("send of a step message: {e:?}")))?;
+        sample.send().map_err(failed("send of a step message"))?;
         self.steps_ready
             .notify()
-            .map_err(|e| ServeError::Ipc(format!("step notification: {e:?}")))?;
+            .map_err(failed("step notification"))?;
         Ok(Ok(()))
     }
 
@@ -420,7 +419,7 @@ impl Server {
             self.spin,
             peer.map(|pid| (CLIENT_ROLE, pid)),
             None,
-            || actions.receive().map_err(|e| format!("{e:?}")),
+            || actions.receive().map_err(failed("receive")),
         )
         .map_err(|end| match end {
             WaitEnd::PeerGone => ServeError::ClientGone {
