@@ -140,7 +140,7 @@ fn split_mode_serves_two_halves_in_turn_with_the_frames_of_one_batch() {
     let run = run_name("split");
     let _server = serve_with(&run, n, seed, &["--split", "2"]);
     let mut client = connect(&run);
-    assert_eq!((client.halves(), client.shape().arenas), (2, n / 2));
+    assert_eq!((client.parts(), client.shape().arenas), (2, n / 2));
 
     // The reference: all four arenas in one in-process batch.
     let mut batch = ArenaBatch::new(BatchConfig {
@@ -159,18 +159,18 @@ fn split_mode_serves_two_halves_in_turn_with_the_frames_of_one_batch() {
     batch.observe(&mut out.as_outputs()).unwrap();
     for step in 0..12u64 {
         let actions = walker.actions().to_vec();
-        for half in 0..2 {
+        for part in 0..2 {
             let got = client.recv().unwrap();
-            assert_eq!((got.half(), got.step()), (half, step));
-            let arenas = half * 2..half * 2 + 2;
+            assert_eq!((got.part(), got.step()), (part, step));
+            let arenas = part * 2..part * 2 + 2;
             assert!(
                 got.frames() == &frames[arenas.start * frame..arenas.end * frame],
-                "step {step}, half {half}: frames differ"
+                "step {step}, part {part}: frames differ"
             );
             assert_eq!(
                 got.columns(),
                 out.columns().arenas(arenas.clone()),
-                "step {step}, half {half}: columns differ"
+                "step {step}, part {part}: columns differ"
             );
             drop(got);
             client.send(&actions[arenas]).unwrap();
@@ -339,7 +339,7 @@ fn first_frames(n: usize, seed: u64) -> Vec<u8> {
 }
 
 /// The refusal a client received, or a panic naming what came instead.
-fn refusal(got: Result<forage_ipc::Batch, RecvError>) -> String {
+fn refusal(got: Result<forage_ipc::ReceivedStep, RecvError>) -> String {
     match got {
         Err(RecvError::Refused { why }) => why,
         Err(e) => panic!("expected a refusal, got {e:?}"),
@@ -400,10 +400,10 @@ fn split_mode_refuses_actions_for_a_part_the_run_does_not_have() {
     let _server = serve_with(&run, 4, 0, &["--split", "2"]);
     let mut client = connect(&run);
     // The first observations of both parts: both wait for actions.
-    assert_eq!(client.recv().unwrap().half(), 0);
-    assert_eq!(client.recv().unwrap().half(), 1);
+    assert_eq!(client.recv().unwrap().part(), 0);
+    assert_eq!(client.recv().unwrap().part(), 1);
     // A part the run does not have.
-    client.send_forged(&[[0.0; 3]; 2], |h| h.half = 2).unwrap();
+    client.send_forged(&[[0.0; 3]; 2], |h| h.part = 2).unwrap();
     let why = refusal(client.recv());
     assert!(why.contains("malformed"), "{why}");
     wait_for_log(

@@ -1,4 +1,4 @@
-//! The client's half: reads each step's frames and results in place from shared memory and
+//! The client's side: reads each step's frames and results in place from shared memory and
 //! writes its actions into a loaned sample.
 
 use std::time::{Duration, Instant};
@@ -258,7 +258,7 @@ impl ClientBuilder {
         if header.kind() == Some(MessageKind::Rejected) {
             return Err(match RejectReason::from_u32(header.reason) {
                 Some(RejectReason::ArenaCount) => ConnectError::ArenaCount {
-                    server: header.arena_count * header.halves.max(1),
+                    server: header.arena_count * header.parts.max(1),
                     expected: self.expected_arenas,
                 },
                 _ => ConnectError::Version {
@@ -272,7 +272,7 @@ impl ClientBuilder {
             height: header.height as usize,
             width: header.width as usize,
         };
-        let halves = header.halves.max(1) as usize;
+        let parts = header.parts.max(1) as usize;
         let action_layout = ActionLayout::new(shape.arenas);
         drop(hello_publisher);
         let actions = services
@@ -287,7 +287,7 @@ impl ClientBuilder {
             server: header.pid,
             step_layout: StepLayout::new(shape),
             action_layout,
-            halves,
+            parts,
             pending: Some(first),
             last_step: 0,
             last_half: 0,
@@ -308,7 +308,7 @@ pub struct Client {
     /// The layouts of one message: every arena's in lock-step, one part's in split mode.
     step_layout: StepLayout,
     action_layout: ActionLayout,
-    halves: usize,
+    parts: usize,
     /// The first observation, received during the handshake.
     pending: Option<iceoryx2::sample::Sample<Ipc, [u8], ()>>,
     /// Step and part of the last batch received: the next actions answer it.
@@ -322,12 +322,12 @@ pub struct Client {
 }
 
 /// One step of every arena, read in place from shared memory until dropped.
-pub struct Batch {
+pub struct ReceivedStep {
     sample: iceoryx2::sample::Sample<Ipc, [u8], ()>,
     layout: StepLayout,
 }
 
-impl Batch {
+impl ReceivedStep {
     /// All sections.
     pub fn view(&self) -> StepView<'_> {
         self.layout.split(self.sample.payload())
@@ -350,8 +350,8 @@ impl Batch {
 
     /// The part of the run's arenas this batch holds (0 in lock-step): part `h` holds arenas
     /// `h * shape().arenas ..`.
-    pub fn half(&self) -> usize {
-        self.view().header.half as usize
+    pub fn part(&self) -> usize {
+        self.view().header.part as usize
     }
 
     /// The batch shape.
@@ -377,9 +377,9 @@ impl Client {
     }
 
     /// Parts the run's arenas come in (1: lock-step; 2 with `forage-sim --split 2`, where
-    /// batches of the two halves alternate and each `send` answers the last `recv`).
-    pub fn halves(&self) -> usize {
-        self.halves
+    /// batches of the two parts alternate and each `send` answers the last `recv`).
+    pub fn parts(&self) -> usize {
+        self.parts
     }
 
     /// The simulator's process id.
@@ -388,7 +388,7 @@ impl Client {
     }
 
     /// Waits for the next step (the first call: the first observation).
-    pub fn recv(&mut self) -> Result<Batch, RecvError> {
+    pub fn recv(&mut self) -> Result<ReceivedStep, RecvError> {
         let sample = match self.pending.take() {
             Some(s) => s,
             None => {
@@ -438,25 +438,25 @@ impl Client {
             || header.version != PROTOCOL_VERSION
             || header.arena_count as usize != self.step_layout.shape.arenas
             || bytes.len() != self.step_layout.len
-            || header.half as usize >= self.halves
+            || header.part as usize >= self.parts
         {
             return Err(RecvError::Protocol(format!(
                 "a step of {} arenas (part {} of {}), version {}, {} bytes; expected {} arenas \
                  (parts: {}), version {}, {} bytes",
                 header.arena_count,
-                header.half,
-                header.halves,
+                header.part,
+                header.parts,
                 header.version,
                 bytes.len(),
                 self.step_layout.shape.arenas,
-                self.halves,
+                self.parts,
                 PROTOCOL_VERSION,
                 self.step_layout.len
             )));
         }
         self.last_step = header.step;
-        self.last_half = header.half;
-        Ok(Batch {
+        self.last_half = header.part;
+        Ok(ReceivedStep {
             sample,
             layout: self.step_layout,
         })
@@ -509,8 +509,8 @@ impl Client {
         Header {
             arena_count: self.action_layout.arenas as u32,
             step: self.last_step,
-            half: self.last_half,
-            halves: self.halves as u32,
+            part: self.last_half,
+            parts: self.parts as u32,
             ..Header::new(kind)
         }
     }

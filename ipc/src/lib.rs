@@ -2,7 +2,7 @@
 //!
 //! The simulator publishes every step as one iceoryx2 sample: a [`protocol::Header`], the
 //! per-arena results, then every frame, laid out by [`protocol::StepLayout`]. It renders
-//! straight into the loaned sample; the client reads it in place ([`Batch`]) and writes its
+//! straight into the loaned sample; the client reads it in place ([`ReceivedStep`]) and writes its
 //! actions into a loaned sample of its own ([`Client::send_with`]). Nothing is serialised.
 //!
 //! A run (`--run NAME`, default `forage`) owns four services, `forage/<run>/steps`,
@@ -23,7 +23,7 @@ pub mod columns;
 pub mod protocol;
 pub mod server;
 
-pub use client::{Batch, Client, ClientBuilder, ConnectError, RecvError, SendError};
+pub use client::{Client, ClientBuilder, ConnectError, ReceivedStep, RecvError, SendError};
 pub use columns::{StepBuffers, StepColumns, StepOutputs, StepResults};
 pub use protocol::{Shape, StepSlots, StepView, ACTION_DIMS, PROTOCOL_VERSION};
 pub use server::{Actions, ServeError, Server, ServerBuilder, ServerCreateError};

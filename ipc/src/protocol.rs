@@ -115,10 +115,10 @@ pub struct Header {
     pub detail: u32,
     /// Which part of the arenas this message carries (0 in lock-step): part `h` holds arenas
     /// `h * arena_count ..` of the run.
-    pub half: u32,
+    pub part: u32,
     /// Parts the run's arenas are served in: 1 in lock-step, 2 in split mode (`--split 2`),
     /// where the simulator steps one part while the client works on the other.
-    pub halves: u32,
+    pub parts: u32,
     /// Zero; room for fields of later versions.
     pub reserved: [u32; 3],
 }

@@ -1,4 +1,4 @@
-//! The simulator's half: publishes every step into loaned shared memory, reads the client's
+//! The simulator's side: publishes every step into loaned shared memory, reads the client's
 //! actions in place.
 
 use std::time::Duration;
@@ -24,12 +24,12 @@ pub enum ServerCreateError {
     #[error("a batch of {0:?} is empty: expected at least one arena of at least one pixel")]
     EmptyShape(Shape),
     /// The arenas cannot be split into equal parts.
-    #[error("{arenas} arenas cannot be served in {halves} equal parts: expected a part count of 1 or more that divides the arena count")]
+    #[error("{arenas} arenas cannot be served in {parts} equal parts: expected a part count of 1 or more that divides the arena count")]
     UnevenSplit {
         /// Arenas of the run.
         arenas: usize,
         /// Parts asked for.
-        halves: usize,
+        parts: usize,
     },
     /// iceoryx2 refused a node, service or port.
     #[error("shared memory set-up for run {run:?} failed: {failure}")]
@@ -72,7 +72,7 @@ pub struct ServerBuilder {
     run: String,
     shape: Shape,
     spin: bool,
-    halves: usize,
+    parts: usize,
 }
 
 impl ServerBuilder {
@@ -82,15 +82,15 @@ impl ServerBuilder {
             run: run.to_string(),
             shape,
             spin: false,
-            halves: 1,
+            parts: 1,
         }
     }
 
-    /// Serves the arenas in `halves` equal parts, one message each, in turn (EnvPool's
+    /// Serves the arenas in `parts` equal parts, one message each, in turn (EnvPool's
     /// `batch_size < num_envs`): the simulator steps one part while the client works on
     /// another. Default 1 (lock-step: every arena in every message).
-    pub fn split(mut self, halves: usize) -> Self {
-        self.halves = halves;
+    pub fn split(mut self, parts: usize) -> Self {
+        self.parts = parts;
         self
     }
 
@@ -106,14 +106,14 @@ impl ServerBuilder {
         if self.shape.arenas == 0 || self.shape.height == 0 || self.shape.width == 0 {
             return Err(ServerCreateError::EmptyShape(self.shape));
         }
-        if self.halves == 0 || !self.shape.arenas.is_multiple_of(self.halves) {
+        if self.parts == 0 || !self.shape.arenas.is_multiple_of(self.parts) {
             return Err(ServerCreateError::UnevenSplit {
                 arenas: self.shape.arenas,
-                halves: self.halves,
+                parts: self.parts,
             });
         }
         let part = Shape {
-            arenas: self.shape.arenas / self.halves,
+            arenas: self.shape.arenas / self.parts,
             ..self.shape
         };
         let run = self.run.clone();
@@ -151,11 +151,11 @@ impl ServerBuilder {
             spin: self.spin,
             step_layout,
             action_layout,
-            halves: self.halves,
+            parts: self.parts,
             client: None,
             step: 0,
-            part_steps: vec![0; self.halves],
-            awaiting: vec![false; self.halves],
+            part_steps: vec![0; self.parts],
+            awaiting: vec![false; self.parts],
             steps,
             actions,
             steps_ready,
@@ -172,7 +172,7 @@ pub struct Server {
     /// The layouts of one part's messages (every arena's in lock-step).
     step_layout: StepLayout,
     action_layout: ActionLayout,
-    halves: usize,
+    parts: usize,
     /// The connected client's pid.
     client: Option<u32>,
     /// Action messages taken from the current client.
@@ -192,13 +192,13 @@ pub struct Server {
 pub struct Actions {
     sample: iceoryx2::sample::Sample<Ipc, [u8], ()>,
     layout: ActionLayout,
-    half: usize,
+    part: usize,
 }
 
 impl Actions {
     /// The part of the arenas these actions are for (0 in lock-step).
-    pub fn half(&self) -> usize {
-        self.half
+    pub fn part(&self) -> usize {
+        self.part
     }
 
     /// One action per arena.
@@ -216,7 +216,7 @@ impl Server {
     /// The shape of the whole run.
     pub fn shape(&self) -> Shape {
         Shape {
-            arenas: self.step_layout.shape.arenas * self.halves,
+            arenas: self.step_layout.shape.arenas * self.parts,
             ..self.step_layout.shape
         }
     }
@@ -227,8 +227,8 @@ impl Server {
     }
 
     /// Parts the arenas are served in (1: lock-step).
-    pub fn halves(&self) -> usize {
-        self.halves
+    pub fn parts(&self) -> usize {
+        self.parts
     }
 
     /// The connected client's process id.
@@ -273,26 +273,26 @@ impl Server {
         }
     }
 
-    /// Loans the next step message of part `half` (0 in lock-step), lets `fill` write its
+    /// Loans the next step message of part `part` (0 in lock-step), lets `fill` write its
     /// sections (header fields are set here), sends it and wakes the client. `fill` is where
     /// the simulator steps and renders straight into shared memory.
     ///
     /// # Panics
-    /// If `half` is not below [`Server::halves`].
+    /// If `part` is not below [`Server::parts`].
     pub fn publish<E>(
         &mut self,
-        half: usize,
+        part: usize,
         fill: impl FnOnce(&mut StepSlots) -> Result<(), E>,
     ) -> Result<Result<(), E>, ServeError> {
-        assert!(half < self.halves, "part {half} of {}", self.halves);
+        assert!(part < self.parts, "part {part} of {}", self.parts);
         let header = Header {
-            step: self.part_steps[half],
-            half: half as u32,
+            step: self.part_steps[part],
+            part: part as u32,
             ..self.header(MessageKind::Step)
         };
         let sent = self.send(header, fill)?;
         if sent.is_ok() {
-            self.awaiting[half] = true;
+            self.awaiting[part] = true;
         }
         Ok(sent)
     }
@@ -304,7 +304,7 @@ impl Server {
             arena_count: shape.arenas as u32,
             height: shape.height as u32,
             width: shape.width as u32,
-            halves: self.halves as u32,
+            parts: self.parts as u32,
             ..Header::new(kind)
         }
     }
@@ -342,7 +342,7 @@ impl Server {
             };
             match header.kind() {
                 Some(MessageKind::Actions) if header.pid == pid => {
-                    let half = header.half as usize;
+                    let part = header.part as usize;
                     let why = if header.arena_count as usize != self.action_layout.arenas
                         || sample.payload().len() != self.action_layout.len
                     {
@@ -350,10 +350,10 @@ impl Server {
                             "{} actions, expected {}",
                             header.arena_count, self.action_layout.arenas
                         ))
-                    } else if !self.awaiting.get(half).copied().unwrap_or(false) {
+                    } else if !self.awaiting.get(part).copied().unwrap_or(false) {
                         Some(format!(
-                            "actions for part {half}, which is not waiting for any (parts: {})",
-                            self.halves
+                            "actions for part {part}, which is not waiting for any (parts: {})",
+                            self.parts
                         ))
                     } else {
                         None
@@ -363,12 +363,12 @@ impl Server {
                         return Err(ServeError::ClientRefused { pid, why });
                     }
                     self.step += 1;
-                    self.part_steps[half] += 1;
-                    self.awaiting[half] = false;
+                    self.part_steps[part] += 1;
+                    self.awaiting[part] = false;
                     return Ok(Actions {
                         sample,
                         layout: self.action_layout,
-                        half,
+                        part,
                     });
                 }
                 Some(MessageKind::Goodbye) if header.pid == pid => {

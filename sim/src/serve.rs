@@ -23,7 +23,7 @@ use crate::{ArenaBatch, BatchConfig, BatchError, ConditionSchedule, StepError};
 pub struct ServeConfig {
     /// Arenas. Default 64.
     pub arenas: usize,
-    /// Batch seed (arena i gets seed + i). Default 0.
+    /// ReceivedStep seed (arena i gets seed + i). Default 0.
     pub seed: u64,
     /// The arenas' conditions. Default: all normal.
     pub conditions: ConditionSchedule,
@@ -77,7 +77,7 @@ pub enum ServeLoopError {
     },
     /// The arenas could not be built.
     #[error("the arena batch: {0}")]
-    Batch(#[from] BatchError),
+    ReceivedStep(#[from] BatchError),
     /// The renderer could not start or render.
     #[error("the renderer: {0}")]
     Render(#[from] RenderError),
@@ -240,7 +240,7 @@ pub fn serve(config: &ServeConfig) -> Result<ServeSummary, ServeLoopError> {
                 }
                 Err(e) => return Err(e.into()),
             };
-            let p = actions.half();
+            let p = actions.part();
             let part = &mut parts[p];
             let stepped = server.publish(p, |slots| part.step(actions.actions(), slots))?;
             drop(actions);

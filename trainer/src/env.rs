@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use forage_ipc::{Batch, Client, ClientBuilder};
+use forage_ipc::{Client, ClientBuilder, ReceivedStep};
 use forage_sim::render::{RenderConfig, Renderer};
 use forage_sim::{ArenaBatch, BatchConfig, StepBuffers, StepResults};
 
@@ -13,7 +13,7 @@ use forage_sim::{ArenaBatch, BatchConfig, StepBuffers, StepResults};
 pub enum EnvError {
     /// The arenas could not be built.
     #[error("the arena batch: {0}")]
-    Batch(#[from] forage_sim::BatchError),
+    ReceivedStep(#[from] forage_sim::BatchError),
     /// The renderer could not start or render.
     #[error("the renderer: {0}")]
     Render(#[from] forage_sim::render::RenderError),
@@ -146,7 +146,7 @@ impl VecEnv for InProcessEnv {
 /// loaned sample, actions written into one.
 pub struct IpcEnv {
     client: Client,
-    current: Option<Batch>,
+    current: Option<ReceivedStep>,
     /// Latched: iceoryx2 reports a signal to one query only.
     stop: std::cell::Cell<bool>,
 }
@@ -158,8 +158,8 @@ impl IpcEnv {
             .expected_arenas(arenas)
             .timeout(timeout)
             .connect()?;
-        if client.halves() != 1 {
-            return Err(EnvError::Split(client.halves()));
+        if client.parts() != 1 {
+            return Err(EnvError::Split(client.parts()));
         }
         let current = Some(client.recv()?);
         let env = IpcEnv {

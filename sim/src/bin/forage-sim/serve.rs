@@ -17,7 +17,7 @@ pub struct ServeArgs {
     /// Number of arenas.
     #[arg(long, default_value_t = 64)]
     pub envs: usize,
-    /// Batch seed (arena i gets seed + i).
+    /// ReceivedStep seed (arena i gets seed + i).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// normal, fog, clutter, contrast, rdk, or mixed.
@@ -39,7 +39,7 @@ pub struct ServeArgs {
     #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
     pub backend: BackendChoice,
     /// Serve the arenas in this many equal parts that take turns (2: the simulator steps one
-    /// half while the client works on the other); 1 is lock-step.
+    /// part while the client works on the other); 1 is lock-step.
     #[arg(long, default_value_t = 1)]
     pub split: usize,
     /// Stop after this many batch steps of all arenas (all clients together); 0: serve until
@@ -131,21 +131,21 @@ pub struct Measured {
 /// A client's random actions: answers every batch with seeded random walks of all arenas.
 struct RandomDriver {
     walker: Wanderer,
-    /// The current decision of every arena (both halves in split mode).
+    /// The current decision of every arena (both parts in split mode).
     actions: Vec<[f32; 3]>,
     /// Part of the batch received last and not answered yet.
-    half: usize,
+    part: usize,
 }
 
 impl RandomDriver {
     /// Receives the first batch; nothing is answered until [`RandomDriver::run`].
     fn new(client: &mut forage_ipc::Client, seed: u64) -> Result<RandomDriver> {
-        let arenas = client.shape().arenas * client.halves();
-        let half = client.recv()?.half();
+        let arenas = client.shape().arenas * client.parts();
+        let part = client.recv()?.part();
         Ok(RandomDriver {
             walker: Wanderer::new(arenas, seed),
             actions: vec![[0.0; 3]; arenas],
-            half,
+            part,
         })
     }
 
@@ -163,13 +163,13 @@ impl RandomDriver {
         let warm = Instant::now();
         let mut start = None;
         loop {
-            if self.half == 0 {
+            if self.part == 0 {
                 self.actions.copy_from_slice(self.walker.actions());
             }
             let sent = Instant::now();
-            client.send(&self.actions[self.half * part..(self.half + 1) * part])?;
+            client.send(&self.actions[self.part * part..(self.part + 1) * part])?;
             match client.recv() {
-                Ok(batch) => self.half = batch.half(),
+                Ok(batch) => self.part = batch.part(),
                 Err(RecvError::Terminated) => break,
                 Err(e) => return Err(e.into()),
             }
@@ -214,12 +214,12 @@ pub fn run_client(args: &ClientArgs) -> Result<()> {
         builder = builder.protocol_version(v);
     }
     let mut client = builder.connect()?;
-    let n = client.shape().arenas * client.halves();
+    let n = client.shape().arenas * client.parts();
     eprintln!(
         "forage-sim client: connected to run {:?} ({} arenas in {} part(s), server pid {})",
         args.run,
         n,
-        client.halves(),
+        client.parts(),
         client.server_pid()
     );
     if args.send_nan {
@@ -241,7 +241,7 @@ pub fn run_client(args: &ClientArgs) -> Result<()> {
             serde_json::json!({
                 "bench": "ipc", "envs": n, "sps": m.sps, "steps": m.steps,
                 "p50_us": m.p50_us, "p99_us": m.p99_us, "spin": args.spin,
-                "split": client.halves(),
+                "split": client.parts(),
             })
         );
     } else {
@@ -297,7 +297,7 @@ fn death_noticed_ms(client: &mut forage_ipc::Client, mut server: ServerChild) ->
     let killed = Instant::now();
     let actions = vec![[0.0f32; 3]; client.shape().arenas];
     // A part already published may still be read first (split mode).
-    for _ in 0..=client.halves() {
+    for _ in 0..=client.parts() {
         let _ = client.send(&actions);
         match client.recv() {
             Ok(_) => continue,
