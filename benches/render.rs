@@ -4,7 +4,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use forage_sim::render::{RenderConfig, Renderer, RendererChoice};
-use forage_sim::snapshot::Wanderer;
+use forage_sim::wanderer::Wanderer;
 use forage_sim::{ArenaBatch, BatchConfig, Condition, ConditionSchedule, StepBuffers};
 use std::time::Duration;
 

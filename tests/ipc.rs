@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use forage_ipc::client::SendError;
 use forage_ipc::{ClientBuilder, ConnectError, RecvError};
 use forage_sim::render::{RenderConfig, Renderer};
-use forage_sim::snapshot::Wanderer;
+use forage_sim::wanderer::Wanderer;
 use forage_sim::{ArenaBatch, BatchConfig, StepBuffers};
 
 fn sim_binary() -> std::path::PathBuf {

@@ -154,7 +154,7 @@ fn rendering_is_deterministic_byte_for_byte(r: RendererChoice) {
             ConditionSchedule::PerArena(Condition::ALL.to_vec()),
         );
         let mut out = StepBuffers::new(6);
-        let mut walker = forage_sim::snapshot::Wanderer::new(6, 9);
+        let mut walker = forage_sim::wanderer::Wanderer::new(6, 9);
         for _ in 0..15 {
             b.step(walker.actions(), &mut out.as_outputs()).unwrap();
         }
@@ -416,7 +416,7 @@ fn the_harsh_profile_draws_the_first_look_byte_for_byte() {
         ..BatchConfig::default()
     });
     let mut out = StepBuffers::new(b.len());
-    let mut walker = forage_sim::snapshot::Wanderer::new(b.len(), 3);
+    let mut walker = forage_sim::wanderer::Wanderer::new(b.len(), 3);
     for _ in 0..12 {
         b.step(walker.actions(), &mut out.as_outputs()).unwrap();
     }
@@ -698,7 +698,7 @@ fn the_cpu_renderer_gives_the_same_bytes_on_1_2_and_3_threads() {
         ConditionSchedule::PerArena(Condition::ALL.to_vec()),
     );
     let mut out = StepBuffers::new(n);
-    let mut walker = forage_sim::snapshot::Wanderer::new(n, 4);
+    let mut walker = forage_sim::wanderer::Wanderer::new(n, 4);
     for _ in 0..12 {
         b.step(walker.actions(), &mut out.as_outputs()).unwrap();
     }

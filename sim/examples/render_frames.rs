@@ -9,7 +9,7 @@ use clap::ValueEnum;
 use forage_sim::render::{
     PerturbationLook, PerturbationProfile, RenderConfig, Renderer, RendererChoice,
 };
-use forage_sim::snapshot::Wanderer;
+use forage_sim::wanderer::Wanderer;
 use forage_sim::{ArenaBatch, BatchConfig, Condition, ConditionSchedule, StepBuffers};
 
 fn main() {

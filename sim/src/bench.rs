@@ -161,12 +161,12 @@ pub fn render(
     let mut renderer = crate::render::Renderer::new(render_config, &batch)?;
     let mut frames = vec![0u8; envs * renderer.frame_bytes()];
     let mut out = StepBuffers::new(envs);
-    let mut walker = crate::snapshot::Wanderer::new(envs, 1);
+    let mut walker = crate::wanderer::Wanderer::new(envs, 1);
     for _ in 0..20 {
         batch.step(walker.actions(), &mut out.as_outputs())?;
     }
     let mut once = |batch: &mut ArenaBatch,
-                    walker: &mut crate::snapshot::Wanderer|
+                    walker: &mut crate::wanderer::Wanderer|
      -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         if with_physics {
             batch.step(walker.actions(), &mut out.as_outputs())?;

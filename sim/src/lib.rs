@@ -20,6 +20,7 @@ pub mod render;
 pub mod scene;
 pub mod serve;
 pub mod snapshot;
+pub mod wanderer;
 
 pub use arena::Arena;
 pub use batch::{ArenaBatch, BatchState};

@@ -13,7 +13,8 @@ use forage_sim::render::{
     list_adapters, resolve, AdapterSummary, BackendChoice, PerturbationLook, PerturbationProfile,
     RenderConfig, Renderer, RendererChoice,
 };
-use forage_sim::snapshot::{contact_sheet, write_gif, Wanderer};
+use forage_sim::snapshot::{contact_sheet, write_gif};
+use forage_sim::wanderer::Wanderer;
 use forage_sim::{
     ArenaBatch, BatchConfig, Condition, ConditionSchedule, CurriculumMode, StepBuffers,
 };

@@ -8,7 +8,7 @@ use forage_ipc::{ClientBuilder, RecvError};
 use forage_sim::bench::RenderBenchResult;
 use forage_sim::render::{BackendChoice, RenderConfig, RendererChoice};
 use forage_sim::serve::ServeConfig;
-use forage_sim::snapshot::Wanderer;
+use forage_sim::wanderer::Wanderer;
 use forage_sim::ConditionSchedule;
 
 /// What `forage-sim` serves.
