@@ -18,37 +18,56 @@ struct Globals {
     _pad0: u32,
     _pad1: u32,
     _pad2: u32,
-    // tan(half horizontal fov), tan(half vertical fov), near, far
-    lens: vec4<f32>,
-    // sun direction (towards the sun, unit), intensity
-    sun: vec4<f32>,
+    // The scene: `SceneUniforms` in sim/src/render/prepare.rs, field for field (each
+    // vec3 takes a 16-byte slot whose last word is the scalar after it).
+    tan_h: f32,
+    tan_v: f32,
+    near: f32,
+    far: f32,
+    sun: vec3<f32>,
+    sun_intensity: f32,
     // wall planes: min x, max x, min z, max z
     walls: vec4<f32>,
-    // wall height, ambient light, fog density, clutter strength
-    misc: vec4<f32>,
-    // contrast strength, rdk strength, rdk coherence, rdk dot density
-    knobs: vec4<f32>,
-    // fog box centre (xyz), fog strength
-    fog_centre: vec4<f32>,
-    // fog box half extents (xyz), seconds per decision
-    fog_half: vec4<f32>,
-    // fog grey, fog puff frequency, fog drift a second, contrast keeps a ground plane (1) or not (0)
-    fog_look: vec4<f32>,
-    // contrast: mod at noise 0 and at noise 1, noise cell width and height in pixels
-    contrast_mod: vec4<f32>,
-    // contrast: noise slices a second, unused
-    contrast_clock: vec4<f32>,
+    wall_height: f32,
+    ambient: f32,
+    fog_density: f32,
+    clutter_strength: f32,
+    contrast_strength: f32,
+    rdk_strength: f32,
+    rdk_coherence: f32,
+    rdk_density: f32,
+    fog_centre: vec3<f32>,
+    fog_strength: f32,
+    fog_half: vec3<f32>,
+    seconds_per_decision: f32,
+    fog_grey: f32,
+    fog_puff_frequency: f32,
+    fog_drift: f32,
+    // 1: contrast keeps a ground plane, 0: it does not
+    contrast_keeps_ground: f32,
+    // contrast's mod at noise 0 and at noise 1
+    contrast_mod: vec2<f32>,
+    // contrast's noise cell width and height in pixels
+    contrast_cell: vec2<f32>,
+    contrast_frames_per_second: f32,
+    _pad3: f32,
+    _pad4: f32,
+    _pad5: f32,
 };
 
 struct Arena {
-    // eye position, cos(yaw)
-    eye_cos: vec4<f32>,
-    // target centre, target radius
-    goal: vec4<f32>,
-    // trial start (xyz), sin(yaw)
-    start_sin: vec4<f32>,
-    // condition code, decisions so far, seed, unused
-    info: vec4<u32>,
+    // `ArenaUniforms` in sim/src/render/prepare.rs, field for field (`target` is a
+    // reserved word in WGSL: `target_centre` here).
+    eye: vec3<f32>,
+    forward_x: f32,
+    target_centre: vec3<f32>,
+    target_radius: f32,
+    start: vec3<f32>,
+    forward_z: f32,
+    condition: u32,
+    decisions: u32,
+    seed: u32,
+    _pad: u32,
 };
 
 
@@ -135,7 +154,7 @@ fn grass_smooth(p: vec2<f32>) -> f32 {
 }
 
 fn lambert(n: vec3<f32>) -> f32 {
-    return globals.misc.y + globals.sun.w * max(dot(n, globals.sun.xyz), 0.0);
+    return globals.ambient + globals.sun_intensity * max(dot(n, globals.sun), 0.0);
 }
 
 struct Hit {
@@ -174,7 +193,7 @@ fn sphere_t(eye: vec3<f32>, dir: vec3<f32>, centre: vec3<f32>, radius: f32) -> f
         return NO_HIT;
     }
     let t = (-b - sqrt(disc)) / a;
-    if t < globals.lens.z {
+    if t < globals.near {
         return NO_HIT;
     }
     return t;
@@ -202,10 +221,10 @@ fn trees_hit(a: u32, col: u32, count: u32, row: u32, best_in: Hit) -> Hit {
 
 // The horizontal direction of a column's rays (unnormalised: its forward component is 1).
 fn column_dir(arena: Arena, col: u32) -> vec2<f32> {
-    let fwd = vec2<f32>(arena.eye_cos.w, arena.start_sin.w);
-    let right = vec2<f32>(-arena.start_sin.w, arena.eye_cos.w);
+    let fwd = vec2<f32>(arena.forward_x, arena.forward_z);
+    let right = vec2<f32>(-arena.forward_z, arena.forward_x);
     let ndc_x = (f32(col) + 0.5) / f32(globals.width) * 2.0 - 1.0;
-    return fwd + right * (ndc_x * globals.lens.x);
+    return fwd + right * (ndc_x * globals.tan_h);
 }
 
 // `wall_floor`: 0, or below every ray where the walls reach under the ground (contrast
@@ -213,7 +232,7 @@ fn column_dir(arena: Arena, col: u32) -> vec2<f32> {
 fn walls_hit(eye: vec3<f32>, dir: vec3<f32>, t: f32, grey: f32, best_in: Hit, wall_floor: f32) -> Hit {
     var best = best_in;
     let y = eye.y + t * dir.y;
-    if t < best.t && y >= wall_floor && y <= globals.misc.x {
+    if t < best.t && y >= wall_floor && y <= globals.wall_height {
         best = Hit(t, grey);
     }
     return best;
@@ -239,8 +258,8 @@ fn clutter_hit(eye: vec3<f32>, dir: vec3<f32>, a: u32, best_in: Hit) -> Hit {
 
 // Drifting fog in its box: the light the ray's path through the box scatters towards white.
 fn fog(eye: vec3<f32>, dir: vec3<f32>, t_end: f32, grey: f32, seconds: f32) -> f32 {
-    let lo = globals.fog_centre.xyz - globals.fog_half.xyz;
-    let hi = globals.fog_centre.xyz + globals.fog_half.xyz;
+    let lo = globals.fog_centre - globals.fog_half;
+    let hi = globals.fog_centre + globals.fog_half;
     let inv = 1.0 / dir;
     let ta = (lo - eye) * inv;
     let tb = (hi - eye) * inv;
@@ -251,10 +270,10 @@ fn fog(eye: vec3<f32>, dir: vec3<f32>, t_end: f32, grey: f32, seconds: f32) -> f
     }
     let mid = eye + dir * (0.5 * (t_near + t_far));
     // Puffs (2-3 units across by default), drifting along +z.
-    let puff = grass_smooth(mid.xz * globals.fog_look.y + vec2<f32>(0.0, seconds * globals.fog_look.z));
+    let puff = grass_smooth(mid.xz * globals.fog_puff_frequency + vec2<f32>(0.0, seconds * globals.fog_drift));
     let path = (t_far - t_near) * length(dir);
-    let amount = 1.0 - exp(-globals.misc.z * globals.fog_centre.w * path * (0.5 + puff));
-    return mix(grey, globals.fog_look.x, amount);
+    let amount = 1.0 - exp(-globals.fog_density * globals.fog_strength * path * (0.5 + puff));
+    return mix(grey, globals.fog_grey, amount);
 }
 
 fn pixel(a: u32, within: u32) -> f32 {
@@ -267,25 +286,25 @@ fn pixel(a: u32, within: u32) -> f32 {
     let col = within - row * globals.width;
     let arena = arenas[a];
     let condition = CONDITION;
-    let seconds = f32(arena.info.y) * globals.fog_half.w;
+    let seconds = f32(arena.decisions) * globals.seconds_per_decision;
 
-    let eye = arena.eye_cos.xyz;
+    let eye = arena.eye;
     let d2 = column_dir(arena, col);
     let ndc_y = 1.0 - (f32(row) + 0.5) / f32(globals.height) * 2.0;
-    let dir = vec3<f32>(d2.x, ndc_y * globals.lens.y, d2.y);
+    let dir = vec3<f32>(d2.x, ndc_y * globals.tan_v, d2.y);
     let head = columns[2u * (a * globals.width + col)];
     let head2 = columns[2u * (a * globals.width + col) + 1u];
     let wall_grey = bitcast<f32>(head2.x);
 
-    var hit = Hit(globals.lens.w, sky(dir));
+    var hit = Hit(globals.far, sky(dir));
     let hidden_terrain = condition == CONTRAST;
     // Contrast without a ground plane (the build disables its terrain): sky, and walls that
     // reach below the horizon.
-    let groundless = hidden_terrain && globals.fog_look.w == 0.0;
+    let groundless = hidden_terrain && globals.contrast_keeps_ground == 0.0;
     if !groundless {
         if row >= (head2.y >> 8u) {
             let t = -eye.y / dir.y;
-            hit = Hit(t, ground(eye, dir, t, globals.misc.y + globals.sun.w * max(globals.sun.y, 0.0), hidden_terrain));
+            hit = Hit(t, ground(eye, dir, t, globals.ambient + globals.sun_intensity * max(globals.sun.y, 0.0), hidden_terrain));
         } else if row >= (head2.y & 0xffu) {
             let ground_word = ground_hits[a * globals.width * globals.height + within];
             if ground_word != 0u {
@@ -298,9 +317,9 @@ fn pixel(a: u32, within: u32) -> f32 {
     if !hidden_terrain {
         hit = trees_hit(a, col, head.y, row, hit);
     }
-    let tt = sphere_t(eye, dir, arena.goal.xyz, arena.goal.w);
+    let tt = sphere_t(eye, dir, arena.target_centre, arena.target_radius);
     if tt < hit.t {
-        let n = normalize(eye + dir * tt - arena.goal.xyz);
+        let n = normalize(eye + dir * tt - arena.target_centre);
         hit = Hit(tt, 0.8 * lambert(n));
     }
     if condition == CLUTTER {
@@ -313,23 +332,23 @@ fn pixel(a: u32, within: u32) -> f32 {
     } else if condition == CONTRAST {
         // out = (mod - 0.5) * image + 0.5, mod the noise mapped onto [mod at 0, mod at 1], one
         // texel a cell, at an offset redrawn contrast_clock.x times a second.
-        let tick = u32(seconds * globals.contrast_clock.x);
-        let shift = hash(arena.info.z ^ (tick * 0x9e3779b9u));
-        let n = grass_smooth(vec2<f32>(f32(col) / globals.contrast_mod.z, f32(row) / globals.contrast_mod.w) + vec2<f32>(f32(shift & 255u), f32((shift >> 8u) & 255u)));
+        let tick = u32(seconds * globals.contrast_frames_per_second);
+        let shift = hash(arena.seed ^ (tick * 0x9e3779b9u));
+        let n = grass_smooth(vec2<f32>(f32(col) / globals.contrast_cell.x, f32(row) / globals.contrast_cell.y) + vec2<f32>(f32(shift & 255u), f32((shift >> 8u) & 255u)));
         let m = globals.contrast_mod.x + (globals.contrast_mod.y - globals.contrast_mod.x) * n;
-        grey = mix(grey, (m - 0.5) * grey + 0.5, globals.knobs.x);
+        grey = mix(grey, (m - 0.5) * grey + 0.5, globals.contrast_strength);
     } else if condition == RDK {
         // Dots on a 3 px lattice; a moves_together share drifts right one cell a decision, the rest
         // jump at random every decision.
-        let decision = arena.info.y;
+        let decision = arena.decisions;
         let cell_x = col / 3u;
         let cell_y = row / 3u;
-        let moves_together = hash3(cell_x, cell_y, arena.info.z ^ 0x51u) < globals.knobs.z;
-        var key = hash(cell_y * 1031u + ((cell_x + 1024u - (decision % 1024u)) % 1024u) * 7u + arena.info.z);
+        let moves_together = hash3(cell_x, cell_y, arena.seed ^ 0x51u) < globals.rdk_coherence;
+        var key = hash(cell_y * 1031u + ((cell_x + 1024u - (decision % 1024u)) % 1024u) * 7u + arena.seed);
         if !moves_together {
-            key = hash(cell_y * 1031u + cell_x * 7u + decision * 92821u + arena.info.z);
+            key = hash(cell_y * 1031u + cell_x * 7u + decision * 92821u + arena.seed);
         }
-        let dot_here = f32(key >> 8u) / 16777216.0 < globals.knobs.w * globals.knobs.y;
+        let dot_here = f32(key >> 8u) / 16777216.0 < globals.rdk_density * globals.rdk_strength;
         if dot_here {
             grey = select(0.0, 1.0, (key & 1u) == 1u);
         }
