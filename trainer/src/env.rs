@@ -89,6 +89,11 @@ pub struct InProcessEnv {
 }
 
 impl InProcessEnv {
+    /// The arenas (their poses and targets: what a scripted actor reads).
+    pub fn batch(&self) -> &ArenaBatch {
+        &self.batch
+    }
+
     /// Builds the batch and renders its first observation.
     pub fn new(config: BatchConfig, render: RenderConfig) -> Result<Self, EnvError> {
         let batch = ArenaBatch::new(config)?;

@@ -238,6 +238,47 @@ struct Tally {
     running: u64,
 }
 
+/// What chooses the evaluated arenas' actions each decision.
+pub trait Actor {
+    /// One action per arena of `env` (in [-1, 1]), given its current observation.
+    fn act(&mut self, env: &InProcessEnv, actions: &mut [[f32; 3]]) -> Result<(), EvalError>;
+}
+
+/// A trained policy as [`evaluate`] runs it: its mean action, plus (sampled mode) its
+/// standard deviation times normal noise from a generator seeded by the evaluation's seed.
+struct PolicyActor<'a, B: Backend> {
+    policy: &'a Policy<B>,
+    norm: &'a ObsNorm,
+    mode: ActionMode,
+    std: Vec<f32>,
+    rng: Pcg64Mcg,
+    device: &'a B::Device,
+}
+
+impl<B: Backend> Actor for PolicyActor<'_, B> {
+    fn act(&mut self, env: &InProcessEnv, actions: &mut [[f32; 3]]) -> Result<(), EvalError> {
+        let x = self
+            .norm
+            .frames_tensor::<B>(env.observe().frames, env.frame_size(), self.device);
+        let (mean, _) = self.policy.forward(x);
+        let mean: Vec<f32> = mean.into_data().to_vec().expect("f32 means");
+        if mean.iter().any(|m| !m.is_finite()) {
+            return Err(EvalError::NonFinite);
+        }
+        for (i, a) in actions.iter_mut().enumerate() {
+            for d in 0..3 {
+                let noise = if self.mode == ActionMode::Sampled {
+                    self.std[d] * self.rng.sample::<f32, _>(StandardNormal)
+                } else {
+                    0.0
+                };
+                a[d] = (mean[i * 3 + d] + noise).clamp(-1.0, 1.0);
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Runs `policy` (with its frozen statistics `norm`) as `config` says.
 pub fn evaluate<B: Backend>(
     policy: &Policy<B>,
@@ -245,6 +286,29 @@ pub fn evaluate<B: Backend>(
     config: &EvalConfig,
     device: &B::Device,
 ) -> Result<EvalReport, EvalError> {
+    let std: Vec<f32> = policy
+        .log_std
+        .val()
+        .into_data()
+        .to_vec::<f32>()
+        .expect("f32 log-std")
+        .iter()
+        .map(|l| l.exp())
+        .collect();
+    let mut actor = PolicyActor {
+        policy,
+        norm,
+        mode: config.actions,
+        std,
+        rng: Pcg64Mcg::seed_from_u64(config.seed),
+        device,
+    };
+    evaluate_with(&mut actor, config)
+}
+
+/// Runs `actor` as `config` says: the episode quotas, the tallies and the Track 1 score
+/// ([`evaluate`] with a policy; tests with scripted actors whose outcomes are known).
+pub fn evaluate_with(actor: &mut impl Actor, config: &EvalConfig) -> Result<EvalReport, EvalError> {
     let c = config.conditions.len();
     let per_condition = config.arenas_per_condition;
     if c == 0 || per_condition == 0 || config.episodes == 0 {
@@ -273,37 +337,11 @@ pub fn evaluate<B: Backend>(
         },
         config.render.clone(),
     )?;
-    let frame = env.frame_size();
-    let std: Vec<f32> = policy
-        .log_std
-        .val()
-        .into_data()
-        .to_vec::<f32>()
-        .expect("f32 log-std")
-        .iter()
-        .map(|l| l.exp())
-        .collect();
-    let mut rng = Pcg64Mcg::seed_from_u64(config.seed);
     let mut tallies = vec![Tally::default(); arenas];
     let mut actions = vec![[0.0f32; 3]; arenas];
     let mut decisions = 0u64;
     while tallies.iter().any(|t| t.episodes < per_arena) {
-        let x = norm.frames_tensor::<B>(env.observe().frames, frame, device);
-        let (mean, _) = policy.forward(x);
-        let mean: Vec<f32> = mean.into_data().to_vec().expect("f32 means");
-        if mean.iter().any(|m| !m.is_finite()) {
-            return Err(EvalError::NonFinite);
-        }
-        for (i, a) in actions.iter_mut().enumerate() {
-            for d in 0..3 {
-                let noise = if config.actions == ActionMode::Sampled {
-                    std[d] * rng.sample::<f32, _>(StandardNormal)
-                } else {
-                    0.0
-                };
-                a[d] = (mean[i * 3 + d] + noise).clamp(-1.0, 1.0);
-            }
-        }
+        actor.act(&env, &mut actions)?;
         env.step(&actions)?;
         decisions += arenas as u64;
         let obs = env.observe().columns;
@@ -432,6 +470,71 @@ mod tests {
         for c in &report.conditions {
             assert_eq!(c.success_rate, c.successes as f64 / 6.0);
         }
+    }
+
+    /// Walks straight at the target (full speed, no turning) in the conditions of `walk`,
+    /// stands still in the others.
+    struct Scripted {
+        walk: Vec<Condition>,
+    }
+
+    impl Actor for Scripted {
+        fn act(&mut self, env: &InProcessEnv, actions: &mut [[f32; 3]]) -> Result<(), EvalError> {
+            use forage_sim::camera::{forward, right};
+            for (a, arena) in actions.iter_mut().zip(env.batch().arenas()) {
+                *a = if self.walk.contains(&arena.condition()) {
+                    let to = (arena.target() - arena.position()).with_y(0.0).normalize();
+                    let (s, f) = (to.dot(right(arena.yaw())), to.dot(forward(arena.yaw())));
+                    let scale = 1.0 / s.abs().max(f.abs());
+                    [s * scale, f * scale, 0.0]
+                } else {
+                    [0.0; 3]
+                };
+            }
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn known_outcomes_give_the_exact_asr_msr_and_score() {
+        // The competition's d = 5, all five conditions, 3 arenas and 6 episodes each: walking
+        // to the target succeeds every time, standing still never does.
+        let config = EvalConfig {
+            episodes: 6,
+            conditions: Condition::ALL.to_vec(),
+            arenas_per_condition: 3,
+            distance: 5.0,
+            seed: 21,
+            ..EvalConfig::default()
+        };
+        let walk = vec![Condition::Normal, Condition::Fog, Condition::Clutter];
+        let report = evaluate_with(&mut Scripted { walk }, &config).unwrap();
+        let got: Vec<(&str, usize, usize)> = report
+            .conditions
+            .iter()
+            .map(|c| (c.condition, c.episodes, c.successes))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                ("normal", 6, 6),
+                ("fog", 6, 6),
+                ("clutter", 6, 6),
+                ("contrast", 6, 0),
+                ("rdk", 6, 0)
+            ]
+        );
+        let t = &report.track1;
+        assert!(
+            (t.overall_rate - 0.6).abs() < 1e-12,
+            "ASR {}",
+            t.overall_rate
+        );
+        assert_eq!(t.min_rate, 0.0);
+        assert_eq!(t.worst_condition, "contrast");
+        assert!((t.score - 0.3).abs() < 1e-12, "score {}", t.score);
+        assert!(t.all_conditions);
+        assert_eq!(report.training_rate, Some(1.0));
     }
 
     fn rates(table: &[(Condition, f64)]) -> Track1Score {
