@@ -17,7 +17,8 @@
 //! nobody has are named in warnings; a value of the wrong type or out of range is an error
 //! naming the key and what was expected.
 
-use serde_yaml_ng::Value;
+use serde::Deserialize;
+use serde_yaml_ng::{Mapping, Value};
 
 use crate::model::ModelKind;
 use crate::ppo::LrSchedule;
@@ -29,14 +30,12 @@ pub enum ConfigError {
     #[error("not YAML: {0}")]
     Yaml(#[from] serde_yaml_ng::Error),
     /// A key holds a value it cannot take.
-    #[error("{key}: {value} is invalid: expected {expected}")]
+    #[error("{key}: {why}")]
     Value {
         /// Dotted path of the key.
         key: String,
-        /// What it holds.
-        value: String,
-        /// What it may hold.
-        expected: String,
+        /// What it holds and what it may hold.
+        why: String,
     },
     /// The file has no behavior, or one this trainer cannot run.
     #[error("{0}")]
@@ -94,37 +93,92 @@ const IGNORED: &[&str] = &[
     "checkpoint_settings",
 ];
 
-struct Reader<'a> {
-    warnings: &'a mut Vec<String>,
+/// Top-level keys of ML-Agents' schema besides `behaviors`: forage sets these things up itself.
+const TOP_LEVEL: &[&str] = &[
+    "env_settings",
+    "engine_settings",
+    "environment_parameters",
+    "torch_settings",
+    "checkpoint_settings",
+    "default_settings",
+];
+
+// The schema, as serde reads it. Keys not named here reach `serde_ignored` and become
+// warnings; each value type below checks its value and says what it expected.
+
+#[derive(Deserialize)]
+struct ConfigFile {
+    behaviors: Option<Mapping>,
 }
 
-impl Reader<'_> {
-    /// The entries of mapping `value` at `path`, warning about each key not in `known`.
-    fn mapping<'v>(
-        &mut self,
-        path: &str,
-        value: &'v Value,
-        known: &[&str],
-    ) -> Result<Vec<(String, &'v Value)>, ConfigError> {
-        let Value::Mapping(map) = value else {
-            return Err(invalid(path, value, "a mapping"));
-        };
-        let mut entries = Vec::new();
-        for (k, v) in map {
-            let key = k.as_str().map(str::to_string).unwrap_or_else(|| show(k));
-            if known.contains(&key.as_str()) {
-                entries.push((key, v));
-            } else if IGNORED.contains(&key.as_str()) {
-                self.warnings.push(format!(
-                    "{path}.{key}: ignored (it changes nothing in forage)"
-                ));
-            } else {
-                self.warnings
-                    .push(format!("{path}.{key}: unknown key, ignored"));
-            }
-        }
-        Ok(entries)
+#[derive(Default, Deserialize)]
+#[serde(default)]
+struct Behavior {
+    trainer_type: Option<Ppo>,
+    hyperparameters: Hyperparameters,
+    network_settings: NetworkSettings,
+    reward_signals: RewardSignals,
+    max_steps: Option<Steps>,
+    time_horizon: Option<Count>,
+    summary_freq: Option<Steps>,
+    checkpoint_interval: Option<Steps>,
+    keep_checkpoints: Option<Keep>,
+}
+
+#[derive(Default, Deserialize)]
+#[serde(default)]
+struct Hyperparameters {
+    batch_size: Option<Count>,
+    buffer_size: Option<Count>,
+    learning_rate: Option<Unit>,
+    learning_rate_schedule: Option<Schedule>,
+    beta: Option<Unit>,
+    epsilon: Option<Unit>,
+    lambd: Option<Unit>,
+    num_epoch: Option<Count>,
+    beta_schedule: Option<Value>,
+    epsilon_schedule: Option<Value>,
+}
+
+#[derive(Default, Deserialize)]
+#[serde(default)]
+struct NetworkSettings {
+    normalize: Option<bool>,
+    hidden_units: Option<Count>,
+    num_layers: Option<Count>,
+    vis_encode_type: Option<Encoder>,
+    forage_model: Option<ForageModel>,
+    memory: Option<Value>,
+    goal_conditioning_type: Option<Value>,
+    deterministic: Option<Value>,
+}
+
+#[derive(Default, Deserialize)]
+#[serde(default)]
+struct RewardSignals {
+    extrinsic: Extrinsic,
+}
+
+#[derive(Default, Deserialize)]
+#[serde(default)]
+struct Extrinsic {
+    gamma: Option<Unit>,
+    strength: Option<Strength>,
+    network_settings: Option<Value>,
+}
+
+/// A value refused: shows it and what was expected.
+#[derive(Debug)]
+struct Invalid(String);
+
+impl std::fmt::Display for Invalid {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
     }
+}
+
+fn invalid(value: &Value, expected: &str) -> Invalid {
+    Invalid(format!("{} is invalid: expected {expected}", show(value)))
 }
 
 fn show(value: &Value) -> String {
@@ -133,280 +187,309 @@ fn show(value: &Value) -> String {
         .unwrap_or_else(|_| format!("{value:?}"))
 }
 
-fn invalid(key: &str, value: &Value, expected: &str) -> ConfigError {
-    ConfigError::Value {
-        key: key.to_string(),
-        value: show(value),
-        expected: expected.to_string(),
+/// A whole number of at least 1.
+#[derive(Deserialize)]
+#[serde(try_from = "Value")]
+struct Count(usize);
+impl TryFrom<Value> for Count {
+    type Error = Invalid;
+    fn try_from(v: Value) -> Result<Self, Invalid> {
+        match v.as_u64() {
+            Some(n) if n > 0 => Ok(Count(n as usize)),
+            _ => Err(invalid(&v, "a whole number of at least 1")),
+        }
     }
 }
 
-fn count(key: &str, value: &Value) -> Result<usize, ConfigError> {
-    match value.as_u64() {
-        Some(n) if n > 0 => Ok(n as usize),
-        _ => Err(invalid(key, value, "a whole number of at least 1")),
+/// A count of decisions: ML-Agents configs write large ones as floats too (`1.75e6`).
+#[derive(Deserialize)]
+#[serde(try_from = "Value")]
+struct Steps(u64);
+impl TryFrom<Value> for Steps {
+    type Error = Invalid;
+    fn try_from(v: Value) -> Result<Self, Invalid> {
+        let whole = v.as_u64().or_else(|| {
+            v.as_f64()
+                .filter(|f| f.fract() == 0.0 && *f >= 1.0 && *f < 1e18)
+                .map(|f| f as u64)
+        });
+        match whole {
+            Some(n) if n > 0 => Ok(Steps(n)),
+            _ => Err(invalid(&v, "a whole number of at least 1")),
+        }
     }
 }
 
-fn steps(key: &str, value: &Value) -> Result<u64, ConfigError> {
-    // ML-Agents configs write large counts as floats too (`max_steps: 1.75e6`).
-    match value.as_u64().or_else(|| {
-        value
-            .as_f64()
-            .filter(|f| f.fract() == 0.0 && *f >= 1.0 && *f < 1e18)
-            .map(|f| f as u64)
-    }) {
-        Some(n) if n > 0 => Ok(n),
-        _ => Err(invalid(key, value, "a whole number of at least 1")),
+/// Checkpoints kept: a whole number, 0 for all.
+#[derive(Deserialize)]
+#[serde(try_from = "Value")]
+struct Keep(usize);
+impl TryFrom<Value> for Keep {
+    type Error = Invalid;
+    fn try_from(v: Value) -> Result<Self, Invalid> {
+        v.as_u64()
+            .map(|n| Keep(n as usize))
+            .ok_or_else(|| invalid(&v, "a whole number (0: keep all)"))
     }
 }
 
-fn number(
-    key: &str,
-    value: &Value,
-    range: std::ops::RangeInclusive<f64>,
-) -> Result<f64, ConfigError> {
-    match value.as_f64() {
-        Some(x) if x.is_finite() && range.contains(&x) => Ok(x),
-        _ => Err(invalid(
-            key,
-            value,
-            &format!("a number in [{}, {}]", range.start(), range.end()),
-        )),
+/// A number in [lo, hi].
+fn number_in(v: &Value, lo: f64, hi: f64) -> Result<f64, Invalid> {
+    match v.as_f64() {
+        Some(x) if x.is_finite() && (lo..=hi).contains(&x) => Ok(x),
+        _ => Err(invalid(v, &format!("a number in [{lo}, {hi}]"))),
     }
+}
+
+/// A number in [0, 1] (rates, coefficients, γ, λ).
+#[derive(Deserialize)]
+#[serde(try_from = "Value")]
+struct Unit(f64);
+impl TryFrom<Value> for Unit {
+    type Error = Invalid;
+    fn try_from(v: Value) -> Result<Self, Invalid> {
+        number_in(&v, 0.0, 1.0).map(Unit)
+    }
+}
+
+/// A reward scale in [0, 10⁶].
+#[derive(Deserialize)]
+#[serde(try_from = "Value")]
+struct Strength(f64);
+impl TryFrom<Value> for Strength {
+    type Error = Invalid;
+    fn try_from(v: Value) -> Result<Self, Invalid> {
+        number_in(&v, 0.0, 1e6).map(Strength)
+    }
+}
+
+/// `trainer_type: ppo`, the only trainer forage has.
+#[derive(Deserialize)]
+#[serde(try_from = "Value")]
+struct Ppo;
+impl TryFrom<Value> for Ppo {
+    type Error = Invalid;
+    fn try_from(v: Value) -> Result<Self, Invalid> {
+        match v.as_str() {
+            Some("ppo") => Ok(Ppo),
+            _ => Err(invalid(&v, "ppo (the only trainer forage has)")),
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(try_from = "Value")]
+struct Schedule(LrSchedule);
+impl TryFrom<Value> for Schedule {
+    type Error = Invalid;
+    fn try_from(v: Value) -> Result<Self, Invalid> {
+        match v.as_str() {
+            Some("linear") => Ok(Schedule(LrSchedule::Linear)),
+            Some("constant") => Ok(Schedule(LrSchedule::Constant)),
+            _ => Err(invalid(&v, "linear or constant")),
+        }
+    }
+}
+
+/// ML-Agents' `vis_encode_type`, of those forage builds.
+#[derive(Clone, Copy, Deserialize, PartialEq)]
+#[serde(try_from = "Value")]
+enum Encoder {
+    Simple,
+    NatureCnn,
+    Resnet,
+}
+impl TryFrom<Value> for Encoder {
+    type Error = Invalid;
+    fn try_from(v: Value) -> Result<Self, Invalid> {
+        match v.as_str() {
+            Some("simple") => Ok(Encoder::Simple),
+            Some("nature_cnn") => Ok(Encoder::NatureCnn),
+            Some("resnet") => Ok(Encoder::Resnet),
+            _ => Err(invalid(&v, "simple, nature_cnn or resnet")),
+        }
+    }
+}
+
+/// `forage_model` (ours): any forage model by name.
+#[derive(Deserialize)]
+#[serde(try_from = "Value")]
+struct ForageModel(ModelKind);
+impl TryFrom<Value> for ForageModel {
+    type Error = Invalid;
+    fn try_from(v: Value) -> Result<Self, Invalid> {
+        let name = v.as_str().unwrap_or_default();
+        ModelKind::ALL
+            .into_iter()
+            .find(|m| m.name() == name)
+            .map(ForageModel)
+            .ok_or_else(|| {
+                invalid(
+                    &v,
+                    "simple, simple-norm, simple-glu, simple-glu-norm, resnet-glu or nature",
+                )
+            })
+    }
+}
+
+/// Reads `value` as a `T`: the dotted path of a refused value (under `at`) in the error,
+/// every key the schema does not name in `ignored`.
+fn read<T: serde::de::DeserializeOwned>(
+    at: &str,
+    value: Value,
+    ignored: &mut Vec<String>,
+) -> Result<T, ConfigError> {
+    let mut track = serde_path_to_error::Track::new();
+    let tracked = serde_path_to_error::Deserializer::new(value, &mut track);
+    serde_ignored::deserialize(tracked, |path| ignored.push(path.to_string())).map_err(
+        |e: serde_yaml_ng::Error| {
+            let path = track.path().to_string();
+            ConfigError::Value {
+                key: if path == "." || path.is_empty() {
+                    at.to_string()
+                } else {
+                    format!("{at}.{path}")
+                },
+                why: e.to_string(),
+            }
+        },
+    )
 }
 
 /// Reads an ML-Agents trainer config.
 pub fn parse(text: &str) -> Result<TrainerSettings, ConfigError> {
     let root: Value = serde_yaml_ng::from_str(text)?;
-    let mut out = TrainerSettings::default();
     let mut warnings = Vec::new();
-    let mut r = Reader {
-        warnings: &mut warnings,
-    };
-    let top = r.mapping(
-        "(top level)",
-        &root,
-        &[
-            "behaviors",
-            "env_settings",
-            "engine_settings",
-            "environment_parameters",
-            "torch_settings",
-            "checkpoint_settings",
-            "default_settings",
-        ],
-    )?;
-    let mut behaviors = None;
-    for (key, value) in top {
-        match key.as_str() {
-            "behaviors" => behaviors = Some(value),
-            other => r.warnings.push(format!(
-                "{other}: ignored (forage sets up its own arenas and engine)"
-            )),
-        }
+    let mut top_ignored = Vec::new();
+    let file: ConfigFile = read("(top level)", root, &mut top_ignored)?;
+    for key in top_ignored {
+        warnings.push(if TOP_LEVEL.contains(&key.as_str()) {
+            format!("{key}: ignored (forage sets up its own arenas and engine)")
+        } else {
+            format!("(top level).{key}: unknown key, ignored")
+        });
     }
-    let Some(Value::Mapping(behaviors)) = behaviors else {
+    let Some(behaviors) = file.behaviors else {
         return Err(ConfigError::Shape(
             "no `behaviors:` mapping: expected behaviors: {NAME: {trainer_type: ppo, ...}}".into(),
         ));
     };
-    let mut names = behaviors.iter();
+    let mut names = behaviors.into_iter();
     let Some((name, behavior)) = names.next() else {
         return Err(ConfigError::Shape("`behaviors:` is empty".into()));
     };
-    out.behavior = name.as_str().map_or_else(|| show(name), str::to_string);
+    let mut out = TrainerSettings {
+        behavior: name.as_str().map_or_else(|| show(&name), str::to_string),
+        ..TrainerSettings::default()
+    };
     for (other, _) in names {
-        r.warnings.push(format!(
+        warnings.push(format!(
             "behaviors.{}: a second behavior, ignored (the arenas have one agent kind; {} is used)",
-            show(other),
+            show(&other),
             out.behavior
         ));
     }
     let b = format!("behaviors.{}", out.behavior);
-    let entries = r.mapping(
-        &b,
-        behavior,
-        &[
-            "trainer_type",
-            "hyperparameters",
-            "network_settings",
-            "reward_signals",
-            "max_steps",
-            "time_horizon",
-            "summary_freq",
-            "checkpoint_interval",
-            "keep_checkpoints",
-        ],
-    )?;
-    let (mut normalize, mut encode) = (None, None);
-    let mut forage_model = None;
-    for (key, value) in entries {
-        let at = format!("{b}.{key}");
-        match key.as_str() {
-            "trainer_type" => {
-                if value.as_str() != Some("ppo") {
-                    return Err(invalid(&at, value, "ppo (the only trainer forage has)"));
-                }
-            }
-            "max_steps" => out.max_steps = Some(steps(&at, value)?),
-            "time_horizon" => out.time_horizon = Some(count(&at, value)?),
-            "checkpoint_interval" => out.checkpoint_interval = Some(steps(&at, value)?),
-            "keep_checkpoints" => {
-                out.keep_checkpoints = Some(
-                    value
-                        .as_u64()
-                        .ok_or_else(|| invalid(&at, value, "a whole number (0: keep all)"))?
-                        as usize,
-                )
-            }
-            "summary_freq" => {
-                steps(&at, value)?;
-                r.warnings.push(format!(
-                    "{at}: forage writes progress.csv and TensorBoard every update (every \
-                     buffer_size decisions)"
-                ));
-            }
-            "hyperparameters" => {
-                let known = [
-                    "batch_size",
-                    "buffer_size",
-                    "learning_rate",
-                    "learning_rate_schedule",
-                    "beta",
-                    "epsilon",
-                    "lambd",
-                    "num_epoch",
-                    "beta_schedule",
-                    "epsilon_schedule",
-                ];
-                for (k, v) in r.mapping(&at, value, &known)? {
-                    let at = format!("{at}.{k}");
-                    match k.as_str() {
-                        "batch_size" => out.batch_size = Some(count(&at, v)?),
-                        "buffer_size" => out.buffer_size = Some(count(&at, v)?),
-                        "learning_rate" => out.learning_rate = Some(number(&at, v, 0.0..=1.0)?),
-                        "learning_rate_schedule" => {
-                            out.lr_schedule = Some(match v.as_str() {
-                                Some("linear") => LrSchedule::Linear,
-                                Some("constant") => LrSchedule::Constant,
-                                _ => return Err(invalid(&at, v, "linear or constant")),
-                            })
-                        }
-                        "beta" => out.beta = Some(number(&at, v, 0.0..=1.0)?),
-                        "epsilon" => out.epsilon = Some(number(&at, v, 0.0..=1.0)?),
-                        "lambd" => out.lambd = Some(number(&at, v, 0.0..=1.0)?),
-                        "num_epoch" => out.num_epoch = Some(count(&at, v)?),
-                        _ => r.warnings.push(format!(
-                            "{at}: forage keeps beta and epsilon constant; ignored"
-                        )),
-                    }
-                }
-            }
-            "network_settings" => {
-                let known = [
-                    "normalize",
-                    "hidden_units",
-                    "num_layers",
-                    "vis_encode_type",
-                    "forage_model",
-                    "memory",
-                    "goal_conditioning_type",
-                    "deterministic",
-                ];
-                for (k, v) in r.mapping(&at, value, &known)? {
-                    let at = format!("{at}.{k}");
-                    match k.as_str() {
-                        "normalize" => {
-                            normalize = Some(
-                                v.as_bool()
-                                    .ok_or_else(|| invalid(&at, v, "true or false"))?,
-                            )
-                        }
-                        "hidden_units" => out.hidden_units = Some(count(&at, v)?),
-                        "num_layers" => {
-                            if count(&at, v)? != 1 {
-                                r.warnings.push(format!(
-                                    "{at}: {}: forage's encoders end in one dense layer \
-                                     (the seed's tables); ignored",
-                                    show(v)
-                                ));
-                            }
-                        }
-                        "vis_encode_type" => encode = Some((at, v)),
-                        "forage_model" => {
-                            let name = v.as_str().unwrap_or_default();
-                            forage_model = Some(
-                                ModelKind::ALL
-                                    .into_iter()
-                                    .find(|m| m.name() == name)
-                                    .ok_or_else(|| {
-                                        invalid(
-                                            &at,
-                                            v,
-                                            "simple, simple-norm, simple-glu, simple-glu-norm, \
-                                             resnet-glu or nature",
-                                        )
-                                    })?,
-                            )
-                        }
-                        "memory" => {
-                            if !v.is_null() {
-                                r.warnings.push(format!(
-                                    "{at}: forage's models have no recurrent memory; ignored"
-                                ))
-                            }
-                        }
-                        _ => r.warnings.push(format!("{at}: ignored")),
-                    }
-                }
-            }
-            "reward_signals" => {
-                for (k, v) in r.mapping(&at, value, &["extrinsic"])? {
-                    let at = format!("{at}.{k}");
-                    for (k, v) in r.mapping(&at, v, &["gamma", "strength", "network_settings"])? {
-                        let at = format!("{at}.{k}");
-                        match k.as_str() {
-                            "gamma" => out.gamma = Some(number(&at, v, 0.0..=1.0)?),
-                            "strength" => out.reward_scale = Some(number(&at, v, 0.0..=1e6)?),
-                            _ => r.warnings.push(format!("{at}: ignored")),
-                        }
-                    }
-                }
-            }
-            _ => unreachable!("only known keys are returned"),
+    let mut ignored = Vec::new();
+    let behavior: Behavior = read(&b, behavior, &mut ignored)?;
+    for path in ignored {
+        let last = path.rsplit('.').next().unwrap_or(&path);
+        warnings.push(if IGNORED.contains(&last) && !path.contains('.') {
+            format!("{b}.{path}: ignored (it changes nothing in forage)")
+        } else {
+            format!("{b}.{path}: unknown key, ignored")
+        });
+    }
+
+    let h = behavior.hyperparameters;
+    out.batch_size = h.batch_size.map(|c| c.0);
+    out.buffer_size = h.buffer_size.map(|c| c.0);
+    out.learning_rate = h.learning_rate.map(|u| u.0);
+    out.lr_schedule = h.learning_rate_schedule.map(|s| s.0);
+    out.beta = h.beta.map(|u| u.0);
+    out.epsilon = h.epsilon.map(|u| u.0);
+    out.lambd = h.lambd.map(|u| u.0);
+    out.num_epoch = h.num_epoch.map(|c| c.0);
+    for (key, set) in [
+        ("beta_schedule", h.beta_schedule.is_some()),
+        ("epsilon_schedule", h.epsilon_schedule.is_some()),
+    ] {
+        if set {
+            warnings.push(format!(
+                "{b}.hyperparameters.{key}: forage keeps beta and epsilon constant; ignored"
+            ));
         }
     }
-    out.model = match (forage_model, encode) {
-        (Some(model), _) => Some(model),
-        (None, Some((at, v))) => {
-            let norm = normalize.unwrap_or(false);
-            Some(match (v.as_str(), norm) {
-                (Some("simple"), false) => ModelKind::Simple,
-                (Some("simple"), true) => ModelKind::SimpleNorm,
-                (Some("nature_cnn"), _) => ModelKind::Nature,
-                (Some("resnet"), _) => {
-                    r.warnings.push(format!(
-                        "{at}: resnet is read as the seed's resnet-glu (ML-Agents' IMPALA \
-                         ResNet is not built)"
-                    ));
-                    ModelKind::ResnetGlu
-                }
-                _ => return Err(invalid(&at, v, "simple, nature_cnn or resnet")),
-            })
+    let r = behavior.reward_signals.extrinsic;
+    out.gamma = r.gamma.map(|u| u.0);
+    out.reward_scale = r.strength.map(|s| s.0);
+    if r.network_settings.is_some() {
+        warnings.push(format!(
+            "{b}.reward_signals.extrinsic.network_settings: ignored"
+        ));
+    }
+    out.max_steps = behavior.max_steps.map(|s| s.0);
+    out.time_horizon = behavior.time_horizon.map(|c| c.0);
+    out.checkpoint_interval = behavior.checkpoint_interval.map(|s| s.0);
+    out.keep_checkpoints = behavior.keep_checkpoints.map(|k| k.0);
+    if behavior.summary_freq.is_some() {
+        warnings.push(format!(
+            "{b}.summary_freq: forage writes progress.csv and TensorBoard every update (every \
+             buffer_size decisions)"
+        ));
+    }
+
+    let n = behavior.network_settings;
+    let at = format!("{b}.network_settings");
+    out.hidden_units = n.hidden_units.map(|c| c.0);
+    if let Some(Count(layers)) = n.num_layers {
+        if layers != 1 {
+            warnings.push(format!(
+                "{at}.num_layers: {layers}: forage's encoders end in one dense layer (the \
+                 seed's tables); ignored"
+            ));
         }
-        (None, None) => normalize.map(|n| {
-            if n {
+    }
+    if n.memory.is_some() {
+        warnings.push(format!(
+            "{at}.memory: forage's models have no recurrent memory; ignored"
+        ));
+    }
+    for (key, set) in [
+        ("goal_conditioning_type", n.goal_conditioning_type.is_some()),
+        ("deterministic", n.deterministic.is_some()),
+    ] {
+        if set {
+            warnings.push(format!("{at}.{key}: ignored"));
+        }
+    }
+    let forage_model = n.forage_model.map(|m| m.0);
+    out.model = match (forage_model, n.vis_encode_type) {
+        (Some(model), _) => Some(model),
+        (None, Some(encoder)) => Some(match (encoder, n.normalize.unwrap_or(false)) {
+            (Encoder::Simple, false) => ModelKind::Simple,
+            (Encoder::Simple, true) => ModelKind::SimpleNorm,
+            (Encoder::NatureCnn, _) => ModelKind::Nature,
+            (Encoder::Resnet, _) => {
+                warnings.push(format!(
+                    "{at}.vis_encode_type: resnet is read as the seed's resnet-glu (ML-Agents' \
+                     IMPALA ResNet is not built)"
+                ));
+                ModelKind::ResnetGlu
+            }
+        }),
+        (None, None) => n.normalize.map(|norm| {
+            if norm {
                 ModelKind::SimpleNorm
             } else {
                 ModelKind::Simple
             }
         }),
     };
-    if let (Some(model), Some(norm)) = (out.model, normalize) {
-        if model.normalises() != norm && forage_model.is_some() {
-            r.warnings.push(format!(
-                "{b}.network_settings.normalize: {norm}, but forage_model {} {} normalise",
+    if let (Some(model), Some(norm), true) = (out.model, n.normalize, forage_model.is_some()) {
+        if model.normalises() != norm {
+            warnings.push(format!(
+                "{at}.normalize: {norm}, but forage_model {} {} normalise",
                 model.name(),
                 if model.normalises() {
                     "does"
@@ -446,6 +529,8 @@ behaviors:
       extrinsic:
         gamma: 0.99
         strength: 1.0
+      curiosity:
+        strength: 0.02
     keep_checkpoints: 5
     checkpoint_interval: 500000
     max_steps: 5.0e6
@@ -453,6 +538,8 @@ behaviors:
     summary_freq: 10000
     threaded: true
     colour: blue
+torch_settings:
+  device: cpu
 "#;
 
     #[test]
@@ -482,6 +569,8 @@ behaviors:
             "summary_freq",
             "threaded: ignored",
             "colour: unknown key",
+            "behaviors.My Behavior.reward_signals.curiosity: unknown key",
+            "torch_settings: ignored",
         ] {
             assert!(w.contains(needle), "no warning about {needle}:\n{w}");
         }
@@ -512,6 +601,13 @@ behaviors:
             let err = parse(&text).unwrap_err().to_string();
             assert!(err.contains(needle), "{to}: {err}");
         }
+        // The whole message: the key's full path, the value, what was expected.
+        let err = parse(&STARTER_KIT.replace("batch_size: 128", "batch_size: -4")).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "behaviors.My Behavior.hyperparameters.batch_size: -4 is invalid: expected a whole \
+             number of at least 1"
+        );
         assert!(matches!(parse("behaviors: {}"), Err(ConfigError::Shape(_))));
         assert!(matches!(parse("[1, 2"), Err(ConfigError::Yaml(_))));
     }
