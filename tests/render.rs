@@ -599,6 +599,59 @@ fn strength_zero_removes_each_perturbation(r: RendererChoice) {
     assert!(!still_frames(on(r)), "contrast at strength 1 does not move");
 }
 
+fn the_fog_box_fogs_only_the_rays_that_cross_it(r: RendererChoice) {
+    // One pose, facing +x from the origin; the fog box moved about the world. Frames
+    // compared with the same pose without fog: behind the agent it changes nothing; ahead
+    // and to the right it changes pixels in the right half of the frame only; ahead and to
+    // the left, the left half only.
+    use forage_sim::camera::{forward, right};
+    let yaw = 0.0;
+    let posed = |c: Condition| {
+        let mut b = eval_batch(1, 14, 4.0, ConditionSchedule::Fixed(c));
+        b.place_agent(0, 0.0, 0.0, yaw);
+        b
+    };
+    let normal = render(&posed(Condition::Normal), on(r));
+    let changed_columns = |centre: glam::Vec3| {
+        let mut config = on(r);
+        config.perturbations.fog.centre = centre;
+        config.perturbations.fog.half_extents = glam::Vec3::new(1.5, 3.0, 1.5);
+        let fog = render(&posed(Condition::Fog), config);
+        let mut columns = std::collections::BTreeSet::new();
+        for (i, (a, b)) in fog.iter().zip(&normal).enumerate() {
+            if a != b {
+                columns.insert(i % W);
+            }
+        }
+        columns
+    };
+    let (ahead, side) = (forward(yaw), right(yaw));
+    let at = |v: glam::Vec3| v.with_y(1.5);
+    let behind = changed_columns(at(-ahead * 12.0));
+    assert!(
+        behind.is_empty(),
+        "a box behind the agent changed columns {behind:?}"
+    );
+    let to_the_right = changed_columns(at(ahead * 8.0 + side * 4.0));
+    assert!(
+        !to_the_right.is_empty(),
+        "a box ahead and right changed nothing"
+    );
+    assert!(
+        to_the_right.iter().all(|&c| c > W / 2),
+        "a box to the right changed columns {to_the_right:?}"
+    );
+    let to_the_left = changed_columns(at(ahead * 8.0 - side * 4.0));
+    assert!(
+        !to_the_left.is_empty(),
+        "a box ahead and left changed nothing"
+    );
+    assert!(
+        to_the_left.iter().all(|&c| c < W / 2),
+        "a box to the left changed columns {to_the_left:?}"
+    );
+}
+
 fn conditions_never_leak_into_neighbouring_tiles(r: RendererChoice) {
     let n = Condition::ALL.len();
     let mut mixed = eval_batch(
@@ -752,6 +805,7 @@ on_both_backends!(
     rdk_dots_move_from_step_to_step_and_normal_frames_do_not,
     rdk_density_follows_its_setting_and_strength_and_coherence_its_share,
     strength_zero_removes_each_perturbation,
+    the_fog_box_fogs_only_the_rays_that_cross_it,
     conditions_never_leak_into_neighbouring_tiles,
     a_wrong_frame_buffer_or_batch_is_refused,
     hills_rise_above_the_horizon_and_the_clearing_stays_flat,

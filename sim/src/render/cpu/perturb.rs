@@ -64,7 +64,14 @@ pub fn fog(scene: &Scene, tables: &Tables, s: &mut Scratch) {
         for (((&depth, (&c_near, &c_far)), (&dx, &dz)), ((mx, mz), path)) in pass {
             let t_near = c_near.max(y_near);
             let t_far = c_far.min(y_far).min(depth);
-            let t_mid = 0.5 * (t_near + t_far);
+            // A ray along an axis that misses the box has infinite slab bounds: its midpoint
+            // (and so its puff) would be infinite too and turn the zero path into NaN, and
+            // NaN into full fog. The shader returns early there; here the midpoint is the eye.
+            let t_mid = if t_far > t_near {
+                0.5 * (t_near + t_far)
+            } else {
+                0.0
+            };
             (*mx, *mz) = (eye[0] + dx * t_mid, eye[2] + dz * t_mid);
             // A ray that misses the box scatters nothing: exp(0) = 1, mix(grey, _, 0) = grey.
             *path = (t_far - t_near).max(0.0) * (dx * dx + v * v + dz * dz).sqrt();
