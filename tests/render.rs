@@ -767,13 +767,30 @@ fn the_cpu_renderer_gives_the_same_bytes_on_1_2_and_3_threads() {
             );
             let mut frames = vec![0u8; n * W * H];
             r.render(&b, &mut frames).unwrap();
-            let used = r
+            let first = frames.clone();
+            // Work stealing may leave one thread to draw everything on a loaded box: render
+            // again (the same frames every time) until the pool is seen to share the work.
+            let mut used = r
                 .threads_used()
                 .expect("the CPU renderer counts its threads");
+            for _ in 0..50 {
+                if threads == 1 || used >= 2 {
+                    break;
+                }
+                r.render(&b, &mut frames).unwrap();
+                assert!(
+                    frames == first,
+                    "{threads} threads: a second render differs"
+                );
+                used = r.threads_used().expect("counted");
+            }
             if threads == 1 {
                 assert_eq!(used, 1);
             } else {
-                assert!(used >= 2, "{threads} threads asked, {used} drew");
+                assert!(
+                    used >= 2,
+                    "{threads} threads asked, {used} drew in 50 renders"
+                );
             }
             frames
         })
