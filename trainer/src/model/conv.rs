@@ -34,6 +34,7 @@ use rand_pcg::Pcg64Mcg;
 
 use super::conv_kernel::{self, ConvShape};
 use super::{init, RELU_GAIN};
+use crate::onnx::{Graph, Scope};
 
 /// A valid (unpadded) convolution with a square kernel and stride.
 #[derive(Config, Debug)]
@@ -97,6 +98,11 @@ fn same_type<T: 'static, U: 'static>(value: T) -> Result<U, T> {
 }
 
 impl<B: Backend> StridedConv<B> {
+    /// This convolution as an ONNX `Conv` at `scope` on `x`.
+    pub(crate) fn onnx(&self, g: &mut Graph, scope: &Scope, x: &str) -> String {
+        g.conv(scope, x, &self.weight, Some(&self.bias), self.stride, 0)
+    }
+
     /// `[batch, in, h, w]` → `[batch, out, (h − k)/s + 1, (w − k)/s + 1]`.
     pub fn forward(&self, x: Tensor<B, 4>) -> Tensor<B, 4> {
         let (weight, bias) = (self.weight.val(), self.bias.val());

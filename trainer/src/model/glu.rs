@@ -6,6 +6,7 @@ use burn::tensor::activation::{sigmoid, silu};
 use rand_pcg::Pcg64Mcg;
 
 use super::orthogonal;
+use crate::onnx::{Graph, Scope};
 
 /// A GLU block on `width` features (hidden width = input width, as in the seed).
 #[derive(Config, Debug)]
@@ -40,5 +41,17 @@ impl<B: Backend> Glu<B> {
         let f = silu(self.feature.forward(z.clone())); // Swish
         let g = sigmoid(self.gate.forward(z));
         self.output.forward(f * g)
+    }
+
+    /// [`forward`](Self::forward) as ONNX operators at `scope`, ML-Agents' body encoder
+    /// `Sequential` (`network_body._body_endoder.seq_layers`): entry 0 the feature layer, 1 its
+    /// Swish, 2 the gate layer, 3 its sigmoid, 4 the output layer; the product in `scope`.
+    pub(crate) fn onnx(&self, g: &mut Graph, scope: &Scope, z: &str) -> String {
+        let f = g.linear(&scope.item(0), z, &self.feature);
+        let f = g.swish(&scope.item(1), &f);
+        let gate = g.linear(&scope.item(2), z, &self.gate);
+        let gate = g.op(&scope.item(3), "Sigmoid", &[&gate], vec![]);
+        let product = g.op(scope, "Mul", &[&f, &gate], vec![]);
+        g.linear(&scope.item(4), &product, &self.output)
     }
 }

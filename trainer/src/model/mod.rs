@@ -246,6 +246,36 @@ impl<B: Backend> Policy<B> {
         Ok((policy, taken))
     }
 
+    /// The action means of [`forward`](Self::forward) as ONNX operators on normalised frames
+    /// `x`, named as ML-Agents names an actor: the encoder at
+    /// `network_body.observation_encoder.processors.0`, the GLU block (when there is one) at
+    /// `network_body._body_endoder.seq_layers`, the mean at
+    /// `action_model._continuous_distribution.mu`. The value head is not exported (ML-Agents
+    /// exports the actor only).
+    pub(crate) fn onnx_mean(&self, g: &mut crate::onnx::Graph, x: &str) -> String {
+        use crate::onnx::Scope;
+        let body = Scope::root().child("network_body");
+        let processor = body.child("observation_encoder").child("processors.0");
+        let features = match &self.encoder {
+            Encoder::Simple(e) => e.onnx(g, &processor, x),
+            Encoder::Resnet(e) => e.onnx(g, &processor, x),
+            Encoder::Nature(e) => e.onnx(g, &processor, x),
+        };
+        let features = match &self.glu {
+            Some(glu) => glu.onnx(
+                g,
+                &body.child("_body_endoder").child("seq_layers"),
+                &features,
+            ),
+            None => features,
+        };
+        let mu = Scope::root()
+            .child("action_model")
+            .child("_continuous_distribution")
+            .child("mu");
+        g.linear(&mu, &features, &self.policy_head)
+    }
+
     /// Action means `[batch, 3]` and values `[batch]` of frames `[batch, 1, 86, 155]`
     /// (already scaled or normalised).
     pub fn forward(&self, frames: Tensor<B, 4>) -> (Tensor<B, 2>, Tensor<B, 1>) {

@@ -8,6 +8,7 @@ use rand_pcg::Pcg64Mcg;
 use super::conv::{StridedConv, StridedConvConfig};
 use super::simple::conv_out;
 use super::{orthogonal, RELU_GAIN};
+use crate::onnx::{Graph, Scope};
 
 /// Conv 8×8/4 → 32, conv 4×4/2 → 64, conv 3×3/1 → 64, FC → `hidden`, ReLU throughout.
 #[derive(Config, Debug)]
@@ -51,5 +52,23 @@ impl<B: Backend> NatureCnn<B> {
         let x = relu(self.conv2.forward(x)); // [batch, 64, 9, 17]
         let x = relu(self.conv3.forward(x)); // [batch, 64, 7, 15]
         relu(self.fc.forward(x.flatten::<2>(1, 3))) // [batch, 256]
+    }
+
+    /// [`forward`](Self::forward) as ONNX operators, named as ML-Agents'
+    /// `NatureVisualEncoder` (`conv_layers` 0–5, `dense` 0–1) at `scope`.
+    pub(crate) fn onnx(&self, g: &mut Graph, scope: &Scope, x: &str) -> String {
+        let convs = scope.child("conv_layers");
+        let mut x = x.to_string();
+        for (i, conv) in [&self.conv1, &self.conv2, &self.conv3]
+            .into_iter()
+            .enumerate()
+        {
+            x = conv.onnx(g, &convs.item(2 * i), &x);
+            x = g.op(&convs.item(2 * i + 1), "Relu", &[&x], vec![]);
+        }
+        let x = g.flatten(scope, &x, self.fc.weight.dims()[0]);
+        let dense = scope.child("dense");
+        let x = g.linear(&dense.item(0), &x, &self.fc);
+        g.op(&dense.item(1), "Relu", &[&x], vec![])
     }
 }

@@ -15,6 +15,7 @@ use rand_pcg::Pcg64Mcg;
 use super::conv::{StridedConv, StridedConvConfig};
 use super::simple::LEAKY_SLOPE;
 use super::{orthogonal, orthogonal_conv, RELU_GAIN};
+use crate::onnx::{Graph, Scope};
 
 /// Width of the first GLU layer.
 const GLU_WIDTH: usize = 1024;
@@ -48,6 +49,14 @@ impl<B: Backend> ResidualBlock<B> {
     fn forward(&self, x: Tensor<B, 4>) -> Tensor<B, 4> {
         let y = leaky_relu(self.conv1.forward(x.clone()), LEAKY_SLOPE);
         leaky_relu(self.conv2.forward(y) + x, LEAKY_SLOPE)
+    }
+
+    fn onnx(&self, g: &mut Graph, scope: &Scope, x: &str) -> String {
+        let y = g.conv2d(&scope.child("conv1"), x, &self.conv1);
+        let y = g.leaky_relu(scope, &y, LEAKY_SLOPE);
+        let y = g.conv2d(&scope.child("conv2"), &y, &self.conv2);
+        let sum = g.op(scope, "Add", &[&y, x], vec![]);
+        g.leaky_relu(scope, &sum, LEAKY_SLOPE)
     }
 }
 
@@ -132,5 +141,44 @@ impl<B: Backend> ResNetGlu<B> {
         let width = h.dims()[1] as f64;
         let gate = softmax(self.softmax_gate.forward(h.clone()), 1).mul_scalar(width);
         leaky_relu(self.projection.forward(h * gate), LEAKY_SLOPE)
+    }
+
+    /// [`forward`](Self::forward) as ONNX operators at `scope`, each layer under its field
+    /// name (`stem`, `stage1.0.conv1`, ..., `glu_feature`, `projection`).
+    pub(crate) fn onnx(&self, g: &mut Graph, scope: &Scope, x: &str) -> String {
+        let mut x = x.to_string();
+        let stages = [
+            ("stem", &self.stem, "stage1", &self.stage1),
+            ("down2", &self.down2, "stage2", &self.stage2),
+            ("down3", &self.down3, "stage3", &self.stage3),
+            ("down4", &self.down4, "stage4", &self.stage4),
+        ];
+        for (down_name, down, stage_name, blocks) in stages {
+            x = down.onnx(g, &scope.child(down_name), &x);
+            x = g.leaky_relu(scope, &x, LEAKY_SLOPE);
+            for (i, block) in blocks.iter().enumerate() {
+                x = block.onnx(g, &scope.child(&format!("{stage_name}.{i}")), &x);
+            }
+        }
+        let x = g.flatten(scope, &x, self.glu_feature.weight.dims()[0]);
+        let f = g.linear(&scope.child("glu_feature"), &x, &self.glu_feature);
+        let f = g.swish(scope, &f);
+        let gate = g.linear(&scope.child("glu_gate"), &x, &self.glu_gate);
+        let gate = g.op(scope, "Sigmoid", &[&gate], vec![]);
+        let product = g.op(scope, "Mul", &[&f, &gate], vec![]);
+        let h = g.linear(&scope.child("glu_output"), &product, &self.glu_output);
+        let logits = g.linear(&scope.child("softmax_gate"), &h, &self.softmax_gate);
+        let gate = g.op(
+            scope,
+            "Softmax",
+            &[&logits],
+            vec![crate::onnx::attr_int("axis", 1)],
+        );
+        let width = self.softmax_gate.weight.dims()[1];
+        let width = g.constant(scope.param("softmax_width"), &[1], &[width as f32]);
+        let gate = g.op(scope, "Mul", &[&gate, &width], vec![]);
+        let gated = g.op(scope, "Mul", &[&h, &gate], vec![]);
+        let y = g.linear(&scope.child("projection"), &gated, &self.projection);
+        g.leaky_relu(scope, &y, LEAKY_SLOPE)
     }
 }

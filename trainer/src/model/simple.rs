@@ -8,6 +8,7 @@ use rand_pcg::Pcg64Mcg;
 
 use super::conv::{StridedConv, StridedConvConfig};
 use super::{orthogonal, RELU_GAIN};
+use crate::onnx::{Graph, Scope};
 
 /// Negative slope of the LeakyReLUs (the seed's α).
 pub const LEAKY_SLOPE: f64 = 0.2;
@@ -59,5 +60,19 @@ impl<B: Backend> SimpleCnn<B> {
         let x = leaky_relu(self.conv2.forward(x), LEAKY_SLOPE); // [batch, 32, 9, 17]
         let x = x.flatten::<2>(1, 3); // [batch, 4896]
         leaky_relu(self.fc.forward(x), LEAKY_SLOPE) // [batch, 256]
+    }
+
+    /// [`forward`](Self::forward) as ONNX operators, named as ML-Agents'
+    /// `SimpleVisualEncoder` (`conv_layers` 0–3, `dense` 0–1) at `scope`.
+    pub(crate) fn onnx(&self, g: &mut Graph, scope: &Scope, x: &str) -> String {
+        let convs = scope.child("conv_layers");
+        let x = self.conv1.onnx(g, &convs.item(0), x);
+        let x = g.leaky_relu(&convs.item(1), &x, LEAKY_SLOPE);
+        let x = self.conv2.onnx(g, &convs.item(2), &x);
+        let x = g.leaky_relu(&convs.item(3), &x, LEAKY_SLOPE);
+        let x = g.flatten(scope, &x, self.fc.weight.dims()[0]);
+        let dense = scope.child("dense");
+        let x = g.linear(&dense.item(0), &x, &self.fc);
+        g.leaky_relu(&dense.item(1), &x, LEAKY_SLOPE)
     }
 }

@@ -3,6 +3,7 @@
 
 mod bench;
 mod eval;
+mod export;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -51,6 +52,8 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Track 1 evaluation of a checkpoint (or of every checkpoint of a run) at d = 5.
     Eval(eval::EvalArgs),
+    /// A checkpoint as the ONNX file the competition's build loads (ML-Agents 2.0's interface).
+    Export(export::ExportArgs),
     /// Learning curves of a run (success, return, curriculum distance, decisions/s) as a PNG.
     Plot(PlotArgs),
 }
@@ -187,6 +190,7 @@ fn main() -> Result<()> {
         Some(Command::Models) => models(),
         Some(Command::Bench(args)) => bench::run::<Backend>(&args),
         Some(Command::Eval(args)) => eval::run::<Backend>(&args),
+        Some(Command::Export(args)) => export::run::<Backend>(&args),
         Some(Command::Plot(args)) => plot(&args),
         None => train(cli.train, &given),
     }
