@@ -235,7 +235,7 @@ impl Graph {
 
     /// A burn `Conv2d` (its stride and padding as configured).
     pub fn conv2d<B: Backend>(&mut self, scope: &Scope, x: &str, conv: &Conv2d<B>) -> String {
-        let padding = match conv.padding.clone().into() {
+        let padding = match conv.padding.clone() {
             burn::nn::PaddingConfig2d::Explicit(top, left, bottom, right)
                 if top == left && left == bottom && bottom == right =>
             {
