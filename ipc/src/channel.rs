@@ -131,6 +131,14 @@ pub(crate) fn peer_alive(role: &str, pid: u32) -> bool {
     alive
 }
 
+/// The services of a run by role, and their names under `forage/<run>/`.
+pub const SERVICES: [(&str, &str); 4] = [
+    ("steps", "steps"),
+    ("actions", "actions"),
+    ("steps_ready", "steps-ready"),
+    ("actions_ready", "actions-ready"),
+];
+
 /// The four services of a run: steps and actions (publish-subscribe over byte slices aligned
 /// to 64), and an event for each so that the reader can sleep until there is something.
 pub(crate) struct Services {
@@ -146,6 +154,7 @@ impl Services {
         let pubsub = |what: &str| {
             node.service_builder(&service_name(run, what)?)
                 .publish_subscribe::<[u8]>()
+                // Clients in other languages open it with these same settings.
                 .payload_alignment(Alignment::new(crate::protocol::ALIGN).expect("power of two"))
                 // Nothing sent before a peer subscribes is kept: the handshake comes first.
                 .history_size(0)
@@ -163,11 +172,12 @@ impl Services {
                 .open_or_create()
                 .map_err(failed(format!("service forage/{run}/{what}")))
         };
+        let [steps, actions, steps_ready, actions_ready] = SERVICES.map(|(_, what)| what);
         Ok(Services {
-            steps: pubsub("steps")?,
-            actions: pubsub("actions")?,
-            steps_ready: event("steps-ready")?,
-            actions_ready: event("actions-ready")?,
+            steps: pubsub(steps)?,
+            actions: pubsub(actions)?,
+            steps_ready: event(steps_ready)?,
+            actions_ready: event(actions_ready)?,
         })
     }
 }

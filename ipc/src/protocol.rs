@@ -48,6 +48,17 @@ pub enum MessageKind {
 }
 
 impl MessageKind {
+    /// Its name in [`Description`].
+    pub fn name(self) -> &'static str {
+        match self {
+            MessageKind::Hello => "hello",
+            MessageKind::Step => "step",
+            MessageKind::Actions => "actions",
+            MessageKind::Rejected => "rejected",
+            MessageKind::Goodbye => "goodbye",
+        }
+    }
+
     /// The kind a header's `kind` field names, if any.
     pub fn from_u32(v: u32) -> Option<MessageKind> {
         Some(match v {
@@ -76,6 +87,16 @@ pub enum RejectReason {
 }
 
 impl RejectReason {
+    /// Its name in [`Description`].
+    pub fn name(self) -> &'static str {
+        match self {
+            RejectReason::Version => "version",
+            RejectReason::ArenaCount => "arena_count",
+            RejectReason::NonFiniteAction => "non_finite_action",
+            RejectReason::BadActions => "bad_actions",
+        }
+    }
+
     /// The reason a header's `reason` field names, if any.
     pub fn from_u32(v: u32) -> Option<RejectReason> {
         Some(match v {
@@ -143,6 +164,116 @@ impl Header {
 
 const _: () = assert!(std::mem::size_of::<Header>() == ALIGN);
 
+macro_rules! header_fields {
+    ($($field:ident: $dtype:literal $(* $count:literal)?),* $(,)?) => {
+        /// The header's fields with their offsets, for clients in other languages.
+        pub fn header_fields() -> Vec<Section> {
+            vec![$(Section {
+                name: stringify!($field),
+                dtype: $dtype,
+                offset: std::mem::offset_of!(Header, $field),
+                count: 1 $(* $count)?,
+            }),*]
+        }
+    };
+}
+header_fields!(
+    magic: "u32", version: "u32", kind: "u32", arena_count: "u32", height: "u32",
+    width: "u32", step: "u64", pid: "u32", reason: "u32", detail: "u32", part: "u32",
+    parts: "u32", reserved: "u32" * 3,
+);
+
+/// Everything a client in another language needs to speak the protocol for `shape`: constants,
+/// the header's fields, both messages' sections, the service and node names (`{run}` stands
+/// for the run name). `forage-sim protocol --json` prints it; the Python package reads it, so
+/// no layout is written down twice.
+#[derive(Debug, serde::Serialize)]
+pub struct Description {
+    /// [`MAGIC`].
+    pub magic: u32,
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// [`ALIGN`]: payload alignment of the services and of every section.
+    pub align: usize,
+    /// [`ACTION_DIMS`].
+    pub action_dims: usize,
+    /// The shape described.
+    pub arenas: usize,
+    /// Frame rows.
+    pub height: usize,
+    /// Frame columns.
+    pub width: usize,
+    /// The header's fields.
+    pub header: Vec<Section>,
+    /// [`MessageKind`] values by name.
+    pub kinds: Vec<(&'static str, u32)>,
+    /// [`RejectReason`] values by name.
+    pub reject_reasons: Vec<(&'static str, u32)>,
+    /// Bytes of a step message.
+    pub step_len: usize,
+    /// Its sections after the header.
+    pub step_sections: Vec<Section>,
+    /// Bytes of an action message.
+    pub action_len: usize,
+    /// Its one section after the header: `actions`, f32, arenas·[`ACTION_DIMS`].
+    pub action_sections: Vec<Section>,
+    /// Service names by role (`steps`, `actions`, `steps_ready`, `actions_ready`).
+    pub services: Vec<(&'static str, String)>,
+    /// Node names of the server and of a client.
+    pub roles: Vec<(&'static str, &'static str)>,
+}
+
+impl Description {
+    /// The shape described.
+    pub fn shape(&self) -> Shape {
+        Shape {
+            arenas: self.arenas,
+            height: self.height,
+            width: self.width,
+        }
+    }
+
+    /// The protocol of a batch of `shape`.
+    pub fn new(shape: Shape) -> Description {
+        let step = StepLayout::new(shape);
+        let actions = ActionLayout::new(shape.arenas);
+        use MessageKind::*;
+        use RejectReason::*;
+        Description {
+            magic: MAGIC,
+            version: PROTOCOL_VERSION,
+            align: ALIGN,
+            action_dims: ACTION_DIMS,
+            arenas: shape.arenas,
+            height: shape.height,
+            width: shape.width,
+            header: header_fields(),
+            kinds: [Hello, Step, Actions, Rejected, Goodbye]
+                .map(|k| (k.name(), k as u32))
+                .to_vec(),
+            reject_reasons: [Version, ArenaCount, NonFiniteAction, BadActions]
+                .map(|r| (r.name(), r as u32))
+                .to_vec(),
+            step_len: step.len,
+            step_sections: step.sections(),
+            action_len: actions.len,
+            action_sections: vec![Section {
+                name: "actions",
+                dtype: "f32",
+                offset: ALIGN,
+                count: ACTION_DIMS * shape.arenas,
+            }],
+            services: crate::channel::SERVICES
+                .map(|(role, what)| (role, format!("forage/{{run}}/{what}")))
+                .to_vec(),
+            roles: vec![
+                ("server", crate::channel::SERVER_ROLE),
+                ("client", crate::channel::CLIENT_ROLE),
+            ],
+        }
+    }
+}
+
 fn align(n: usize) -> usize {
     n.div_ceil(ALIGN) * ALIGN
 }
@@ -196,11 +327,30 @@ impl<'a> ColumnMaker<Slices<'a>> for Carve<&'a [u8]> {
     }
 }
 
-/// Adds up the columns' section sizes.
-struct ColumnsLen(usize);
-impl ColumnVisitor for ColumnsLen {
-    fn visit<T: Pod>(&mut self, _: &'static str, column: &[T]) {
-        self.0 += column_bytes::<T>(column.len());
+/// One section of a message: where it starts and what it holds.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct Section {
+    /// The column's name (`frames`, `actions`, a header field's name).
+    pub name: &'static str,
+    /// Element type: `u8`, `u32`, `u64` or `f32`.
+    pub dtype: &'static str,
+    /// Byte offset from the message's start.
+    pub offset: usize,
+    /// Elements.
+    pub count: usize,
+}
+
+/// Lays the column sections out one after another, after the header.
+struct ColumnSections(Vec<Section>, usize);
+impl ColumnVisitor for ColumnSections {
+    fn visit<T: Pod>(&mut self, name: &'static str, column: &[T]) {
+        self.0.push(Section {
+            name,
+            dtype: std::any::type_name::<T>(),
+            offset: self.1,
+            count: column.len(),
+        });
+        self.1 += column_bytes::<T>(column.len());
     }
 }
 
@@ -208,14 +358,32 @@ impl StepLayout {
     /// The layout for `shape`.
     pub fn new(shape: Shape) -> StepLayout {
         let n = shape.arenas;
-        let mut columns = ColumnsLen(0);
+        let mut columns = ColumnSections(Vec::new(), ALIGN);
         StepBuffers::new(n).columns().visit(&mut columns);
-        let frames = ALIGN + columns.0;
+        let frames = columns.1;
         StepLayout {
             shape,
             frames,
             len: frames + align(n * shape.height * shape.width),
         }
+    }
+
+    /// Every section after the header, in order: the columns, then `frames` (u8,
+    /// `arenas·height·width`). What another language's client reads the message by
+    /// (`forage-sim protocol`).
+    pub fn sections(&self) -> Vec<Section> {
+        let mut columns = ColumnSections(Vec::new(), ALIGN);
+        StepBuffers::new(self.shape.arenas)
+            .columns()
+            .visit(&mut columns);
+        let mut sections = columns.0;
+        sections.push(Section {
+            name: "frames",
+            dtype: "u8",
+            offset: self.frames,
+            count: self.frame_bytes(),
+        });
+        sections
     }
 
     /// Splits a step message's bytes into its sections, to be written.
@@ -344,6 +512,9 @@ mod tests {
         ]
         .map(|p| p - base);
         assert_eq!(starts, [64, 128, 192, 256, 320, 384, 448, 512, 576]);
+        // What other languages read by: the same offsets, in the same order.
+        let described: Vec<usize> = layout.sections().iter().map(|s| s.offset).collect();
+        assert_eq!(described, starts);
         *slots.header = Header::new(MessageKind::Step);
         slots.columns.rewards[4] = 20.0;
         slots.columns.episode_return[0] = -1.5;
@@ -367,6 +538,29 @@ mod tests {
         assert_eq!(c.condition, &[0, 0, 5, 0, 0]);
         assert_eq!(view.frames[5 * 86 * 155 - 1], 9);
         assert_eq!(view.frames.len(), 5 * 86 * 155);
+    }
+
+    #[test]
+    fn the_described_header_covers_every_byte_in_order() {
+        let size = |dtype: &str| match dtype {
+            "u32" | "f32" => 4,
+            "u64" => 8,
+            other => panic!("{other}"),
+        };
+        let mut at = 0;
+        for field in header_fields() {
+            assert_eq!(field.offset, at, "{}", field.name);
+            at += size(field.dtype) * field.count;
+        }
+        assert_eq!(at, std::mem::size_of::<Header>());
+        let d = Description::new(Shape {
+            arenas: 3,
+            height: 2,
+            width: 2,
+        });
+        assert_eq!(d.step_len, StepLayout::new(d.shape()).len);
+        assert_eq!(d.action_len, ActionLayout::new(3).len);
+        assert_eq!(d.kinds.len(), 5);
     }
 
     #[test]

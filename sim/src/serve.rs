@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 use forage_ipc::{ServeError, ServerBuilder, ServerCreateError, Shape, StepSlots};
 
 use crate::render::{RenderConfig, RenderError, Renderer};
-use crate::{ArenaBatch, BatchConfig, BatchError, ConditionSchedule, StepError};
+use crate::{ArenaBatch, BatchConfig, BatchError, ConditionSchedule, CurriculumMode, StepError};
 
 /// What [`serve`] serves. Every field's default is the `forage-sim` flag's.
 #[derive(Clone, Debug)]
@@ -27,6 +27,9 @@ pub struct ServeConfig {
     pub seed: u64,
     /// The arenas' conditions. Default: all normal.
     pub conditions: ConditionSchedule,
+    /// The target distance: grown by the training curriculum, or fixed (evaluation).
+    /// Default [`CurriculumMode::default`] (training).
+    pub curriculum: CurriculumMode,
     /// Run name: the services are `forage/<run>/...`. Default `forage`.
     pub run: String,
     /// Physics threads. Default 1.
@@ -50,6 +53,7 @@ impl Default for ServeConfig {
             arenas: 64,
             seed: 0,
             conditions: ConditionSchedule::default(),
+            curriculum: CurriculumMode::default(),
             run: "forage".into(),
             threads: 1,
             spin: false,
@@ -161,6 +165,7 @@ fn parts(config: &ServeConfig) -> Result<Vec<Part>, ServeLoopError> {
             first_arena: p * size,
             seed: config.seed,
             conditions: config.conditions.clone(),
+            curriculum: config.curriculum.clone(),
             threads: config.threads,
             ..BatchConfig::default()
         })?;

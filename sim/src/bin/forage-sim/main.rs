@@ -63,6 +63,13 @@ enum Command {
     Serve(serve::ServeArgs),
     /// A client of a running server: random actions, decisions/s and round-trip latency.
     Client(serve::ClientArgs),
+    /// The shared-memory protocol for a batch as JSON (constants, header fields, message
+    /// sections, service names): what clients in other languages read it by.
+    Protocol {
+        /// Arenas in the batch.
+        #[arg(long, default_value_t = 64)]
+        envs: usize,
+    },
 }
 
 #[derive(clap::Args)]
@@ -199,6 +206,16 @@ fn main() -> Result<()> {
         }),
         Some(Command::Bench(args)) => run_physics_bench(&args),
         Some(Command::Info { backend, json }) => run_info(backend, json),
+        Some(Command::Protocol { envs }) => {
+            let camera = forage_sim::camera::CameraConfig::default();
+            let shape = forage_ipc::Shape {
+                arenas: envs,
+                height: camera.height as usize,
+                width: camera.width as usize,
+            };
+            println!("{}", serde_json::to_string_pretty(&forage_ipc::Description::new(shape))?);
+            Ok(())
+        }
         Some(Command::Snapshot(args)) => run_snapshot(&args, render(args.renderer, args.backend)),
         Some(Command::Record(args)) => run_record(&args, render(args.renderer, args.backend)),
     }

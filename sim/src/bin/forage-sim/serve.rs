@@ -3,13 +3,13 @@
 
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use forage_ipc::{ClientBuilder, RecvError};
 use forage_sim::bench::RenderBenchResult;
 use forage_sim::render::{BackendChoice, RenderConfig, RendererChoice};
 use forage_sim::serve::ServeConfig;
 use forage_sim::wanderer::Wanderer;
-use forage_sim::ConditionSchedule;
+use forage_sim::{ConditionSchedule, CurriculumMode};
 
 /// What `forage-sim` serves.
 #[derive(clap::Args, Clone)]
@@ -26,6 +26,10 @@ pub struct ServeArgs {
     /// Run name: services are `forage/<run>/...`, so several pairs can share a host.
     #[arg(long, default_value = "forage")]
     pub run: String,
+    /// Hold every target at this distance, as an evaluation does (the competition scores at 5)
+    /// [default: the training curriculum grows it].
+    #[arg(long)]
+    pub distance: Option<f32>,
     /// Physics threads.
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
@@ -58,6 +62,13 @@ impl ServeArgs {
             arenas: self.envs,
             seed: self.seed,
             conditions: ConditionSchedule::parse(&self.condition).context("--condition")?,
+            curriculum: match self.distance {
+                Some(distance) if distance.is_finite() && distance > 0.0 => {
+                    CurriculumMode::Evaluation { distance }
+                }
+                Some(distance) => bail!("--distance {distance}: expected a positive number"),
+                None => CurriculumMode::default(),
+            },
             run: self.run.clone(),
             threads: self.threads,
             spin: self.spin,
