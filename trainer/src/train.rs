@@ -309,6 +309,11 @@ impl<B: AutodiffBackend> Trainer<B> {
         Ok(taken)
     }
 
+    /// Scales the policy head's weights by `factor` (see [`Policy::scale_policy_head`]).
+    pub fn scale_policy_head(&mut self, factor: f64) {
+        self.model = self.model.clone().scale_policy_head(factor);
+    }
+
     /// Writes a checkpoint of the learner and of the arenas' state `env` (from
     /// [`VecEnv::save_state`]) to `path`.
     pub fn save(&self, path: &std::path::Path, env: Option<String>) -> Result<(), CheckpointError> {

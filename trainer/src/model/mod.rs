@@ -167,6 +167,9 @@ pub(crate) fn orthogonal_conv<B: Backend>(
     conv
 }
 
+/// The policy head's orthogonal gain (CleanRL's 0.01: every action mean starts near 0).
+pub const POLICY_HEAD_GAIN: f64 = 0.01;
+
 /// √2, the gain of layers followed by a (leaky) rectifier.
 pub(crate) const RELU_GAIN: f64 = std::f64::consts::SQRT_2;
 
@@ -192,7 +195,13 @@ impl PolicyConfig {
         Policy {
             encoder,
             glu,
-            policy_head: orthogonal(self.hidden, self.action_dims, 0.01, device, rng),
+            policy_head: orthogonal(
+                self.hidden,
+                self.action_dims,
+                POLICY_HEAD_GAIN,
+                device,
+                rng,
+            ),
             value_head: orthogonal(self.hidden, 1, 1.0, device, rng),
             log_std: Param::from_tensor(log_std),
         }
@@ -274,6 +283,14 @@ impl<B: Backend> Policy<B> {
             .child("_continuous_distribution")
             .child("mu");
         g.linear(&mu, &features, &self.policy_head)
+    }
+
+    /// This network with its policy head's weights times `factor` (an untrained network
+    /// whose actions are not all near 0: `forage-train init --policy-head-gain`).
+    pub fn scale_policy_head(mut self, factor: f64) -> Self {
+        let weight = self.policy_head.weight.val().mul_scalar(factor).detach();
+        self.policy_head.weight = Param::from_tensor(weight);
+        self
     }
 
     /// Action means `[batch, 3]` and values `[batch]` of frames `[batch, 1, 86, 155]`

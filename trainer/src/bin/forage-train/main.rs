@@ -19,7 +19,7 @@ use forage_sim::{BatchConfig, ConditionSchedule, CurriculumMode};
 use forage_train::checkpoint;
 use forage_train::env::{EnvError, InProcessEnv, IpcEnv, VecEnv};
 use forage_train::mlagents::{self, TrainerSettings};
-use forage_train::model::{ModelKind, PolicyConfig};
+use forage_train::model::{ModelKind, PolicyConfig, POLICY_HEAD_GAIN};
 use forage_train::ppo::PpoConfig;
 use forage_train::tensorboard::EventWriter;
 use forage_train::train::{IterationStats, TrainError, Trainer};
@@ -52,10 +52,56 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Track 1 evaluation of a checkpoint (or of every checkpoint of a run) at d = 5.
     Eval(eval::EvalArgs),
+    /// A step-0 checkpoint of a freshly initialised network: evaluate or export it before
+    /// training (a random-policy baseline, a check of the submission path).
+    Init(InitArgs),
     /// A checkpoint as the ONNX file the competition's build loads (ML-Agents 2.0's interface).
     Export(export::ExportArgs),
     /// Learning curves of a run (success, return, curriculum distance, decisions/s) as a PNG.
     Plot(PlotArgs),
+}
+
+#[derive(clap::Args)]
+struct InitArgs {
+    /// The network.
+    #[arg(long, value_enum, default_value_t = ModelKind::SimpleGluNorm)]
+    model: ModelKind,
+    /// Seed of the weights.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Orthogonal gain of the policy head (CleanRL's 0.01 starts every action near 0; a
+    /// larger one gives an untrained agent that moves).
+    #[arg(long, default_value_t = POLICY_HEAD_GAIN)]
+    policy_head_gain: f64,
+    /// The checkpoint file.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn init(args: &InitArgs) -> Result<()> {
+    if !(args.policy_head_gain.is_finite() && args.policy_head_gain >= 0.0) {
+        bail!(
+            "--policy-head-gain {}: expected a finite number ≥ 0",
+            args.policy_head_gain
+        );
+    }
+    let device = Default::default();
+    let model = PolicyConfig::new(args.model);
+    let camera = forage_sim::camera::CameraConfig::default();
+    let frame = [camera.height as usize, camera.width as usize];
+    let ppo = PpoConfig::new();
+    let mut trainer = Trainer::<Backend>::new(model, ppo, 1, frame, args.seed, &device)?;
+    // The head is built with gain POLICY_HEAD_GAIN; orthogonal weights scale linearly.
+    trainer.scale_policy_head(args.policy_head_gain / POLICY_HEAD_GAIN);
+    trainer.save(&args.out, None)?;
+    println!(
+        "{}: untrained {} (seed {}, policy head gain {}), step 0",
+        args.out.display(),
+        args.model.name(),
+        args.seed,
+        args.policy_head_gain
+    );
+    Ok(())
 }
 
 #[derive(clap::Args)]
@@ -191,6 +237,7 @@ fn main() -> Result<()> {
         Some(Command::Bench(args)) => bench::run::<Backend>(&args),
         Some(Command::Eval(args)) => eval::run::<Backend>(&args),
         Some(Command::Export(args)) => export::run::<Backend>(&args),
+        Some(Command::Init(args)) => init(&args),
         Some(Command::Plot(args)) => plot(&args),
         None => train(cli.train, &given),
     }
