@@ -1,0 +1,121 @@
+"""`forage-train export`: the file the competition's build loads, checked with onnx and run with
+onnxruntime against forage's own actions on frames forage rendered."""
+
+from __future__ import annotations
+
+import subprocess
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+
+from conftest import run
+
+OUTPUTS = [
+    "version_number",
+    "memory_size",
+    "continuous_actions",
+    "continuous_action_output_shape",
+    "deterministic_continuous_actions",
+]
+MODELS = ["simple", "simple-norm", "simple-glu", "simple-glu-norm", "resnet-glu", "nature"]
+
+
+@pytest.fixture(scope="module")
+def exported(train, checkpoints, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("onnx")
+    files = {}
+    for model in MODELS:
+        onnx_path, probe = folder / f"{model}.onnx", folder / f"{model}.npz"
+        run(train, "export", "--checkpoint", str(checkpoints[model]), "--out", str(onnx_path),
+            "--probe", str(probe), "--probe-frames", "64")
+        files[model] = (onnx_path, np.load(probe))
+    return files
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_the_file_passes_the_checker_at_opset_9(exported, model):
+    path, _ = exported[model]
+    m = onnx.load(path)
+    onnx.checker.check_model(m, full_check=True)
+    assert m.ir_version == 4
+    assert [(o.domain, o.version) for o in m.opset_import] == [("", 9)]
+    inferred = onnx.shape_inference.infer_shapes(m, strict_mode=True)
+    dims = {
+        o.name: [d.dim_param or d.dim_value for d in o.type.tensor_type.shape.dim]
+        for o in inferred.graph.output
+    }
+    assert list(dims) == OUTPUTS
+    assert dims["continuous_actions"] == ["batch", 3]
+    assert dims["deterministic_continuous_actions"] == ["batch", 3]
+    (obs,) = m.graph.input
+    assert obs.name == "obs_0"
+    assert [d.dim_param or d.dim_value for d in obs.type.tensor_type.shape.dim] == ["batch", 1, 86, 155]
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_onnxruntime_acts_as_forage_does_on_forage_frames(exported, model):
+    path, probe = exported[model]
+    frames, mean = probe["frames"], probe["mean"]
+    assert frames.shape == (64, 1, 86, 155) and frames.dtype == np.uint8
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    outs = dict(zip(OUTPUTS, session.run(OUTPUTS, {"obs_0": frames.astype(np.float32) / 255})))
+    expected = np.clip(mean, -1, 1)
+    # The actions vary from frame to frame and some are clipped: the comparison is not of zeros.
+    assert np.abs(mean).max() > 0.05, np.abs(mean).max()
+    assert expected.std(axis=0).min() > 1e-3
+    np.testing.assert_allclose(outs["deterministic_continuous_actions"], expected, atol=1e-4, rtol=0)
+    assert outs["version_number"].tolist() == [3.0]
+    assert outs["memory_size"].tolist() == [0.0]
+    assert outs["continuous_action_output_shape"].tolist() == [3.0]
+    assert outs["continuous_actions"].shape == (64, 3)
+
+
+def test_sampled_actions_have_the_policys_mean_and_spread(exported):
+    path, probe = exported["simple-glu-norm"]
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    frame = probe["frames"][:1].astype(np.float32) / 255
+    (samples,) = session.run(["continuous_actions"], {"obs_0": np.repeat(frame, 20000, axis=0)})
+    mu, sigma = probe["mean"][0], np.exp(probe["log_std"])
+    # What the build's agent gets: clip(mu + sigma·z, -1, 1), z standard normal.
+    reference = np.clip(mu + sigma * np.random.default_rng(0).standard_normal((200000, 3)), -1, 1)
+    np.testing.assert_allclose(samples.mean(axis=0), reference.mean(axis=0), atol=0.02)
+    np.testing.assert_allclose(samples.std(axis=0), reference.std(axis=0), atol=0.02)
+    assert samples.min() == -1.0 and samples.max() == 1.0, "the clip applies"
+
+
+def test_names_follow_ml_agents_export(exported):
+    m = onnx.load(exported["simple-glu-norm"][0])
+    weights = {t.name for t in m.graph.initializer}
+    assert "network_body.observation_encoder.processors.0.conv_layers.0.weight" in weights
+    assert "network_body._body_endoder.seq_layers.0.weight" in weights
+    assert "action_model._continuous_distribution.mu.weight" in weights
+    nodes = [n.name for n in m.graph.node]
+    assert "/network_body/observation_encoder/processors.0/conv_layers/conv_layers.0/Conv" in nodes
+
+
+@pytest.mark.parametrize(
+    "content, expected",
+    [
+        (b"not a checkpoint at all", "is not a forage checkpoint"),
+        (b"FORAGECK\x01\x00\x00\x00" + b"\x00" * 4, "truncated or corrupt"),
+    ],
+)
+def test_a_corrupt_or_unknown_checkpoint_is_refused(train, tmp_path, content, expected):
+    bad = tmp_path / "bad.ckpt"
+    bad.write_bytes(content)
+    out = tmp_path / "agent.onnx"
+    done = subprocess.run([train, "export", "--checkpoint", str(bad), "--out", str(out)], capture_output=True, text=True)
+    assert done.returncode != 0
+    assert expected in done.stderr and str(bad) in done.stderr, done.stderr
+    assert not out.exists()
+
+
+def test_a_truncated_checkpoint_is_refused(train, checkpoints, tmp_path):
+    whole = checkpoints["simple"].read_bytes()
+    cut = tmp_path / "cut.ckpt"
+    cut.write_bytes(whole[: len(whole) // 2])
+    done = subprocess.run([train, "export", "--checkpoint", str(cut), "--out", str(tmp_path / "a.onnx")],
+                          capture_output=True, text=True)
+    assert done.returncode != 0 and "truncated or corrupt" in done.stderr, done.stderr
