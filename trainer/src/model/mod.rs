@@ -195,13 +195,7 @@ impl PolicyConfig {
         Policy {
             encoder,
             glu,
-            policy_head: orthogonal(
-                self.hidden,
-                self.action_dims,
-                POLICY_HEAD_GAIN,
-                device,
-                rng,
-            ),
+            policy_head: orthogonal(self.hidden, self.action_dims, POLICY_HEAD_GAIN, device, rng),
             value_head: orthogonal(self.hidden, 1, 1.0, device, rng),
             log_std: Param::from_tensor(log_std),
         }

@@ -213,7 +213,10 @@ fn main() -> Result<()> {
                 height: camera.height as usize,
                 width: camera.width as usize,
             };
-            println!("{}", serde_json::to_string_pretty(&forage_ipc::Description::new(shape))?);
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&forage_ipc::Description::new(shape))?
+            );
             Ok(())
         }
         Some(Command::Snapshot(args)) => run_snapshot(&args, render(args.renderer, args.backend)),
