@@ -165,3 +165,42 @@ fn leaving_the_origin_with_the_target_behind_runs_the_clock_at_full_speed() {
     // until 5 s: 250 - 8 = 242 more ticks, 258 in all = decision 52 (ceil(258 / 5)).
     assert_eq!(ended, Some(52));
 }
+
+#[test]
+fn a_held_end_stays_where_the_trial_ended_until_the_next_trial_starts() {
+    let n = 8;
+    let (mut held, mut plain) = (
+        batch(eval_at(1.0, n, TaskConfig::default())),
+        batch(eval_at(1.0, n, TaskConfig::default())),
+    );
+    let start = held.arenas()[0].position();
+    let (mut out, mut plain_out) = (StepBuffers::new(n), StepBuffers::new(n));
+    let mut ended_seen = 0;
+    for _ in 0..40 {
+        let actions: Vec<[f32; 3]> = held.arenas().iter().map(common::walk_to_target).collect();
+        let ended = held
+            .step_holding_ends(&actions, &mut out.as_outputs())
+            .unwrap();
+        assert_eq!(ended, (0..n).any(|i| out.done(i)));
+        for i in (0..n).filter(|&i| out.done(i)) {
+            let arena = &held.arenas()[i];
+            // At the target, not back at the start.
+            assert!(out.success[i] == 1, "arena {i} walked to its target");
+            assert!(
+                (arena.position() - start).length() > 0.3,
+                "arena {i} is held"
+            );
+            assert!((arena.position() - arena.target()).length() < 0.6);
+            ended_seen += 1;
+        }
+        held.start_held_trials(&mut out.as_outputs());
+        for i in (0..n).filter(|&i| out.done(i)) {
+            assert_eq!(held.arenas()[i].position(), start, "arena {i} starts again");
+        }
+        // The two halves together are `step`: the same arenas, the same columns.
+        plain.step(&actions, &mut plain_out.as_outputs()).unwrap();
+        assert_eq!(held.state(), plain.state());
+        assert_eq!(out.columns(), plain_out.columns());
+    }
+    assert!(ended_seen >= n, "{ended_seen} trials ended");
+}

@@ -122,6 +122,7 @@ fn frames_over_ipc_equal_the_in_process_renderers() {
         let view = got.view();
         assert_eq!(view.header.step, step);
         assert!(view.frames == frames, "step {step}: frames differ");
+        assert!(got.final_frames().is_none(), "not asked for");
         // All eight per-arena columns: rewards, episode return and length, distance,
         // terminated, truncated, success, condition.
         assert_eq!(view.columns, out.columns(), "step {step}: columns differ");
@@ -131,6 +132,64 @@ fn frames_over_ipc_equal_the_in_process_renderers() {
     assert!(
         successes > 0 && ended > 0,
         "the run should end trials: {successes} successes, {ended} episodes"
+    );
+}
+
+#[test]
+fn final_frames_are_the_views_ended_trials_ended_on() {
+    let (n, seed) = (4, 9);
+    let run = run_name("final");
+    let _server = serve_with(&run, n, seed, &["--distance", "1.5"]);
+    let mut client = ClientBuilder::new(&run)
+        .final_frames(true)
+        .timeout(Duration::from_secs(60))
+        .connect()
+        .expect("connecting to the server");
+    let mut batch = ArenaBatch::new(BatchConfig {
+        num_arenas: n,
+        seed,
+        curriculum: forage_sim::CurriculumMode::Evaluation { distance: 1.5 },
+        ..BatchConfig::default()
+    })
+    .unwrap();
+    let mut renderer = Renderer::new(RenderConfig::default(), &batch).unwrap();
+    let bytes = renderer.frame_bytes();
+    let (mut frames, mut last_views) = (vec![0u8; n * bytes], vec![0u8; n * bytes]);
+    let mut out = StepBuffers::new(n);
+    drop(client.recv().unwrap());
+    let mut compared = 0;
+    for step in 1..=80 {
+        let actions: Vec<[f32; 3]> = batch.arenas().iter().map(common::walk_to_target).collect();
+        client.send(&actions).unwrap();
+        let got = client.recv().unwrap();
+        // In process: the view each arena has where its trial ended, then the next trials.
+        let ended = batch
+            .step_holding_ends(&actions, &mut out.as_outputs())
+            .unwrap();
+        if ended {
+            renderer.render(&batch, &mut last_views).unwrap();
+        }
+        batch.start_held_trials(&mut out.as_outputs());
+        renderer.render(&batch, &mut frames).unwrap();
+        assert!(got.frames() == frames, "step {step}: frames differ");
+        assert_eq!(got.columns(), out.columns(), "step {step}");
+        let final_frames = got.final_frames().expect("asked for");
+        for i in (0..n).filter(|&i| out.done(i)) {
+            let arena = i * bytes..(i + 1) * bytes;
+            assert!(
+                final_frames[arena.clone()] == last_views[arena.clone()],
+                "step {step}, arena {i}: the final frame differs"
+            );
+            assert!(
+                final_frames[arena.clone()] != frames[arena],
+                "step {step}, arena {i}: the final frame is the next trial's first"
+            );
+            compared += 1;
+        }
+    }
+    assert!(
+        compared >= 8,
+        "trials ended: {compared} final frames compared"
     );
 }
 

@@ -132,6 +132,7 @@ pub struct ClientBuilder {
     timeout: Duration,
     spin: bool,
     version: u32,
+    flags: u32,
 }
 
 impl ClientBuilder {
@@ -143,7 +144,15 @@ impl ClientBuilder {
             timeout: Duration::from_secs(30),
             spin: false,
             version: PROTOCOL_VERSION,
+            flags: 0,
         }
+    }
+
+    /// Ask for the final frames of ended trials (`ReceivedStep::final_frames`; costs the
+    /// server one more render on steps where a trial ends). Default false.
+    pub fn final_frames(mut self, on: bool) -> Self {
+        self.flags = if on { crate::protocol::FINAL_FRAMES } else { 0 };
+        self
     }
 
     /// Arenas the client expects; 0 accepts any. Default 0.
@@ -215,6 +224,7 @@ impl ClientBuilder {
             *bytemuck::from_bytes_mut::<Header>(hello.payload_mut()) = Header {
                 version: self.version,
                 arena_count: self.expected_arenas as u32,
+                flags: self.flags,
                 ..Header::new(MessageKind::Hello)
             };
             hello.send().map_err(|e| ipc(failed("hello")(e)))?;
@@ -336,6 +346,14 @@ impl ReceivedStep {
     /// Every frame, `[arenas, height, width]` u8, frame-major.
     pub fn frames(&self) -> &[u8] {
         self.view().frames
+    }
+
+    /// The final frames of the trials that ended on this step, at their arenas' places, when
+    /// the client asked for them ([`ClientBuilder::final_frames`]); `None` otherwise. Only the
+    /// arenas whose `terminated` or `truncated` is set hold one.
+    pub fn final_frames(&self) -> Option<&[u8]> {
+        let view = self.view();
+        (view.header.flags & crate::protocol::FINAL_FRAMES != 0).then_some(view.final_frames)
     }
 
     /// The per-arena results of the step.

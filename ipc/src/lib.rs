@@ -25,5 +25,7 @@ pub mod server;
 
 pub use client::{Client, ClientBuilder, ConnectError, ReceivedStep, RecvError, SendError};
 pub use columns::{StepBuffers, StepColumns, StepOutputs, StepResults};
-pub use protocol::{Description, Shape, StepSlots, StepView, ACTION_DIMS, PROTOCOL_VERSION};
+pub use protocol::{
+    Description, Shape, StepSlots, StepView, ACTION_DIMS, FINAL_FRAMES, PROTOCOL_VERSION,
+};
 pub use server::{Actions, ServeError, Server, ServerBuilder, ServerCreateError};

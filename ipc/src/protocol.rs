@@ -7,6 +7,7 @@
 //! | [`Header`] | 64 bytes | 1 |
 //! | the [`StepColumns`] in field order: rewards, episode returns, episode lengths, curriculum distance, terminated, truncated, success, condition code | f32, f32, u32, f32, u8, u8, u8, u8 | N each |
 //! | frames, frame-major, row-major (an `[N, 1, height, width]` u8 tensor) | u8 | N·height·width |
+//! | final frames: the view each trial that ended on this step ended on, at its arena's place (Gymnasium's `final_obs`); written only for a client whose hello set [`FINAL_FRAMES`], and only where the trial ended | u8 | N·height·width |
 //!
 //! Every section starts on a 64-byte boundary. An action message is a [`Header`] followed by
 //! N·[`ACTION_DIMS`] f32. Both layouts are computed in one place, [`StepLayout`] and
@@ -23,8 +24,12 @@ use crate::columns::{
 
 /// First word of every message: "FRG2" little-endian.
 pub const MAGIC: u32 = u32::from_le_bytes(*b"FRG2");
-/// Bumped whenever a layout or the handshake changes.
-pub const PROTOCOL_VERSION: u32 = 3;
+/// Bumped whenever a layout or the handshake changes (4: the final frames and `flags`).
+pub const PROTOCOL_VERSION: u32 = 4;
+/// A [`Header::flags`] bit of a hello: "send me the final frames of ended trials". The
+/// server renders each ended trial's last view into the step's final-frames section before it
+/// starts the next trial (one more render of the batch on steps where a trial ends).
+pub const FINAL_FRAMES: u32 = 1;
 /// Floats of one arena's action: `[strafe, forward, yaw]`, as `ArenaBatch::step` takes them.
 pub const ACTION_DIMS: usize = 3;
 /// Every section of a message starts on this boundary.
@@ -140,8 +145,11 @@ pub struct Header {
     /// Parts the run's arenas are served in: 1 in lock-step, 2 in split mode (`--split 2`),
     /// where the simulator steps one part while the client works on the other.
     pub parts: u32,
+    /// Bits such as [`FINAL_FRAMES`]: in a hello, what the client asks for; in a step, what
+    /// the server fills.
+    pub flags: u32,
     /// Zero; room for fields of later versions.
-    pub reserved: [u32; 3],
+    pub reserved: [u32; 2],
 }
 
 impl Header {
@@ -180,7 +188,7 @@ macro_rules! header_fields {
 header_fields!(
     magic: "u32", version: "u32", kind: "u32", arena_count: "u32", height: "u32",
     width: "u32", step: "u64", pid: "u32", reason: "u32", detail: "u32", part: "u32",
-    parts: "u32", reserved: "u32" * 3,
+    parts: "u32", flags: "u32", reserved: "u32" * 2,
 );
 
 /// Everything a client in another language needs to speak the protocol for `shape`: constants,
@@ -209,6 +217,8 @@ pub struct Description {
     pub kinds: Vec<(&'static str, u32)>,
     /// [`RejectReason`] values by name.
     pub reject_reasons: Vec<(&'static str, u32)>,
+    /// [`Header::flags`] bits by name ([`FINAL_FRAMES`]).
+    pub flags: Vec<(&'static str, u32)>,
     /// Bytes of a step message.
     pub step_len: usize,
     /// Its sections after the header.
@@ -254,6 +264,7 @@ impl Description {
             reject_reasons: [Version, ArenaCount, NonFiniteAction, BadActions]
                 .map(|r| (r.name(), r as u32))
                 .to_vec(),
+            flags: vec![("final_frames", FINAL_FRAMES)],
             step_len: step.len,
             step_sections: step.sections(),
             action_len: actions.len,
@@ -364,8 +375,12 @@ impl StepLayout {
         StepLayout {
             shape,
             frames,
-            len: frames + align(n * shape.height * shape.width),
+            len: frames + 2 * align(n * shape.height * shape.width),
         }
+    }
+
+    fn final_frames(&self) -> usize {
+        self.frames + align(self.frame_bytes())
     }
 
     /// Every section after the header, in order: the columns, then `frames` (u8,
@@ -383,6 +398,12 @@ impl StepLayout {
             offset: self.frames,
             count: self.frame_bytes(),
         });
+        sections.push(Section {
+            name: "final_frames",
+            dtype: "u8",
+            offset: self.final_frames(),
+            count: self.frame_bytes(),
+        });
         sections
     }
 
@@ -393,7 +414,8 @@ impl StepLayout {
     pub fn split_mut<'a>(&self, bytes: &'a mut [u8]) -> StepSlots<'a> {
         assert_eq!(bytes.len(), self.len, "step message length");
         let (head, rest) = bytes.split_at_mut(ALIGN);
-        let (columns, frames) = rest.split_at_mut(self.frames - ALIGN);
+        let (columns, rest) = rest.split_at_mut(self.frames - ALIGN);
+        let (frames, final_frames) = rest.split_at_mut(self.final_frames() - self.frames);
         StepSlots {
             header: bytemuck::from_bytes_mut(head),
             columns: StepColumns::build(&mut Carve {
@@ -401,6 +423,7 @@ impl StepLayout {
                 arenas: self.shape.arenas,
             }),
             frames: &mut frames[..self.frame_bytes()],
+            final_frames: &mut final_frames[..self.frame_bytes()],
         }
     }
 
@@ -414,6 +437,7 @@ impl StepLayout {
                 arenas: self.shape.arenas,
             }),
             frames: &bytes[self.frames..][..self.frame_bytes()],
+            final_frames: &bytes[self.final_frames()..][..self.frame_bytes()],
         }
     }
 
@@ -430,6 +454,8 @@ pub struct StepSlots<'a> {
     pub columns: StepOutputs<'a>,
     /// Every frame, frame-major, row-major.
     pub frames: &'a mut [u8],
+    /// The final frames of ended trials (see the module's table), same layout.
+    pub final_frames: &'a mut [u8],
 }
 
 /// A step message's sections, read in place (the client's side).
@@ -441,6 +467,9 @@ pub struct StepView<'a> {
     pub columns: StepResults<'a>,
     /// Every frame, frame-major, row-major.
     pub frames: &'a [u8],
+    /// The final frames of ended trials, where the header's `flags` has [`FINAL_FRAMES`] and
+    /// the arena's trial ended on this step; stale bytes elsewhere.
+    pub final_frames: &'a [u8],
 }
 
 /// Byte layout of an action message: the header, then `arenas` actions.
@@ -493,7 +522,7 @@ mod tests {
         });
         // Header, eight column sections of one 64-byte block each (5 arenas), the frames.
         assert_eq!(layout.frames, 9 * ALIGN);
-        assert_eq!(layout.len, layout.frames + align(5 * 86 * 155));
+        assert_eq!(layout.len, layout.frames + 2 * align(5 * 86 * 155));
 
         let mut words = aligned(layout.len);
         let bytes = &mut bytemuck::cast_slice_mut(&mut words)[..layout.len];
@@ -509,9 +538,14 @@ mod tests {
             slots.columns.success.as_ptr() as usize,
             slots.columns.condition.as_ptr() as usize,
             slots.frames.as_ptr() as usize,
+            slots.final_frames.as_ptr() as usize,
         ]
         .map(|p| p - base);
-        assert_eq!(starts, [64, 128, 192, 256, 320, 384, 448, 512, 576]);
+        let after_frames = 576 + align(5 * 86 * 155);
+        assert_eq!(
+            starts,
+            [64, 128, 192, 256, 320, 384, 448, 512, 576, after_frames]
+        );
         // What other languages read by: the same offsets, in the same order.
         let described: Vec<usize> = layout.sections().iter().map(|s| s.offset).collect();
         assert_eq!(described, starts);
@@ -525,6 +559,7 @@ mod tests {
         slots.columns.success[4] = 1;
         slots.columns.condition[2] = 5;
         slots.frames[5 * 86 * 155 - 1] = 9;
+        slots.final_frames[0] = 7;
         let view = layout.split(bytes);
         let c = view.columns;
         assert_eq!(view.header.kind(), Some(MessageKind::Step));
@@ -538,6 +573,11 @@ mod tests {
         assert_eq!(c.condition, &[0, 0, 5, 0, 0]);
         assert_eq!(view.frames[5 * 86 * 155 - 1], 9);
         assert_eq!(view.frames.len(), 5 * 86 * 155);
+        assert_eq!(
+            (view.final_frames[0], view.final_frames.len()),
+            (7, 5 * 86 * 155)
+        );
+        assert_eq!(view.frames[0], 0, "the sections do not overlap");
     }
 
     #[test]

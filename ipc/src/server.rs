@@ -153,6 +153,7 @@ impl ServerBuilder {
             action_layout,
             parts: self.parts,
             client: None,
+            client_flags: 0,
             step: 0,
             part_steps: vec![0; self.parts],
             awaiting: vec![false; self.parts],
@@ -175,6 +176,8 @@ pub struct Server {
     parts: usize,
     /// The connected client's pid.
     client: Option<u32>,
+    /// What the current client's hello asked for (its `flags`, of those this server knows).
+    client_flags: u32,
     /// Action messages taken from the current client.
     step: u64,
     /// Per part: decisions stepped for the current client.
@@ -236,6 +239,12 @@ impl Server {
         self.client
     }
 
+    /// Whether the current client asked for the final frames of ended trials (its hello's
+    /// [`FINAL_FRAMES`](crate::FINAL_FRAMES) flag): the step messages then carry them.
+    pub fn wants_final_frames(&self) -> bool {
+        self.client_flags & crate::protocol::FINAL_FRAMES != 0
+    }
+
     /// Action messages taken from the current client (batch steps, or part steps in split
     /// mode).
     pub fn step(&self) -> u64 {
@@ -266,6 +275,7 @@ impl Server {
                 continue;
             }
             self.client = Some(header.pid);
+            self.client_flags = header.flags & crate::protocol::FINAL_FRAMES;
             self.step = 0;
             self.part_steps.fill(0);
             self.awaiting.fill(false);
@@ -305,6 +315,7 @@ impl Server {
             height: shape.height as u32,
             width: shape.width as u32,
             parts: self.parts as u32,
+            flags: self.client_flags,
             ..Header::new(kind)
         }
     }

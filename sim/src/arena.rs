@@ -133,8 +133,10 @@ impl Arena {
         self.yaw = yaw;
     }
 
-    /// Puts the agent at the start and draws a new target at the curriculum's distance.
-    fn start_trial(&mut self, ctx: &StepContext) {
+    /// Puts the agent at the start and draws a new target at the curriculum's distance
+    /// (after a decision that ended a trial, [`ArenaBatch`](crate::ArenaBatch) calls it once
+    /// the ended trial's last view has been rendered, if anyone wants that view).
+    pub(crate) fn start_trial(&mut self, ctx: &StepContext) {
         let task = ctx.task;
         let d = self.curriculum.distance();
         let lateral = self.rng.random_range(-1.0f32..=1.0) * task.target_lateral_fraction * d;
@@ -161,7 +163,8 @@ impl Arena {
     }
 
     /// One decision: `decision_period` ticks of motion, sensing and clock, then scoring, then
-    /// the end of the trial if it ended. `action` is finite (the batch checked it).
+    /// the end of the trial if it ended (the curriculum learns of it; the arena stays where the
+    /// trial ended until [`Arena::start_trial`]). `action` is finite (the batch checked it).
     pub(crate) fn decide(&mut self, ctx: &StepContext, action: [f32; 3]) -> DecisionResult {
         let task = ctx.task;
         let [strafe, ahead, turn] = action.map(|a| a.clamp(-1.0, 1.0));
@@ -227,14 +230,13 @@ impl Arena {
         self.episode_decisions += 1;
         self.decisions += 1;
 
-        // Phase 3: end the trial, teach the curriculum, start the next one.
+        // Phase 3: end the trial and teach the curriculum (the next trial starts apart).
         let terminated = success || timed_out;
         let mut finished = None;
         if terminated || truncated {
             finished = Some((self.episode_return, self.episode_decisions));
             self.curriculum.record(ctx.curriculum, success);
             self.trials += 1;
-            self.start_trial(ctx);
         }
         DecisionResult {
             reward,

@@ -195,6 +195,21 @@ impl ArenaBatch {
     ///
     /// The inputs are checked before any arena moves: a refused step changes nothing.
     pub fn step(&mut self, actions: &[[f32; 3]], out: &mut StepOutputs) -> Result<(), StepError> {
+        self.step_holding_ends(actions, out)?;
+        self.start_held_trials(out);
+        Ok(())
+    }
+
+    /// [`step`](Self::step) in two halves, for a caller that renders the view an ended trial
+    /// ended on (Gymnasium's `final_obs`): this half steps every arena and writes the results,
+    /// but an arena whose trial ended stays where it ended (its `condition` and `distance`
+    /// columns still the ended trial's) until [`start_held_trials`](Self::start_held_trials).
+    /// Returns whether any trial ended.
+    pub fn step_holding_ends(
+        &mut self,
+        actions: &[[f32; 3]],
+        out: &mut StepOutputs,
+    ) -> Result<bool, StepError> {
         let n = self.arenas.len();
         if actions.len() != n {
             return Err(StepError::ActionCount {
@@ -235,8 +250,8 @@ impl ArenaBatch {
             }),
         }
 
-        // Phase 2: the results into the caller's columns (the arena has already reset where
-        // its trial ended, so condition and distance are the next trial's).
+        // Phase 2: the results into the caller's columns.
+        let mut ended = false;
         for (i, (arena, r)) in self.arenas.iter().zip(&self.decisions).enumerate() {
             out.rewards[i] = r.reward;
             (out.episode_return[i], out.episode_length[i]) = r.finished.unwrap_or((0.0, 0));
@@ -244,8 +259,23 @@ impl ArenaBatch {
             out.truncated[i] = u8::from(r.truncated);
             out.success[i] = u8::from(r.success);
             write_trial(arena, i, out);
+            ended |= r.finished.is_some();
         }
-        Ok(())
+        Ok(ended)
+    }
+
+    /// Starts the next trial of every arena whose trial the last
+    /// [`step_holding_ends`](Self::step_holding_ends) ended, and writes their new trials'
+    /// `condition` and `distance` into `out`. Nothing for the others (a second call does
+    /// nothing).
+    pub fn start_held_trials(&mut self, out: &mut StepOutputs) {
+        let ctx = context(&self.config, &self.layouts, &self.worlds);
+        for (i, (arena, r)) in self.arenas.iter_mut().zip(&mut self.decisions).enumerate() {
+            if r.finished.take().is_some() {
+                arena.start_trial(&ctx);
+                write_trial(arena, i, out);
+            }
+        }
     }
 
     /// The columns of the first observation, before any step: zero results, each arena's

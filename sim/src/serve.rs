@@ -128,11 +128,25 @@ impl Part {
             .map_err(PartError::Render)
     }
 
-    /// Steps the part with `actions` and renders the result, all straight into `slots`.
-    fn step(&mut self, actions: &[[f32; 3]], slots: &mut StepSlots) -> Result<(), PartError> {
-        self.batch
-            .step(actions, &mut slots.columns)
+    /// Steps the part with `actions` and renders the result, all straight into `slots`; with
+    /// `final_frames`, the view each ended trial ended on goes into the final-frames section
+    /// first (a render of the part, before the ended arenas start their next trials).
+    fn step(
+        &mut self,
+        actions: &[[f32; 3]],
+        slots: &mut StepSlots,
+        final_frames: bool,
+    ) -> Result<(), PartError> {
+        let ended = self
+            .batch
+            .step_holding_ends(actions, &mut slots.columns)
             .map_err(PartError::Step)?;
+        if ended && final_frames {
+            self.renderer
+                .render(&self.batch, slots.final_frames)
+                .map_err(PartError::Render)?;
+        }
+        self.batch.start_held_trials(&mut slots.columns);
         self.renderer
             .render(&self.batch, slots.frames)
             .map_err(PartError::Render)
@@ -247,7 +261,9 @@ pub fn serve(config: &ServeConfig) -> Result<ServeSummary, ServeLoopError> {
             };
             let p = actions.part();
             let part = &mut parts[p];
-            let stepped = server.publish(p, |slots| part.step(actions.actions(), slots))?;
+            let final_frames = server.wants_final_frames();
+            let stepped =
+                server.publish(p, |slots| part.step(actions.actions(), slots, final_frames))?;
             drop(actions);
             match stepped {
                 Ok(()) => {}
