@@ -62,11 +62,13 @@ class Client:
         timeout: float = 30.0,
         alive: Callable[[], bool] | None = None,
         protocol_version: int | None = None,
+        final_frames: bool = False,
     ) -> None:
         self.protocol = protocol
         self.run = run
         self._alive_check = alive
         self._version = protocol.version if protocol_version is None else protocol_version
+        self._flags = protocol.flags["final_frames"] if final_frames else 0
         iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
         self._node = (
             iox2.NodeBuilder.new()
@@ -134,6 +136,7 @@ class Client:
     def _hello(self, deadline: float, timeout: float) -> None:
         hello = self._header("hello")
         hello["arena_count"] = self.protocol.arenas
+        hello["flags"] = self._flags
         while True:
             # What is sent before the server subscribes is lost: repeat until answered.
             self._send(hello, self.protocol.align)
@@ -224,6 +227,7 @@ class Client:
         self._sample = sample
         self._step_buffer = buffer
         self.step_count = int(header["step"])
+        self.final_frames = bool(int(header["flags"]) & self.protocol.flags["final_frames"])
 
     # The loop -------------------------------------------------------------------------------
 

@@ -55,6 +55,7 @@ class Protocol:
     header: np.dtype
     kinds: dict[str, int]
     reject_reasons: dict[str, int]
+    flags: dict[str, int]
     step_len: int
     step_sections: dict[str, Section]
     action_len: int
@@ -100,6 +101,7 @@ class Protocol:
             header=header,
             kinds=dict(d["kinds"]),
             reject_reasons=dict(d["reject_reasons"]),
+            flags=dict(d["flags"]),
             step_len=d["step_len"],
             step_sections=_sections(d["step_sections"]),
             action_len=d["action_len"],

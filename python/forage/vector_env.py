@@ -37,9 +37,12 @@ class VectorEnv(gym.vector.VectorEnv):
       trial, so the autoreset mode is `SAME_STEP`: that step returns the new trial's first
       observation, and `infos["final_info"]` (with mask `infos["_final_info"]`) the ended
       trial's `success`, `condition` and `episode` (`r` return, `l` length, `t` seconds since
-      the env started), as Gymnasium's `RecordEpisodeStatistics` names them. The same keys
-      are in `infos` itself for the arenas that ended. `infos["final_obs"]` is not filled:
-      the protocol does not carry the frame of the ended trial (see the README).
+      the env started), as Gymnasium's `RecordEpisodeStatistics` names them, and
+      `infos["final_obs"]` (mask `infos["_final_obs"]`) the view the trial ended on (an object
+      array: a uint8 `[1, 86, 155]` copy where a trial ended, None elsewhere). The simulator
+      renders those views only for a client that asks (`final_obs=True`, the default): one
+      more render of the batch on steps where a trial ends. `success` and `episode` are in
+      `infos` itself too, with masks.
     - `infos["condition"]` and `infos["distance"]` describe each arena's current trial.
     """
 
@@ -54,6 +57,7 @@ class VectorEnv(gym.vector.VectorEnv):
         seed: int = 0,
         sim_args: Sequence[str] = (),
         copy: bool = False,
+        final_obs: bool = True,
         timeout: float = 60.0,
         sim: str | None = None,
     ) -> None:
@@ -76,6 +80,7 @@ class VectorEnv(gym.vector.VectorEnv):
         self._seed = seed
         self._sim_args = list(sim_args)
         self._copy = copy
+        self._final_obs = final_obs
         self._timeout = timeout
         self._process: subprocess.Popen | None = None
         self._client: Client | None = None
@@ -127,7 +132,9 @@ class VectorEnv(gym.vector.VectorEnv):
     def _connect(self) -> None:
         alive = self._simulator_alive if self._owns_sim else None
         try:
-            self._client = Client(self.run, self.protocol, self._timeout, alive=alive)
+            self._client = Client(
+                self.run, self.protocol, self._timeout, alive=alive, final_frames=self._final_obs
+            )
         except SimulatorGone as e:
             raise SimulatorGone(f"{e}{self._simulator_exit()}") from None
 
@@ -194,6 +201,13 @@ class VectorEnv(gym.vector.VectorEnv):
             }
             infos["final_info"] = ended
             infos["_final_info"] = done
+            if c.final_frames:
+                views = c.section("final_frames").reshape(self.observation_space.shape)
+                final_obs = np.full(self.num_envs, None, dtype=object)
+                for i in np.flatnonzero(done):
+                    final_obs[i] = views[i].copy()
+                infos["final_obs"] = final_obs
+                infos["_final_obs"] = done
             for key in ("success", "episode"):
                 infos[key] = ended[key]
                 infos["_" + key] = done

@@ -189,3 +189,40 @@ def test_another_protocol_version_is_refused_with_both_versions(served, sim):
     protocol = Protocol.describe(4, sim)
     with pytest.raises(forage.ProtocolMismatch, match=f"version {protocol.version}, this client version 99"):
         Client(served, protocol, timeout=20, protocol_version=99)
+
+
+def test_final_obs_is_the_view_the_trial_ended_on(sim):
+    """The final observation of an ended trial (the Rust IPC test checks its pixels against
+    the in-process view): beside an env that asks for no final frames, the same steps, and a
+    final frame where a trial ended that is neither the next trial's first frame nor the frame
+    before."""
+    e = forage.VectorEnv(num_envs=4, distance=1.0, seed=3)
+    without = forage.VectorEnv(num_envs=4, distance=1.0, seed=3, final_obs=False)
+    try:
+        previous, _ = e.reset()
+        previous = previous.copy()
+        without.reset()
+        checked = 0
+        for _ in range(60):
+            obs, _, terminated, truncated, infos = e.step(walk_to_target_actions(4))
+            obs_without, _, _, _, infos_without = without.step(walk_to_target_actions(4))
+            np.testing.assert_array_equal(obs, obs_without)
+            done = terminated | truncated
+            if done.any():
+                assert "final_obs" not in infos_without
+                assert infos["_final_obs"].tolist() == done.tolist()
+                for i in range(4):
+                    final = infos["final_obs"][i]
+                    if not done[i]:
+                        assert final is None
+                        continue
+                    assert final.shape == (1, 86, 155) and final.dtype == np.uint8
+                    assert final in e.single_observation_space
+                    assert not np.array_equal(final, obs[i]), "not the next trial's first frame"
+                    assert not np.array_equal(final, previous[i]), "not the frame before"
+                    checked += 1
+            previous = obs.copy()
+        assert checked >= 4
+    finally:
+        e.close()
+        without.close()
