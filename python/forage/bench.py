@@ -2,7 +2,9 @@
 Rust client (`forage-sim client --random`) on a simulator of the same size, in the same run.
 
 Each case starts its own simulator, connects the Rust client for `--seconds`, then the Python
-env for as long, with actions drawn fresh each step (numpy's uniform on [-1, 1]).
+env for as long twice, with actions drawn fresh each step (numpy's uniform on [-1, 1]): without
+final observations (the same work as the Rust client, which asks for none) and with them (the
+env's default, one more render on steps where a trial ends).
 """
 
 from __future__ import annotations
@@ -31,8 +33,8 @@ def rust_client(sim: str, run: str, envs: int, seconds: float) -> float:
     return float(json.loads(out.strip().splitlines()[-1])["sps"])
 
 
-def python_env(run: str, envs: int, seconds: float) -> float:
-    env = VectorEnv(num_envs=envs, run=run)
+def python_env(run: str, envs: int, seconds: float, final_obs: bool) -> float:
+    env = VectorEnv(num_envs=envs, run=run, final_obs=final_obs)
     rng = np.random.default_rng(0)
     try:
         env.reset()
@@ -56,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     sim = binary("forage-sim")
     if not args.json:
-        print(f"{'envs':>6} {'rust sps':>10} {'python sps':>11} {'python/rust':>12}")
+        print(f"{'envs':>6} {'rust sps':>10} {'python sps':>11} {'python/rust':>12} {'+final_obs sps':>15}")
     for envs in [int(n) for n in args.envs.split(",")]:
         run = f"bench-{uuid.uuid4().hex[:8]}"
         server = subprocess.Popen(
@@ -65,14 +67,16 @@ def main(argv: list[str] | None = None) -> int:
         )
         try:
             rust = rust_client(sim, run, envs, args.seconds)
-            python = python_env(run, envs, args.seconds)
+            python = python_env(run, envs, args.seconds, final_obs=False)
+            with_final = python_env(run, envs, args.seconds, final_obs=True)
         finally:
             server.send_signal(signal.SIGTERM)
             server.wait(timeout=10)
         if args.json:
-            print(json.dumps({"bench": "python-env", "envs": envs, "rust_sps": rust, "sps": python, "ratio": python / rust}))
+            print(json.dumps({"bench": "python-env", "envs": envs, "rust_sps": rust, "sps": python,
+                              "ratio": python / rust, "final_obs_sps": with_final}))
         else:
-            print(f"{envs:>6} {rust:>10.0f} {python:>11.0f} {python / rust:>12.2f}")
+            print(f"{envs:>6} {rust:>10.0f} {python:>11.0f} {python / rust:>12.2f} {with_final:>15.0f}")
     return 0
 
 
