@@ -67,6 +67,7 @@ def evaluate(
         distance=distance,
         seed=seed,
         sim_args=list(sim_args),
+        final_obs=False,  # not needed for the tallies: no extra render
     )
     try:
         obs, _ = env.reset()
@@ -78,8 +79,9 @@ def evaluate(
             take = done & (counted < per_arena)
             if take.any():
                 counted[take] += 1
-                successes[take] += infos["success"][take]
-                return_sum[take] += infos["episode"]["r"][take].astype(np.float64)
+                ended = infos["final_info"]
+                successes[take] += ended["success"][take]
+                return_sum[take] += ended["episode"]["r"][take].astype(np.float64)
                 length_sum[take] += running[take]
             running[done] = 0
     finally:

@@ -41,8 +41,10 @@ class VectorEnv(gym.vector.VectorEnv):
       `infos["final_obs"]` (mask `infos["_final_obs"]`) the view the trial ended on (an object
       array: a uint8 `[1, 86, 155]` copy where a trial ended, None elsewhere). The simulator
       renders those views only for a client that asks (`final_obs=True`, the default): one
-      more render of the batch on steps where a trial ends. `success` and `episode` are in
-      `infos` itself too, with masks.
+      more render of the batch on steps where a trial ends. `success` is in `infos` itself
+      too, with a mask; `episode` only in `final_info`, since Gymnasium's
+      `RecordEpisodeStatistics` wrapper adds `infos["episode"]` itself (and refuses an env
+      that has it); it counts the same lengths.
     - `infos["condition"]` and `infos["distance"]` describe each arena's current trial.
     """
 
@@ -208,9 +210,10 @@ class VectorEnv(gym.vector.VectorEnv):
                     final_obs[i] = views[i].copy()
                 infos["final_obs"] = final_obs
                 infos["_final_obs"] = done
-            for key in ("success", "episode"):
-                infos[key] = ended[key]
-                infos["_" + key] = done
+            # Not `episode`: Gymnasium's RecordEpisodeStatistics wrapper adds that key and
+            # refuses an env that already has it.
+            infos["success"] = ended["success"]
+            infos["_success"] = done
         self._previous_condition = condition
         return self._observation(), rewards, terminated, truncated, infos
 

@@ -113,8 +113,8 @@ def test_an_ended_trial_reports_final_info_and_episode_statistics():
                 final = infos["final_info"]
                 np.testing.assert_array_equal(final["episode"]["l"][done], lengths[done])
                 np.testing.assert_allclose(final["episode"]["r"][done], returns[done], rtol=1e-5)
-                np.testing.assert_array_equal(infos["episode"]["l"], final["episode"]["l"])
-                assert infos["_episode"].tolist() == done.tolist()
+                assert infos["_success"].tolist() == done.tolist()
+                assert "episode" not in infos, "Gymnasium's RecordEpisodeStatistics adds it"
                 assert final["condition"][done].tolist() == [0] * int(done.sum())
                 assert final["success"].dtype == bool
                 seen += int(done.sum())
@@ -226,3 +226,28 @@ def test_final_obs_is_the_view_the_trial_ended_on(sim):
     finally:
         e.close()
         without.close()
+
+
+def test_gymnasium_s_own_vector_wrappers_and_checks_accept_it():
+    from gymnasium.utils.env_checker import data_equivalence
+    from gymnasium.wrappers.vector import RecordEpisodeStatistics
+
+    e = RecordEpisodeStatistics(forage.VectorEnv(num_envs=4, distance=1.0, seed=2, copy=True))
+    try:
+        first, _ = e.reset(seed=2)
+        again, _ = e.reset(seed=2)
+        assert data_equivalence(first, again, exact=True), "reset with a seed is deterministic"
+        recorded = 0
+        for _ in range(60):
+            _, _, terminated, truncated, infos = e.step(walk_to_target_actions(4))
+            if "episode" in infos:
+                done = terminated | truncated
+                # Gymnasium's wrapper counts what forage reports.
+                np.testing.assert_array_equal(infos["_episode"], done)
+                np.testing.assert_array_equal(
+                    infos["episode"]["l"][done], infos["final_info"]["episode"]["l"][done]
+                )
+                recorded += int(done.sum())
+        assert recorded >= 4 and len(e.length_queue) == recorded
+    finally:
+        e.close()
