@@ -112,6 +112,14 @@ def test_a_corrupt_or_unknown_checkpoint_is_refused(train, tmp_path, content, ex
     assert not out.exists()
 
 
+def test_a_missing_checkpoint_is_refused_by_name(train, tmp_path):
+    missing = tmp_path / "nowhere.ckpt"
+    done = subprocess.run([train, "export", "--checkpoint", str(missing), "--out", str(tmp_path / "a.onnx")],
+                          capture_output=True, text=True)
+    assert done.returncode != 0
+    assert f"{missing}: no such file or folder" in done.stderr, done.stderr
+
+
 def test_a_truncated_checkpoint_is_refused(train, checkpoints, tmp_path):
     whole = checkpoints["simple"].read_bytes()
     cut = tmp_path / "cut.ckpt"

@@ -299,6 +299,15 @@ pub fn resolve(path: &Path) -> Result<PathBuf, CheckpointError> {
     if path.is_file() {
         return Ok(path.to_path_buf());
     }
+    if !path.exists() {
+        return Err(CheckpointError::Io {
+            path: path.to_path_buf(),
+            source: std::io::Error::new(
+                std::io::ErrorKind::NotFound,
+                "no such file or folder (expected a checkpoint file or a run folder)",
+            ),
+        });
+    }
     list(path)
         .pop()
         .ok_or_else(|| CheckpointError::Empty(path.to_path_buf()))
