@@ -10,6 +10,7 @@ pub mod env;
 pub mod eval;
 pub mod mlagents;
 pub mod model;
+pub mod neural;
 pub mod onnx;
 pub mod plot;
 pub mod ppo;

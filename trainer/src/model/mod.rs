@@ -170,6 +170,25 @@ pub(crate) fn orthogonal_conv<B: Backend>(
 /// The policy head's orthogonal gain (CleanRL's 0.01: every action mean starts near 0).
 pub const POLICY_HEAD_GAIN: f64 = 0.01;
 
+/// Where a forward pass shows its intermediate layers, each flattened to `[batch, features]`
+/// under its name (Track 2's readout taps them; `None` everywhere else, where it costs
+/// nothing).
+pub type LayerTap<'a, B> = Option<&'a mut dyn FnMut(&str, Tensor<B, 2>)>;
+
+/// Shows `x` `[batch, c, h, w]` to the tap as `name`.
+pub(crate) fn tap4<B: Backend>(tap: &mut LayerTap<'_, B>, name: &str, x: &Tensor<B, 4>) {
+    if let Some(f) = tap {
+        f(name, x.clone().flatten(1, 3));
+    }
+}
+
+/// Shows `x` `[batch, features]` to the tap as `name`.
+pub(crate) fn tap2<B: Backend>(tap: &mut LayerTap<'_, B>, name: &str, x: &Tensor<B, 2>) {
+    if let Some(f) = tap {
+        f(name, x.clone());
+    }
+}
+
 /// √2, the gain of layers followed by a (leaky) rectifier.
 pub(crate) const RELU_GAIN: f64 = std::f64::consts::SQRT_2;
 
@@ -249,6 +268,25 @@ impl<B: Backend> Policy<B> {
         Ok((policy, taken))
     }
 
+    /// The features the heads read, `[batch, hidden]`: the encoder, then the GLU block when
+    /// there is one; every intermediate layer shown to `tap` on the way (the visual
+    /// encoder's, named as its module names them, then `_body_endoder`, the GLU output).
+    pub fn features(&self, frames: Tensor<B, 4>, tap: &mut LayerTap<'_, B>) -> Tensor<B, 2> {
+        let features = match &self.encoder {
+            Encoder::Simple(e) => e.forward_tapped(frames, tap),
+            Encoder::Resnet(e) => e.forward_tapped(frames, tap),
+            Encoder::Nature(e) => e.forward_tapped(frames, tap),
+        };
+        match &self.glu {
+            Some(glu) => {
+                let out = glu.forward(features);
+                tap2(tap, "_body_endoder", &out);
+                out
+            }
+            None => features,
+        }
+    }
+
     /// The action means of [`forward`](Self::forward) as ONNX operators on normalised frames
     /// `x`, named as ML-Agents names an actor: the encoder at
     /// `network_body.observation_encoder.processors.0`, the GLU block (when there is one) at
@@ -290,15 +328,7 @@ impl<B: Backend> Policy<B> {
     /// Action means `[batch, 3]` and values `[batch]` of frames `[batch, 1, 86, 155]`
     /// (already scaled or normalised).
     pub fn forward(&self, frames: Tensor<B, 4>) -> (Tensor<B, 2>, Tensor<B, 1>) {
-        let features = match &self.encoder {
-            Encoder::Simple(e) => e.forward(frames),
-            Encoder::Resnet(e) => e.forward(frames),
-            Encoder::Nature(e) => e.forward(frames),
-        }; // [batch, hidden]
-        let features = match &self.glu {
-            Some(glu) => glu.forward(features),
-            None => features,
-        };
+        let features = self.features(frames, &mut None); // [batch, hidden]
         let mean = self.policy_head.forward(features.clone()); // [batch, 3]
         let value = self.value_head.forward(features).squeeze_dim::<1>(1); // [batch]
         (mean, value)

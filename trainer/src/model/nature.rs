@@ -7,7 +7,7 @@ use rand_pcg::Pcg64Mcg;
 
 use super::conv::{StridedConv, StridedConvConfig};
 use super::simple::conv_out;
-use super::{orthogonal, RELU_GAIN};
+use super::{orthogonal, tap2, tap4, LayerTap, RELU_GAIN};
 use crate::onnx::{Graph, Scope};
 
 /// Conv 8×8/4 → 32, conv 4×4/2 → 64, conv 3×3/1 → 64, FC → `hidden`, ReLU throughout.
@@ -48,10 +48,33 @@ impl NatureCnnConfig {
 impl<B: Backend> NatureCnn<B> {
     /// Features `[batch, hidden]` of frames `[batch, 1, 86, 155]`.
     pub fn forward(&self, x: Tensor<B, 4>) -> Tensor<B, 2> {
-        let x = relu(self.conv1.forward(x)); // [batch, 32, 20, 37]
-        let x = relu(self.conv2.forward(x)); // [batch, 64, 9, 17]
-        let x = relu(self.conv3.forward(x)); // [batch, 64, 7, 15]
-        relu(self.fc.forward(x.flatten::<2>(1, 3))) // [batch, 256]
+        self.forward_tapped(x, &mut None)
+    }
+
+    /// [`forward`](Self::forward), showing each layer to `tap` under the names of
+    /// ML-Agents' `NatureVisualEncoder` (`conv_layers.0`–`5`, `dense.0`–`1`).
+    pub fn forward_tapped(&self, x: Tensor<B, 4>, tap: &mut LayerTap<'_, B>) -> Tensor<B, 2> {
+        // [batch, 32, 20, 37], [batch, 64, 9, 17], [batch, 64, 7, 15]
+        let names = [
+            ["conv_layers.0", "conv_layers.1"],
+            ["conv_layers.2", "conv_layers.3"],
+            ["conv_layers.4", "conv_layers.5"],
+        ];
+        let mut x = x;
+        for (conv, [conv_name, act_name]) in [&self.conv1, &self.conv2, &self.conv3]
+            .into_iter()
+            .zip(names)
+        {
+            x = conv.forward(x);
+            tap4(tap, conv_name, &x);
+            x = relu(x);
+            tap4(tap, act_name, &x);
+        }
+        let x = self.fc.forward(x.flatten::<2>(1, 3)); // [batch, 256]
+        tap2(tap, "dense.0", &x);
+        let x = relu(x);
+        tap2(tap, "dense.1", &x);
+        x
     }
 
     /// [`forward`](Self::forward) as ONNX operators, named as ML-Agents'

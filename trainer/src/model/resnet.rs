@@ -14,7 +14,7 @@ use rand_pcg::Pcg64Mcg;
 
 use super::conv::{StridedConv, StridedConvConfig};
 use super::simple::LEAKY_SLOPE;
-use super::{orthogonal, orthogonal_conv, RELU_GAIN};
+use super::{orthogonal, orthogonal_conv, tap2, tap4, LayerTap, RELU_GAIN};
 use crate::onnx::{Graph, Scope};
 
 /// Width of the first GLU layer.
@@ -123,24 +123,42 @@ impl ResNetGluConfig {
 impl<B: Backend> ResNetGlu<B> {
     /// Features `[batch, hidden]` of frames `[batch, 1, 86, 155]`.
     pub fn forward(&self, x: Tensor<B, 4>) -> Tensor<B, 2> {
-        let act = |x: Tensor<B, 4>| leaky_relu(x, LEAKY_SLOPE);
-        let stage = |blocks: &[ResidualBlock<B>], x| blocks.iter().fold(x, |x, b| b.forward(x));
-        let x = act(self.stem.forward(x)); // [batch, 64, 21, 38]
-        let x = stage(&self.stage1, x);
-        let x = act(self.down2.forward(x)); // [batch, 128, 10, 19]
-        let x = stage(&self.stage2, x);
-        let x = act(self.down3.forward(x)); // [batch, 256, 5, 9]
-        let x = stage(&self.stage3, x);
-        let x = act(self.down4.forward(x)); // [batch, 512, 2, 4]
-        let x = stage(&self.stage4, x).flatten::<2>(1, 3); // [batch, 4096]
+        self.forward_tapped(x, &mut None)
+    }
+
+    /// [`forward`](Self::forward), showing to `tap` each downsampling convolution's
+    /// activation (`stem`, `down2`...), each residual block's output (`stage1.0`...), the GLU
+    /// output (`glu_output`) and the encoder's output (`projection`).
+    pub fn forward_tapped(&self, x: Tensor<B, 4>, tap: &mut LayerTap<'_, B>) -> Tensor<B, 2> {
+        let stages = [
+            ("stem", &self.stem, "stage1", &self.stage1), // [batch, 64, 21, 38]
+            ("down2", &self.down2, "stage2", &self.stage2), // [batch, 128, 10, 19]
+            ("down3", &self.down3, "stage3", &self.stage3), // [batch, 256, 5, 9]
+            ("down4", &self.down4, "stage4", &self.stage4), // [batch, 512, 2, 4]
+        ];
+        let mut x = x;
+        for (down_name, down, stage_name, blocks) in stages {
+            x = leaky_relu(down.forward(x), LEAKY_SLOPE);
+            tap4(tap, down_name, &x);
+            for (i, block) in blocks.iter().enumerate() {
+                x = block.forward(x);
+                if tap.is_some() {
+                    tap4(tap, &format!("{stage_name}.{i}"), &x);
+                }
+            }
+        }
+        let x = x.flatten::<2>(1, 3); // [batch, 4096]
         let f = silu(self.glu_feature.forward(x.clone()));
         let g = sigmoid(self.glu_gate.forward(x));
         // [batch, 256]
         let h = self.glu_output.forward(f * g);
+        tap2(tap, "glu_output", &h);
         // h ⊙ softmax(W_g h), scaled by the width so that a uniform gate is the identity.
         let width = h.dims()[1] as f64;
         let gate = softmax(self.softmax_gate.forward(h.clone()), 1).mul_scalar(width);
-        leaky_relu(self.projection.forward(h * gate), LEAKY_SLOPE)
+        let y = leaky_relu(self.projection.forward(h * gate), LEAKY_SLOPE);
+        tap2(tap, "projection", &y);
+        y
     }
 
     /// [`forward`](Self::forward) as ONNX operators at `scope`, each layer under its field

@@ -7,7 +7,7 @@ use burn::tensor::activation::leaky_relu;
 use rand_pcg::Pcg64Mcg;
 
 use super::conv::{StridedConv, StridedConvConfig};
-use super::{orthogonal, RELU_GAIN};
+use super::{orthogonal, tap2, tap4, LayerTap, RELU_GAIN};
 use crate::onnx::{Graph, Scope};
 
 /// Negative slope of the LeakyReLUs (the seed's α).
@@ -56,10 +56,25 @@ impl SimpleCnnConfig {
 impl<B: Backend> SimpleCnn<B> {
     /// Features `[batch, hidden]` of frames `[batch, 1, 86, 155]`.
     pub fn forward(&self, x: Tensor<B, 4>) -> Tensor<B, 2> {
-        let x = leaky_relu(self.conv1.forward(x), LEAKY_SLOPE); // [batch, 16, 20, 37]
-        let x = leaky_relu(self.conv2.forward(x), LEAKY_SLOPE); // [batch, 32, 9, 17]
-        let x = x.flatten::<2>(1, 3); // [batch, 4896]
-        leaky_relu(self.fc.forward(x), LEAKY_SLOPE) // [batch, 256]
+        self.forward_tapped(x, &mut None)
+    }
+
+    /// [`forward`](Self::forward), showing each layer to `tap` under the names of
+    /// ML-Agents' `SimpleVisualEncoder` (`conv_layers.0`–`3`, `dense.0`–`1`).
+    pub fn forward_tapped(&self, x: Tensor<B, 4>, tap: &mut LayerTap<'_, B>) -> Tensor<B, 2> {
+        let x = self.conv1.forward(x); // [batch, 16, 20, 37]
+        tap4(tap, "conv_layers.0", &x);
+        let x = leaky_relu(x, LEAKY_SLOPE);
+        tap4(tap, "conv_layers.1", &x);
+        let x = self.conv2.forward(x); // [batch, 32, 9, 17]
+        tap4(tap, "conv_layers.2", &x);
+        let x = leaky_relu(x, LEAKY_SLOPE);
+        tap4(tap, "conv_layers.3", &x);
+        let x = self.fc.forward(x.flatten::<2>(1, 3)); // [batch, 256]
+        tap2(tap, "dense.0", &x);
+        let x = leaky_relu(x, LEAKY_SLOPE);
+        tap2(tap, "dense.1", &x);
+        x
     }
 
     /// [`forward`](Self::forward) as ONNX operators, named as ML-Agents'

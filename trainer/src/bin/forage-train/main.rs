@@ -4,6 +4,7 @@
 mod bench;
 mod eval;
 mod export;
+mod neural;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -57,6 +58,9 @@ enum Command {
     Init(InitArgs),
     /// A checkpoint as the ONNX file the competition's build loads (ML-Agents 2.0's interface).
     Export(export::ExportArgs),
+    /// Track 2: how well a model's encoder predicts recorded neurons, as the organisers score
+    /// it (`neural --checkpoint C --data a.npz`), and `neural synth` for a synthetic session.
+    Neural(neural::NeuralArgs),
     /// Learning curves of a run (success, return, curriculum distance, decisions/s) as a PNG.
     Plot(PlotArgs),
 }
@@ -238,6 +242,7 @@ fn main() -> Result<()> {
         Some(Command::Eval(args)) => eval::run::<Backend>(&args),
         Some(Command::Export(args)) => export::run::<Backend>(&args),
         Some(Command::Init(args)) => init(&args),
+        Some(Command::Neural(args)) => neural::run::<Backend>(&args),
         Some(Command::Plot(args)) => plot(&args),
         None => train(cli.train, &given),
     }

@@ -1,0 +1,155 @@
+"""`forage-train neural` against the organisers' procedure in numpy + scikit-learn, on synthetic
+sessions from `forage-train neural synth`; the layer features for the reference come from the
+exported ONNX file's intermediate outputs (by ML-Agents' node names), run with onnxruntime."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+
+from conftest import run
+from neural_reference import layer_r
+
+SCOPE = "/network_body/observation_encoder/processors.0"
+# forage's layer names and the ONNX node outputs that hold them (simple-glu-norm).
+NODES = {
+    "conv_layers.0": f"{SCOPE}/conv_layers/conv_layers.0/Conv_output_0",
+    "conv_layers.1": f"{SCOPE}/conv_layers/conv_layers.1/LeakyRelu_output_0",
+    "conv_layers.2": f"{SCOPE}/conv_layers/conv_layers.2/Conv_output_0",
+    "conv_layers.3": f"{SCOPE}/conv_layers/conv_layers.3/LeakyRelu_output_0",
+    "dense.0": f"{SCOPE}/dense/dense.0/Gemm_output_0",
+    "dense.1": f"{SCOPE}/dense/dense.1/LeakyRelu_output_0",
+    "_body_endoder": "/network_body/_body_endoder/seq_layers/seq_layers.4/Gemm_output_0",
+}
+SMALL = ["dense.0", "dense.1", "_body_endoder"]
+
+
+@pytest.fixture(scope="module")
+def model(train, checkpoints, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("neural")
+    ckpt = checkpoints["simple-glu-norm"]
+    session = folder / "session.npz"
+    run(train, "neural", "synth", "--checkpoint", str(ckpt), "--out", str(session), "--neurons", "60",
+        "--bins", "1200", "--seed", "5", "--layer", "dense.1")
+    agent = folder / "agent.onnx"
+    run(train, "export", "--checkpoint", str(ckpt), "--out", str(agent))
+    return ckpt, session, agent
+
+
+def onnx_layers(agent, frames: np.ndarray) -> dict[str, np.ndarray]:
+    m = onnx.load(agent)
+    m.graph.output.extend(onnx.ValueInfoProto(name=n) for n in NODES.values())
+    session = ort.InferenceSession(m.SerializeToString(), providers=["CPUExecutionProvider"])
+    outs = [session.run(list(NODES.values()), {"obs_0": frames[i : i + 128]}) for i in range(0, len(frames), 128)]
+    return {name: np.concatenate([o[j] for o in outs]).reshape(len(frames), -1).astype(np.float64)
+            for j, name in enumerate(NODES)}
+
+
+def forage_scores(train, ckpt, session, *flags) -> dict:
+    out = run(train, "neural", "--checkpoint", str(ckpt), "--data", str(session), "--json", *flags).stdout
+    return json.loads(out)
+
+
+def kept(session):
+    data = np.load(session)
+    keep = data["blackouts"].reshape(-1) == 0
+    frames = data["frames"][keep].astype(np.float32)
+    spikes = data["spikes"][:, keep].T.astype(np.float64)
+    return frames, spikes
+
+
+def test_without_projection_every_neurons_r_is_the_references(train, model):
+    ckpt, session, agent = model
+    frames, spikes = kept(session)
+    features = onnx_layers(agent, frames)
+    got = forage_scores(train, ckpt, session, "--no-projection", "--layers", ",".join(SMALL))
+    (s,) = got["sessions"]
+    assert [l["layer"] for l in s["layers"]] == SMALL
+    for layer in s["layers"]:
+        reference = layer_r(features[layer["layer"]], spikes, project=False)
+        np.testing.assert_allclose(layer["per_neuron"], reference, atol=1e-4, err_msg=layer["layer"])
+
+
+def test_with_projection_the_pooled_score_is_the_references(train, model):
+    ckpt, session, agent = model
+    frames, spikes = kept(session)
+    features = onnx_layers(agent, frames)
+    got = forage_scores(train, ckpt, session)
+    (s,) = got["sessions"]
+    reference = {name: layer_r(f, spikes, project=True).mean() for name, f in features.items()}
+    best = max(reference, key=reference.get)
+    # The random projections differ (other generators): within 0.02 per layer and pooled.
+    for layer in s["layers"]:
+        assert abs(layer["mean_r"] - reference[layer["layer"]]) < 0.02, (layer["layer"], layer["mean_r"], reference)
+    assert abs(got["score"] - reference[best]) < 0.02
+
+
+@pytest.fixture(scope="module")
+def long_session(train, model, tmp_path_factory):
+    """4,000 bins: folds of 800, where the generating layer stands out from its neighbours."""
+    ckpt, _, _ = model
+    session = tmp_path_factory.mktemp("neural-long") / "long.npz"
+    run(train, "neural", "synth", "--checkpoint", str(ckpt), "--out", str(session), "--neurons", "60",
+        "--bins", "4000", "--seed", "6", "--layer", "dense.1")
+    return session
+
+
+def test_the_generating_layer_scores_highest_and_shuffled_spikes_far_lower(train, model, long_session, tmp_path):
+    ckpt, _, _ = model
+    got = forage_scores(train, ckpt, long_session)
+    (s,) = got["sessions"]
+    layers = {l["layer"]: l["mean_r"] for l in s["layers"]}
+    assert s["best_layer"] == "dense.1", layers
+    assert layers["dense.1"] > 0.6 and layers["dense.1"] > layers["conv_layers.0"] + 0.05, layers
+    # Spikes shuffled in time: no frame predicts them. What remains is the metric's own floor:
+    # np.convolve's "same" mode pads with zeros, so both smoothed series dip at each fold's
+    # ends and correlate there (the organisers' metric; 0.27 at folds of 240 bins, ~0.13 at
+    # 940 here).
+    data = dict(np.load(long_session))
+    rng = np.random.default_rng(0)
+    data["spikes"] = data["spikes"][:, rng.permutation(data["spikes"].shape[1])]
+    shuffled = tmp_path / "shuffled.npz"
+    np.savez(shuffled, **data)
+    null = forage_scores(train, ckpt, shuffled)["score"]
+    assert null < 0.25 and null < layers["dense.1"] / 4, (null, layers["dense.1"])
+
+
+def test_blacked_out_bins_never_reach_the_fit(train, model, tmp_path):
+    ckpt, session, _ = model
+    before = forage_scores(train, ckpt, session, "--layers", "dense.1")
+    data = dict(np.load(session))
+    out = data["blackouts"].reshape(-1) == 1
+    assert out.sum() > 0
+    data["spikes"][:, out] = 1e6
+    data["frames"][out] = np.float16(1.0)
+    poisoned = tmp_path / "poisoned.npz"
+    np.savez(poisoned, **data)
+    after = forage_scores(train, ckpt, poisoned, "--layers", "dense.1")
+    assert after["score"] == before["score"]
+
+
+@pytest.mark.parametrize(
+    "change, expected",
+    [
+        (lambda d: d.pop("spikes"), 'key "spikes"'),
+        (lambda d: d.update(spikes=d["spikes"][:, :-1]), 'key "spikes" has shape'),
+        (lambda d: d.update(time=d["time"][:-3]), 'key "time" has shape'),
+        (lambda d: d["spikes"].__setitem__((0, 5), np.nan), 'key "spikes": NaN at index 5'),
+        (lambda d: d.update(frames=d["frames"].astype(np.float32)), 'key "frames"'),
+        (lambda d: d.update(blackouts=np.full_like(d["blackouts"], 3)), 'key "blackouts": 3'),
+    ],
+)
+def test_bad_files_are_refused_with_the_key(train, model, tmp_path, change, expected):
+    ckpt, session, _ = model
+    data = dict(np.load(session))
+    change(data)
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **data)
+    done = subprocess.run([train, "neural", "--checkpoint", str(ckpt), "--data", str(bad)], capture_output=True, text=True)
+    assert done.returncode != 0
+    assert str(bad) in done.stderr and expected in done.stderr, done.stderr
