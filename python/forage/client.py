@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import ctypes
 import os
-import subprocess
 import time
 from typing import Callable
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import signal
 import subprocess
-import sys
 import time
 import uuid
 from typing import Any, Sequence
@@ -15,7 +14,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from ._binaries import binary
-from .client import Client, ForageError, SimulatorGone
+from .client import Client, SimulatorGone
 from .protocol import Protocol
 
 #: Condition codes (the `condition` column) by name, as the competition numbers them.

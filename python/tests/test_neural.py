@@ -8,24 +8,11 @@ import json
 import subprocess
 
 import numpy as np
-import onnx
-import onnxruntime as ort
 import pytest
 
 from conftest import run
-from neural_reference import layer_r
+from forage.neural_reference import SIMPLE_NODES, kept, layer_r, onnx_features
 
-SCOPE = "/network_body/observation_encoder/processors.0"
-# forage's layer names and the ONNX node outputs that hold them (simple-glu-norm).
-NODES = {
-    "conv_layers.0": f"{SCOPE}/conv_layers/conv_layers.0/Conv_output_0",
-    "conv_layers.1": f"{SCOPE}/conv_layers/conv_layers.1/LeakyRelu_output_0",
-    "conv_layers.2": f"{SCOPE}/conv_layers/conv_layers.2/Conv_output_0",
-    "conv_layers.3": f"{SCOPE}/conv_layers/conv_layers.3/LeakyRelu_output_0",
-    "dense.0": f"{SCOPE}/dense/dense.0/Gemm_output_0",
-    "dense.1": f"{SCOPE}/dense/dense.1/LeakyRelu_output_0",
-    "_body_endoder": "/network_body/_body_endoder/seq_layers/seq_layers.4/Gemm_output_0",
-}
 SMALL = ["dense.0", "dense.1", "_body_endoder"]
 
 
@@ -41,26 +28,13 @@ def model(train, checkpoints, tmp_path_factory):
     return ckpt, session, agent
 
 
-def onnx_layers(agent, frames: np.ndarray) -> dict[str, np.ndarray]:
-    m = onnx.load(agent)
-    m.graph.output.extend(onnx.ValueInfoProto(name=n) for n in NODES.values())
-    session = ort.InferenceSession(m.SerializeToString(), providers=["CPUExecutionProvider"])
-    outs = [session.run(list(NODES.values()), {"obs_0": frames[i : i + 128]}) for i in range(0, len(frames), 128)]
-    return {name: np.concatenate([o[j] for o in outs]).reshape(len(frames), -1).astype(np.float64)
-            for j, name in enumerate(NODES)}
+def onnx_layers(agent, frames):
+    return onnx_features(agent, frames, list(SIMPLE_NODES))
 
 
 def forage_scores(train, ckpt, session, *flags) -> dict:
     out = run(train, "neural", "--checkpoint", str(ckpt), "--data", str(session), "--json", *flags).stdout
     return json.loads(out)
-
-
-def kept(session):
-    data = np.load(session)
-    keep = data["blackouts"].reshape(-1) == 0
-    frames = data["frames"][keep].astype(np.float32)
-    spikes = data["spikes"][:, keep].T.astype(np.float64)
-    return frames, spikes
 
 
 def test_without_projection_every_neurons_r_is_the_references(train, model):

@@ -44,8 +44,11 @@ pub struct SessionScore {
     pub best_layer: String,
     /// Its mean r.
     pub best_mean_r: f64,
-    /// Seconds for the session, and per layer (the readout's share; the forward is shared).
+    /// Seconds for the whole session.
     pub seconds: f64,
+    /// Of which in the forward passes and the layers' copies out of them (the rest is the
+    /// layers' readouts, each timed in its `seconds`).
+    pub forward_seconds: f64,
 }
 
 /// All sessions' scores.
@@ -79,6 +82,7 @@ pub fn score_session<B: Backend>(
     let (a, b) = norm.affine();
     let scale = a * 255.0;
     let mut readouts: BTreeMap<usize, LayerReadout> = BTreeMap::new();
+    let mut readout_seconds = 0.0;
     for (batch_index, chunk) in kept.chunks(BATCH).enumerate() {
         let start = batch_index * BATCH;
         let mut data = Vec::with_capacity(chunk.len() * h * w);
@@ -99,11 +103,14 @@ pub fn score_session<B: Backend>(
             let readout = readouts
                 .entry(i)
                 .or_insert_with(|| LayerReadout::new(name, features, bins, neurons, config));
+            let fed = Instant::now();
             readout.feed(start..start + chunk.len(), &values, &spikes);
+            readout_seconds += fed.elapsed().as_secs_f64();
         };
         let _ = policy.features(x, &mut Some(&mut tap));
         progress(start + chunk.len(), bins);
     }
+    let forward_seconds = started.elapsed().as_secs_f64() - readout_seconds;
     let layers: Vec<LayerScore> = readouts.into_values().map(|r| r.finish(&spikes)).collect();
     let best = layers
         .iter()
@@ -122,6 +129,7 @@ pub fn score_session<B: Backend>(
         best_layer,
         best_mean_r,
         seconds: started.elapsed().as_secs_f64(),
+        forward_seconds,
     }
 }
 

@@ -131,6 +131,8 @@ pub struct LayerReadout {
     folds: Vec<FoldState>,
     config: ReadoutConfig,
     scratch: Vec<f64>,
+    /// Seconds spent in this layer's projections, fits and scoring (not the shared forward).
+    seconds: f64,
 }
 
 /// A layer's result: Pearson r per neuron, averaged over folds.
@@ -146,6 +148,9 @@ pub struct LayerScore {
     pub mean_r: f64,
     /// r per neuron.
     pub per_neuron: Vec<f64>,
+    /// Seconds of this layer's readout (projections, normal equations, solves, scoring; the
+    /// forward pass that makes every layer is timed apart).
+    pub seconds: f64,
 }
 
 impl LayerReadout {
@@ -186,12 +191,14 @@ impl LayerReadout {
             folds,
             config: config.clone(),
             scratch: Vec::new(),
+            seconds: 0.0,
         }
     }
 
     /// Takes the layer's features `x` `[rows.len(), features]` of kept bins `rows`; `spikes`
     /// is the session's `[T_kept, N]`.
     pub fn feed(&mut self, rows: Range<usize>, x: &[f32], spikes: &Array2<f64>) {
+        let started = std::time::Instant::now();
         let (b, d) = (rows.len(), self.features);
         assert_eq!(x.len(), b * d, "{}: {} rows of {d}", self.name, b);
         let neurons = spikes.ncols();
@@ -252,11 +259,13 @@ impl LayerReadout {
                     .copy_from(p.subrows(test_lo, test_hi - test_lo));
             }
         }
+        self.seconds += started.elapsed().as_secs_f64();
     }
 
     /// Fits each fold's ridge, predicts its test bins and scores them against `spikes`
     /// `[T_kept, N]`.
     pub fn finish(self, spikes: &Array2<f64>) -> LayerScore {
+        let started = std::time::Instant::now();
         let (bins, neurons) = spikes.dim();
         let mut total = vec![0.0; neurons];
         let dims = self.folds.first().map_or(0, |f| f.sum.len());
@@ -311,6 +320,7 @@ impl LayerReadout {
             dims,
             mean_r: per_neuron.iter().sum::<f64>() / per_neuron.len().max(1) as f64,
             per_neuron,
+            seconds: self.seconds + started.elapsed().as_secs_f64(),
         }
     }
 }

@@ -194,25 +194,22 @@ fn score<B: AutodiffBackend>(args: &ScoreArgs) -> Result<()> {
         }
         if !args.json {
             println!(
-                "{} ({} kept bins, {} neurons, {:.1} s):",
-                scored.session, scored.bins, scored.neurons, scored.seconds
+                "{} ({} kept bins, {} neurons, {:.1} s, of which the forward {:.1} s):",
+                scored.session, scored.bins, scored.neurons, scored.seconds, scored.forward_seconds
             );
             println!(
-                "  {:<16} {:>9} {:>6} {:>9}",
-                "layer", "features", "k", "mean r"
+                "  {:<16} {:>9} {:>6} {:>9} {:>9}",
+                "layer", "features", "k", "mean r", "seconds"
             );
             for l in &scored.layers {
+                let best = if l.layer == scored.best_layer {
+                    "  best"
+                } else {
+                    ""
+                };
                 println!(
-                    "  {:<16} {:>9} {:>6} {:>9.4}{}",
-                    l.layer,
-                    l.features,
-                    l.dims,
-                    l.mean_r,
-                    if l.layer == scored.best_layer {
-                        "  best"
-                    } else {
-                        ""
-                    }
+                    "  {:<16} {:>9} {:>6} {:>9.4} {:>9.2}{best}",
+                    l.layer, l.features, l.dims, l.mean_r, l.seconds
                 );
             }
         }

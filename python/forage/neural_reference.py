@@ -8,10 +8,45 @@ spikes, Pearson r per neuron (+1e-9, NaN → 0), the mean over folds."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 from sklearn.linear_model import Ridge
 from sklearn.random_projection import SparseRandomProjection
+
+_SCOPE = "/network_body/observation_encoder/processors.0"
+#: forage's layer names of the simple family and the ONNX node outputs that hold them.
+SIMPLE_NODES = {
+    "conv_layers.0": f"{_SCOPE}/conv_layers/conv_layers.0/Conv_output_0",
+    "conv_layers.1": f"{_SCOPE}/conv_layers/conv_layers.1/LeakyRelu_output_0",
+    "conv_layers.2": f"{_SCOPE}/conv_layers/conv_layers.2/Conv_output_0",
+    "conv_layers.3": f"{_SCOPE}/conv_layers/conv_layers.3/LeakyRelu_output_0",
+    "dense.0": f"{_SCOPE}/dense/dense.0/Gemm_output_0",
+    "dense.1": f"{_SCOPE}/dense/dense.1/LeakyRelu_output_0",
+    "_body_endoder": "/network_body/_body_endoder/seq_layers/seq_layers.4/Gemm_output_0",
+}
+
+
+def onnx_features(agent: Path, frames: np.ndarray, names: list[str]) -> dict[str, np.ndarray]:
+    """Layers `names` of an exported simple-family agent on float frames `[T, 1, h, w]` in
+    [0, 1] (obs_0), by ML-Agents' node names, with onnxruntime: `[T, features]` each."""
+    import onnx
+    import onnxruntime as ort
+
+    m = onnx.load(agent)
+    nodes = [SIMPLE_NODES[n] for n in names]
+    m.graph.output.extend(onnx.ValueInfoProto(name=n) for n in nodes)
+    session = ort.InferenceSession(m.SerializeToString(), providers=["CPUExecutionProvider"])
+    parts = [session.run(nodes, {"obs_0": frames[i : i + 128]}) for i in range(0, len(frames), 128)]
+    return {n: np.concatenate([p[j] for p in parts]).reshape(len(frames), -1) for j, n in enumerate(names)}
+
+
+def kept(session: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The kept bins' frames (float32 `[T_kept, 1, h, w]`) and spikes (float64 `[T_kept, N]`)
+    of a session file: blackouts dropped first."""
+    data = np.load(session)
+    keep = data["blackouts"].reshape(-1) == 0
+    return data["frames"][keep].astype(np.float32), data["spikes"][:, keep].T.astype(np.float64)
 
 
 def smooth(x: np.ndarray, width: int = 20) -> np.ndarray:
