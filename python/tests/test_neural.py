@@ -116,6 +116,7 @@ def test_blacked_out_bins_never_reach_the_fit(train, model, tmp_path):
         (lambda d: d["spikes"].__setitem__((0, 5), np.nan), 'key "spikes": NaN at index 5'),
         (lambda d: d.update(frames=d["frames"].astype(np.float32)), 'key "frames"'),
         (lambda d: d.update(blackouts=np.full_like(d["blackouts"], 3)), 'key "blackouts": 3'),
+        (lambda d: d["blackouts"].__setitem__((0, slice(50, None)), 1), "kept bins (of 1200), expected at least 100"),
     ],
 )
 def test_bad_files_are_refused_with_the_key(train, model, tmp_path, change, expected):

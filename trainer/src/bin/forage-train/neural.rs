@@ -167,6 +167,18 @@ fn score<B: AutodiffBackend>(args: &ScoreArgs) -> Result<()> {
     let mut sessions = Vec::new();
     for path in &args.data {
         let session = Session::load(path)?;
+        let needed = config.folds * config.smoothing;
+        if session.kept().len() < needed {
+            bail!(
+                "{}: {} kept bins (of {}), expected at least {needed}: {} folds of at least one \
+                 {}-bin smoothing window each",
+                path.display(),
+                session.kept().len(),
+                session.bins(),
+                config.folds,
+                config.smoothing
+            );
+        }
         let bar = ProgressBar::new(session.kept().len() as u64);
         if args.json {
             bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
