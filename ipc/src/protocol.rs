@@ -353,6 +353,14 @@ pub struct Section {
 
 /// Lays the column sections out one after another, after the header.
 struct ColumnSections(Vec<Section>, usize);
+
+/// The column sections of a step of `arenas`, and the offset just after them (where the
+/// frames start).
+fn column_sections(arenas: usize) -> ColumnSections {
+    let mut columns = ColumnSections(Vec::new(), ALIGN);
+    StepBuffers::new(arenas).columns().visit(&mut columns);
+    columns
+}
 impl ColumnVisitor for ColumnSections {
     fn visit<T: Pod>(&mut self, name: &'static str, column: &[T]) {
         self.0.push(Section {
@@ -369,9 +377,7 @@ impl StepLayout {
     /// The layout for `shape`.
     pub fn new(shape: Shape) -> StepLayout {
         let n = shape.arenas;
-        let mut columns = ColumnSections(Vec::new(), ALIGN);
-        StepBuffers::new(n).columns().visit(&mut columns);
-        let frames = columns.1;
+        let frames = column_sections(n).1;
         StepLayout {
             shape,
             frames,
@@ -383,15 +389,11 @@ impl StepLayout {
         self.frames + align(self.frame_bytes())
     }
 
-    /// Every section after the header, in order: the columns, then `frames` (u8,
-    /// `arenas·height·width`). What another language's client reads the message by
-    /// (`forage-sim protocol`).
+    /// Every section after the header, in order: the columns, then `frames` and
+    /// `final_frames` (u8, `arenas·height·width` each). What another language's client reads
+    /// the message by (`forage-sim protocol`).
     pub fn sections(&self) -> Vec<Section> {
-        let mut columns = ColumnSections(Vec::new(), ALIGN);
-        StepBuffers::new(self.shape.arenas)
-            .columns()
-            .visit(&mut columns);
-        let mut sections = columns.0;
+        let mut sections = column_sections(self.shape.arenas).0;
         sections.push(Section {
             name: "frames",
             dtype: "u8",
