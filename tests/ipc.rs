@@ -2,79 +2,19 @@
 
 mod common;
 
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::{Command, Stdio};
+use std::time::Duration;
 
 use forage_ipc::client::SendError;
 use forage_ipc::{ClientBuilder, ConnectError, RecvError};
+
+use common::process::{binary, connect, run_name, serve_with, wait_for_log, Killed};
 use forage_sim::render::{RenderConfig, Renderer};
 use forage_sim::wanderer::Wanderer;
 use forage_sim::{ArenaBatch, BatchConfig, StepBuffers};
 
-fn sim_binary() -> std::path::PathBuf {
-    escargot::CargoBuild::new()
-        .bin("forage-sim")
-        .current_release()
-        .run()
-        .expect("building forage-sim")
-        .path()
-        .to_path_buf()
-}
-
-/// A server child, killed when dropped.
-struct Server(Child);
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn serve(run: &str, envs: usize, seed: u64) -> Server {
+fn serve(run: &str, envs: usize, seed: u64) -> Killed {
     serve_with(run, envs, seed, &[])
-}
-
-/// Where a server of `run` writes its messages.
-fn server_log(run: &str) -> std::path::PathBuf {
-    std::env::temp_dir().join(format!("{run}.log"))
-}
-
-fn serve_with(run: &str, envs: usize, seed: u64, extra: &[&str]) -> Server {
-    Server(
-        Command::new(sim_binary())
-            .args(["--envs", &envs.to_string(), "--seed", &seed.to_string()])
-            .args(["--run", run, "--quiet"])
-            .args(extra)
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(server_log(run)).unwrap())
-            .spawn()
-            .expect("starting forage-sim"),
-    )
-}
-
-/// Waits (up to `limit`) until the server's log holds `needle`; the time it took.
-fn wait_for_log(run: &str, needle: &str, limit: Duration) -> Option<Duration> {
-    let start = Instant::now();
-    while start.elapsed() < limit {
-        let log = std::fs::read_to_string(server_log(run)).unwrap_or_default();
-        if log.contains(needle) {
-            return Some(start.elapsed());
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    None
-}
-
-fn connect(run: &str) -> forage_ipc::Client {
-    ClientBuilder::new(run)
-        .timeout(Duration::from_secs(60))
-        .connect()
-        .expect("connecting to the server")
-}
-
-fn run_name(what: &str) -> String {
-    format!("test-{what}-{}", std::process::id())
 }
 
 #[test]
@@ -279,7 +219,7 @@ fn a_killed_client_is_noticed_and_a_new_one_served() {
     let run = run_name("kill-client");
     let _server = serve(&run, 2, 0);
     // The first client is a separate process, killed mid-run.
-    let mut first = Command::new(sim_binary())
+    let mut first = Command::new(binary("forage-sim"))
         .args([
             "client",
             "--random",

@@ -227,6 +227,68 @@ fn a_corrupt_checkpoint_is_refused_with_a_message() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A checkpoint that cannot be written (a file-size limit: what a full disk does to a write)
+/// stops the run with the file and the reason; the earlier checkpoint stays as it was and no
+/// half-written file is left.
+#[test]
+fn a_checkpoint_that_cannot_be_written_stops_the_run_and_keeps_the_earlier_ones() {
+    use std::os::unix::process::CommandExt;
+    let base = std::env::temp_dir().join(format!("forage-train-full-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    train(&base, &[]);
+    let folder = base.join("checkpoints");
+    let files = |dir: &std::path::Path| -> Vec<(std::path::PathBuf, Vec<u8>)> {
+        let mut all: Vec<_> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .map(|p| {
+                let bytes = std::fs::read(&p).unwrap();
+                (p, bytes)
+            })
+            .collect();
+        all.sort();
+        all
+    };
+    let before = files(&folder);
+    assert_eq!(before.len(), 1, "{before:?}");
+    let limit = before[0].1.len() as u64 / 2;
+    let mut resumed = Command::new(binary("forage-train"));
+    resumed
+        .args([
+            "--envs", "4", "--seed", "3", "--steps", "128", "--quiet", "--resume",
+        ])
+        .arg(&base)
+        .stdout(Stdio::null());
+    // SAFETY: only async-signal-safe calls between fork and exec.
+    unsafe {
+        resumed.pre_exec(move || {
+            // A write past the limit fails with EFBIG instead of killing the process.
+            libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+            let rlimit = libc::rlimit {
+                rlim_cur: limit,
+                rlim_max: limit,
+            };
+            if libc::setrlimit(libc::RLIMIT_FSIZE, &rlimit) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let output = resumed.output().expect("forage-train runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("step-0000000128.ckpt") && stderr.contains("File too large"),
+        "{stderr}"
+    );
+    assert_eq!(
+        files(&folder),
+        before,
+        "the earlier checkpoint changed or a file was left"
+    );
+    let _ = std::fs::remove_dir_all(&base);
+}
+
 #[test]
 fn phase_two_starts_from_a_phase_one_checkpoint() {
     let base = std::env::temp_dir().join(format!("forage-train-phases-{}", std::process::id()));

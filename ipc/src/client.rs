@@ -216,6 +216,7 @@ impl ClientBuilder {
             .map_err(|e| ipc(failed("hello publisher")(e)))?;
         let start = Instant::now();
         let deadline = start + self.timeout;
+        let session = new_session();
         let first = loop {
             // Messages sent before the server subscribes are lost: repeat until answered.
             let mut hello = hello_publisher
@@ -225,6 +226,7 @@ impl ClientBuilder {
                 version: self.version,
                 arena_count: self.expected_arenas as u32,
                 flags: self.flags,
+                session,
                 ..Header::new(MessageKind::Hello)
             };
             hello.send().map_err(|e| ipc(failed("hello")(e)))?;
@@ -238,6 +240,11 @@ impl ClientBuilder {
                 || steps.receive().map_err(failed("receive")),
             );
             match answer {
+                // An answer to an earlier connection of this process (one the server took
+                // from a stale hello): not ours, so say hello again.
+                Ok(sample) if answered_session(sample.payload()).is_some_and(|s| s != session) => {
+                    continue
+                }
                 Ok(sample) => break sample,
                 Err(WaitEnd::TimedOut) if Instant::now() < deadline => continue,
                 Err(WaitEnd::TimedOut) => {
@@ -252,8 +259,12 @@ impl ClientBuilder {
             }
         };
         let bytes = first.payload();
-        let header: Header = *bytemuck::from_bytes(&bytes[..ALIGN.min(bytes.len())]);
-        if bytes.len() < ALIGN || header.magic != MAGIC {
+        let header: Header = if bytes.len() < ALIGN {
+            <Header as bytemuck::Zeroable>::zeroed()
+        } else {
+            bytemuck::pod_read_unaligned(&bytes[..ALIGN])
+        };
+        if header.magic != MAGIC {
             return Err(ConnectError::Foreign {
                 run: self.run,
                 magic: header.magic,
@@ -431,7 +442,7 @@ impl Client {
         if bytes.len() < ALIGN {
             return Err(RecvError::Protocol(format!("{} bytes", bytes.len())));
         }
-        let header: Header = *bytemuck::from_bytes(&bytes[..ALIGN]);
+        let header: Header = bytemuck::pod_read_unaligned(&bytes[..ALIGN]);
         match header.kind() {
             Some(MessageKind::Step) => {}
             Some(MessageKind::Goodbye) => return Err(RecvError::ServerStopped { pid: header.pid }),
@@ -522,6 +533,24 @@ impl Client {
         )
     }
 
+    /// Sends the bytes `message` makes of the header [`Client::send`] would stamp, as one
+    /// message on the action service, unchecked (tests of hostile input use it). A message
+    /// longer than an action message cannot be loaned and fails with [`SendError::Ipc`].
+    #[doc(hidden)]
+    pub fn send_raw(&mut self, message: impl FnOnce(Header) -> Vec<u8>) -> Result<(), SendError> {
+        let bytes = message(self.action_header(MessageKind::Actions));
+        let mut sample = self
+            .actions
+            .loan_slice(bytes.len())
+            .map_err(failed("loan of an action message"))?;
+        sample.payload_mut().copy_from_slice(&bytes);
+        sample.send().map_err(failed("send of an action message"))?;
+        self.actions_ready
+            .notify()
+            .map_err(failed("action notification"))?;
+        Ok(())
+    }
+
     /// The header of this client's next message of `kind`.
     fn action_header(&self, kind: MessageKind) -> Header {
         Header {
@@ -571,6 +600,26 @@ impl Client {
     pub fn termination_requested(&self) -> bool {
         channel::termination_requested(&self.node)
     }
+}
+
+/// A connection id for a hello: never 0 (which marks a client that draws none), different
+/// for each connection of this process and, through the clock, likely of any other.
+fn new_session() -> u32 {
+    static CONNECTIONS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let n = CONNECTIONS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.subsec_nanos());
+    (nanos ^ n.wrapping_mul(0x9e37_79b9)).max(1)
+}
+
+/// The session a server's message answers, if it is a readable forage message.
+fn answered_session(bytes: &[u8]) -> Option<u32> {
+    if bytes.len() < ALIGN {
+        return None;
+    }
+    let header: Header = bytemuck::pod_read_unaligned(&bytes[..ALIGN]);
+    (header.magic == MAGIC).then_some(header.session)
 }
 
 impl Drop for Client {

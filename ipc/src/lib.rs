@@ -28,4 +28,4 @@ pub use columns::{StepBuffers, StepColumns, StepOutputs, StepResults};
 pub use protocol::{
     Description, Shape, StepSlots, StepView, ACTION_DIMS, FINAL_FRAMES, PROTOCOL_VERSION,
 };
-pub use server::{Actions, ServeError, Server, ServerBuilder, ServerCreateError};
+pub use server::{Actions, IgnoredMessages, ServeError, Server, ServerBuilder, ServerCreateError};

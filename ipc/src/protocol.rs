@@ -148,8 +148,13 @@ pub struct Header {
     /// Bits such as [`FINAL_FRAMES`]: in a hello, what the client asks for; in a step, what
     /// the server fills.
     pub flags: u32,
-    /// Zero; room for fields of later versions.
-    pub reserved: [u32; 2],
+    /// In a hello: the connection's id, drawn anew by the client for each connection (0 from
+    /// a client that draws none); the server echoes it in every message to that connection.
+    /// A hello from the connected process with another session is a new connection of that
+    /// process, not a repeat.
+    pub session: u32,
+    /// Zero; room for a field of later versions.
+    pub reserved: u32,
 }
 
 impl Header {
@@ -188,7 +193,7 @@ macro_rules! header_fields {
 header_fields!(
     magic: "u32", version: "u32", kind: "u32", arena_count: "u32", height: "u32",
     width: "u32", step: "u64", pid: "u32", reason: "u32", detail: "u32", part: "u32",
-    parts: "u32", flags: "u32", reserved: "u32" * 2,
+    parts: "u32", flags: "u32", session: "u32", reserved: "u32",
 );
 
 /// Everything a client in another language needs to speak the protocol for `shape`: constants,

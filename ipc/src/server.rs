@@ -67,6 +67,58 @@ pub enum ServeError {
     Ipc(#[from] IpcFailure),
 }
 
+/// Messages the server set aside without an answer since they were last taken
+/// ([`Server::take_ignored`]): they name no client to tell, so the simulator logs them.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct IgnoredMessages {
+    /// Shorter than a header.
+    pub short: u64,
+    /// Not starting with [`MAGIC`](crate::protocol::MAGIC).
+    pub foreign: u64,
+    /// Naming no known message kind.
+    pub unknown_kind: u64,
+    /// From a process that is not the connected client, or other than a hello while no
+    /// client is connected (a stale message of a previous client, say).
+    pub stranger: u64,
+}
+
+impl IgnoredMessages {
+    /// Messages ignored in all.
+    pub fn total(&self) -> u64 {
+        self.short + self.foreign + self.unknown_kind + self.stranger
+    }
+}
+
+impl std::fmt::Display for IgnoredMessages {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let parts = [
+            (self.short, "shorter than a header"),
+            (self.foreign, "not forage messages (wrong magic)"),
+            (self.unknown_kind, "of an unknown kind"),
+            (self.stranger, "from no connected client"),
+        ];
+        write!(
+            f,
+            "ignored {} messages on the action service:",
+            self.total()
+        )?;
+        let mut first = true;
+        for (count, what) in parts.into_iter().filter(|(count, _)| *count > 0) {
+            write!(f, "{} {count} {what}", if first { "" } else { "," })?;
+            first = false;
+        }
+        Ok(())
+    }
+}
+
+/// What [`Server::wait_message`] took off the action service.
+enum Incoming {
+    /// A message with a readable forage header.
+    Message(Header, iceoryx2::sample::Sample<Ipc, [u8], ()>),
+    /// One that was counted in [`IgnoredMessages`] and dropped.
+    Ignored,
+}
+
 /// Settings of a server, built by [`ServerBuilder`].
 pub struct ServerBuilder {
     run: String,
@@ -154,9 +206,11 @@ impl ServerBuilder {
             parts: self.parts,
             client: None,
             client_flags: 0,
+            client_session: 0,
             step: 0,
             part_steps: vec![0; self.parts],
             awaiting: vec![false; self.parts],
+            ignored: IgnoredMessages::default(),
             steps,
             actions,
             steps_ready,
@@ -178,12 +232,16 @@ pub struct Server {
     client: Option<u32>,
     /// What the current client's hello asked for (its `flags`, of those this server knows).
     client_flags: u32,
+    /// The current client's connection id (its hello's `session`).
+    client_session: u32,
     /// Action messages taken from the current client.
     step: u64,
     /// Per part: decisions stepped for the current client.
     part_steps: Vec<u64>,
     /// Per part: published and waiting for the client's actions.
     awaiting: Vec<bool>,
+    /// Set aside since [`Server::take_ignored`] last took them.
+    ignored: IgnoredMessages,
     steps: Publisher,
     actions: Subscriber,
     steps_ready: Notifier,
@@ -257,11 +315,15 @@ impl Server {
     pub fn accept(&mut self) -> Result<u32, ServeError> {
         self.client = None;
         loop {
-            let hello = self.wait_message(None)?;
-            let Some((header, _)) = hello else { continue };
+            let Incoming::Message(header, _) = self.wait_message(None)? else {
+                continue;
+            };
             if header.kind() != Some(MessageKind::Hello) {
-                continue; // a stale message of a previous client
+                self.ignored.stranger += 1;
+                continue;
             }
+            // The answer, refusal or not, names the connection it answers.
+            self.client_session = header.session;
             let refusal = if header.version != PROTOCOL_VERSION {
                 Some((RejectReason::Version, header.version))
             } else if header.arena_count != 0 && header.arena_count as usize != self.shape().arenas
@@ -316,6 +378,7 @@ impl Server {
             width: shape.width as u32,
             parts: self.parts as u32,
             flags: self.client_flags,
+            session: self.client_session,
             ..Header::new(kind)
         }
     }
@@ -348,29 +411,15 @@ impl Server {
     pub fn recv_actions(&mut self) -> Result<Actions, ServeError> {
         let pid = self.client.expect("recv_actions before accept");
         loop {
-            let Some((header, sample)) = self.wait_message(Some(pid))? else {
+            let Incoming::Message(header, sample) = self.wait_message(Some(pid))? else {
                 continue;
             };
             match header.kind() {
                 Some(MessageKind::Actions) if header.pid == pid => {
                     let part = header.part as usize;
-                    let why = if header.arena_count as usize != self.action_layout.arenas
-                        || sample.payload().len() != self.action_layout.len
-                    {
-                        Some(format!(
-                            "{} actions, expected {}",
-                            header.arena_count, self.action_layout.arenas
-                        ))
-                    } else if !self.awaiting.get(part).copied().unwrap_or(false) {
-                        Some(format!(
-                            "actions for part {part}, which is not waiting for any (parts: {})",
-                            self.parts
-                        ))
-                    } else {
-                        None
-                    };
-                    if let Some(why) = why {
-                        self.reject(RejectReason::BadActions, header.arena_count)?;
+                    if let Some((reason, detail, why)) = self.check_actions(&header, &sample) {
+                        self.reject(reason, detail)?;
+                        self.client = None;
                         return Err(ServeError::ClientRefused { pid, why });
                     }
                     self.step += 1;
@@ -385,15 +434,88 @@ impl Server {
                 Some(MessageKind::Goodbye) if header.pid == pid => {
                     return Err(ServeError::ClientGone { pid })
                 }
-                // A repeated hello of this client (sent before it heard the answer).
-                Some(MessageKind::Hello) if header.pid == pid => continue,
-                // A new client while the old one lives: the old one is replaced.
+                // A repeated hello of this connection (sent before it heard the answer).
+                Some(MessageKind::Hello)
+                    if header.pid == pid && header.session == self.client_session =>
+                {
+                    continue
+                }
+                // A new client, or a new connection of this one, while the old one lives:
+                // the old one is replaced (the new one repeats its hello until answered).
                 Some(MessageKind::Hello) => {
                     return Err(ServeError::ClientGone { pid });
                 }
-                _ => continue,
+                None => self.ignored.unknown_kind += 1,
+                _ => self.ignored.stranger += 1,
             }
         }
+    }
+
+    /// What is wrong with an action message of the current client, if anything: every
+    /// header field the server reads, checked before use, and the length.
+    fn check_actions(
+        &self,
+        header: &Header,
+        sample: &iceoryx2::sample::Sample<Ipc, [u8], ()>,
+    ) -> Option<(RejectReason, u32, String)> {
+        let part = header.part as usize;
+        let expected = self.action_layout.arenas;
+        if header.version != PROTOCOL_VERSION {
+            return Some((
+                RejectReason::Version,
+                header.version,
+                format!(
+                    "actions of protocol version {}, expected {PROTOCOL_VERSION}",
+                    header.version
+                ),
+            ));
+        }
+        if header.arena_count as usize != expected {
+            return Some((
+                RejectReason::BadActions,
+                header.arena_count,
+                format!("{} actions, expected {expected}", header.arena_count),
+            ));
+        }
+        let len = sample.payload().len();
+        if len != self.action_layout.len {
+            return Some((
+                RejectReason::BadActions,
+                header.arena_count,
+                format!(
+                    "an action message of {len} bytes, expected {}",
+                    self.action_layout.len
+                ),
+            ));
+        }
+        if !self.awaiting.get(part).copied().unwrap_or(false) {
+            return Some((
+                RejectReason::BadActions,
+                header.part,
+                format!(
+                    "actions for part {part}, which is not waiting for any (parts: {})",
+                    self.parts
+                ),
+            ));
+        }
+        if header.step != self.part_steps[part] {
+            return Some((
+                RejectReason::BadActions,
+                header.part,
+                format!(
+                    "actions for step {} of part {part}, which is at step {}",
+                    header.step, self.part_steps[part]
+                ),
+            ));
+        }
+        None
+    }
+
+    /// The messages set aside since the last call, if there were any (the simulator logs
+    /// them).
+    pub fn take_ignored(&mut self) -> Option<IgnoredMessages> {
+        let taken = std::mem::take(&mut self.ignored);
+        (taken.total() > 0).then_some(taken)
     }
 
     /// Tells the client its actions were refused (the batch is left as it was).
@@ -417,12 +539,9 @@ impl Server {
         Ok(())
     }
 
-    /// The next message on the action service, `None` for one that is too short to read.
-    #[allow(clippy::type_complexity)]
-    fn wait_message(
-        &mut self,
-        peer: Option<u32>,
-    ) -> Result<Option<(Header, iceoryx2::sample::Sample<Ipc, [u8], ()>)>, ServeError> {
+    /// The next message on the action service; one too short to hold a header or without
+    /// the magic is counted and set aside.
+    fn wait_message(&mut self, peer: Option<u32>) -> Result<Incoming, ServeError> {
         let actions = &self.actions;
         let sample = wait_for(
             &self.node,
@@ -442,13 +561,16 @@ impl Server {
         })?;
         let bytes = sample.payload();
         if bytes.len() < crate::protocol::ALIGN {
-            return Ok(None);
+            self.ignored.short += 1;
+            return Ok(Incoming::Ignored);
         }
-        let header: Header = *bytemuck::from_bytes(&bytes[..crate::protocol::ALIGN]);
+        // Read, not cast: nothing a sender controls may make the server panic.
+        let header: Header = bytemuck::pod_read_unaligned(&bytes[..crate::protocol::ALIGN]);
         if header.magic != crate::protocol::MAGIC {
-            return Ok(None);
+            self.ignored.foreign += 1;
+            return Ok(Incoming::Ignored);
         }
-        Ok(Some((header, sample)))
+        Ok(Incoming::Message(header, sample))
     }
 
     /// Tells the client the server is going away.

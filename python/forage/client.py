@@ -136,12 +136,18 @@ class Client:
         hello = self._header("hello")
         hello["arena_count"] = self.protocol.arenas
         hello["flags"] = self._flags
+        # This connection's id, echoed by the server: an answer to an earlier connection of
+        # this process (one the server took from a stale hello) is not ours.
+        session = int.from_bytes(os.urandom(4), "little") or 1
+        hello["session"] = session
         while True:
             # What is sent before the server subscribes is lost: repeat until answered.
             self._send(hello, self.protocol.align)
             answer = self._wait(time.monotonic() + 0.25, before_hello=True)
-            if answer is not None:
+            if answer is not None and self._answers(answer, session):
                 break
+            if answer is not None:
+                answer.delete()
             if time.monotonic() > deadline:
                 raise ForageError(f"no simulator answered on run {self.run!r} within {timeout:.0f} s")
         buffer = self._buffer(answer)
@@ -167,6 +173,15 @@ class Client:
             )
         self.server_pid = int(header["pid"])
         self._take(answer)
+
+    def _answers(self, sample, session: int) -> bool:
+        """Whether a message from the server answers connection `session` (a message too
+        short or foreign to tell is taken, and refused below)."""
+        buffer = self._buffer(sample)
+        if len(buffer) < self.protocol.align:
+            return True
+        header = self.protocol.read_header(buffer)
+        return int(header["magic"]) != self.protocol.magic or int(header["session"]) == session
 
     # Waiting --------------------------------------------------------------------------------
 

@@ -7,7 +7,8 @@ untrained simple-glu-norm). Each model is an untrained `forage-train init` netwo
 times are its own (`--json`: per layer, and the forward apart). The reference is timed on the
 same layer shapes: the real features of the exported ONNX file for the simple family (its node
 names are known here), Gaussian features of each layer's width for the others (the readout's
-cost depends on the shapes only); the reference's feature extraction is not timed.
+cost depends on the shapes only). The reference's feature extraction is timed apart: the
+exported ONNX file's forward over the session's frames in onnxruntime, batches of 128.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ._binaries import binary
-from .neural_reference import kept, layer_r, onnx_features
+from .neural_reference import kept, layer_r, onnx_features, onnx_forward_seconds
 
 def run(*command: str) -> str:
     return subprocess.run(command, check=True, capture_output=True, text=True).stdout
@@ -63,10 +64,13 @@ def main(argv: list[str] | None = None) -> int:
             rows = []
             reference_total = 0.0
             features = {}
-            if not args.no_reference and model.startswith("simple"):
+            reference_forward = None
+            if not args.no_reference:
                 agent = folder / f"{model}.onnx"
                 run(train, "export", "--checkpoint", str(ckpt), "--out", str(agent))
-                features = onnx_features(agent, frames, [l["layer"] for l in s["layers"]])
+                reference_forward = onnx_forward_seconds(agent, frames)
+                if model.startswith("simple"):
+                    features = onnx_features(agent, frames, [l["layer"] for l in s["layers"]])
             for layer in s["layers"]:
                 reference = None
                 if not args.no_reference:
@@ -82,12 +86,14 @@ def main(argv: list[str] | None = None) -> int:
                              "reference_s": reference, "mean_r": layer["mean_r"]})
             result = {"bench": "neural", "model": model, "bins": spikes.shape[0], "neurons": args.neurons,
                       "forage_s": forage_wall, "forage_forward_s": s["forward_seconds"],
-                      "reference_readout_s": reference_total if not args.no_reference else None, "layers": rows}
+                      "reference_readout_s": reference_total if not args.no_reference else None,
+                      "reference_forward_s": reference_forward, "layers": rows}
             if args.json:
                 print(json.dumps(result))
             else:
                 print(f"{model}: forage {forage_wall:.1f} s in all (forward {s['forward_seconds']:.1f} s)"
-                      + (f", reference readout {reference_total:.1f} s" if not args.no_reference else ""))
+                      + (f", reference readout {reference_total:.1f} s (onnxruntime forward {reference_forward:.1f} s apart)"
+                         if not args.no_reference else ""))
                 print(f"  {'layer':<16} {'features':>9} {'forage s':>9} {'sklearn s':>10} {'mean r':>8}")
                 for row in rows:
                     ref = f"{row['reference_s']:.2f}" if row["reference_s"] is not None else "-"

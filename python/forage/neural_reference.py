@@ -41,6 +41,21 @@ def onnx_features(agent: Path, frames: np.ndarray, names: list[str]) -> dict[str
     return {n: np.concatenate([p[j] for p in parts]).reshape(len(frames), -1) for j, n in enumerate(names)}
 
 
+def onnx_forward_seconds(agent: Path, frames: np.ndarray) -> float:
+    """Seconds onnxruntime takes to run an exported agent over float frames `[T, 1, h, w]` in
+    batches of 128, to its deterministic actions (the whole encoder): the reference's feature
+    extraction, timed on its own."""
+    import time
+
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(str(agent), providers=["CPUExecutionProvider"])
+    started = time.perf_counter()
+    for i in range(0, len(frames), 128):
+        session.run(["deterministic_continuous_actions"], {"obs_0": frames[i : i + 128]})
+    return time.perf_counter() - started
+
+
 def kept(session: Path) -> tuple[np.ndarray, np.ndarray]:
     """The kept bins' frames (float32 `[T_kept, 1, h, w]`) and spikes (float64 `[T_kept, N]`)
     of a session file: blackouts dropped first."""

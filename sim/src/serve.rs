@@ -233,8 +233,16 @@ pub fn serve(config: &ServeConfig) -> Result<ServeSummary, ServeLoopError> {
         clients: 0,
         decisions: 0,
     };
+    // Messages that name nobody to answer (garbage, strangers) are logged as they come.
+    let log_ignored = |server: &mut forage_ipc::Server| {
+        if let Some(ignored) = server.take_ignored() {
+            eprintln!("forage-sim: {ignored}");
+        }
+    };
     loop {
-        let pid = match server.accept() {
+        let accepted = server.accept();
+        log_ignored(&mut server);
+        let pid = match accepted {
             Ok(pid) => pid,
             Err(ServeError::Terminated) => break,
             Err(e) => return Err(e.into()),
@@ -247,7 +255,9 @@ pub fn serve(config: &ServeConfig) -> Result<ServeSummary, ServeLoopError> {
         }
         let mut window = (Instant::now(), 0u64);
         loop {
-            let actions = match server.recv_actions() {
+            let received = server.recv_actions();
+            log_ignored(&mut server);
+            let actions = match received {
                 Ok(a) => a,
                 Err(ServeError::Terminated) => {
                     server.say_goodbye();

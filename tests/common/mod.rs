@@ -1,6 +1,8 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
+pub mod process;
+
 use forage_sim::camera::{forward, right};
 use forage_sim::{Arena, ArenaBatch, BatchConfig, StepBuffers};
 

@@ -165,14 +165,29 @@ pub fn save<B: AutodiffBackend, O: Optimizer<Policy<B>, B>>(
         std::fs::create_dir_all(dir).map_err(io)?;
     }
     let tmp = path.with_extension("ckpt.tmp");
-    let mut file = std::fs::File::create(&tmp).map_err(io)?;
-    file.write_all(&header).map_err(io)?;
-    for p in parts {
-        file.write_all(p).map_err(io)?;
+    let written = (|| {
+        let mut file = std::fs::File::create(&tmp)?;
+        file.write_all(&header)?;
+        for p in parts {
+            file.write_all(p)?;
+        }
+        file.sync_all()?;
+        drop(file);
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = written {
+        // A full or read-only disk: no half file is left, and the earlier checkpoints are
+        // untouched (nothing is pruned before a write succeeds).
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io(e));
     }
-    file.sync_all().map_err(io)?;
-    drop(file);
-    std::fs::rename(&tmp, path).map_err(io)
+    // The rename made durable: a crash after this returns keeps the new file.
+    if let Some(dir) = path.parent() {
+        if let Ok(dir) = std::fs::File::open(dir) {
+            let _ = dir.sync_all();
+        }
+    }
+    Ok(())
 }
 
 /// The network of a checkpoint for inference (its normalisation statistics are in the
@@ -398,6 +413,34 @@ mod tests {
             err.contains("holds a simple-norm model, expected nature"),
             "{err}"
         );
+
+        // Every sixteenth of the file cut off, and a byte flipped in each part (magic,
+        // version, each length, checksum, metadata, model, optimiser): each refused with
+        // the file's name, none panics.
+        let name = bad.display().to_string();
+        for k in 0..16 {
+            let why = refuse(&bytes[..bytes.len() * k / 16]);
+            assert!(why.contains(&name), "cut at {k}/16: {why}");
+        }
+        let meta_len = u64::from_le_bytes(bytes[12..20].try_into().unwrap()) as usize;
+        let model_at = HEADER + meta_len;
+        let sections = [
+            ("magic", 0),
+            ("version", 8),
+            ("meta length", 12),
+            ("model length", 20),
+            ("optimiser length", 28),
+            ("checksum", 36),
+            ("metadata", HEADER + 3),
+            ("model", model_at + 100),
+            ("optimiser", bytes.len() - 1),
+        ];
+        for (section, at) in sections {
+            let mut flipped = bytes.clone();
+            flipped[at] ^= 0x5a;
+            let why = refuse(&flipped);
+            assert!(why.contains(&name), "{section}: {why}");
+        }
 
         // Pruning keeps the newest.
         for step in [1, 2, 3] {

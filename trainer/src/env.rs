@@ -176,6 +176,11 @@ impl IpcEnv {
         env.stop_requested();
         Ok(env)
     }
+
+    /// The process id of the simulator serving this env.
+    pub fn server_pid(&self) -> u32 {
+        self.client.server_pid()
+    }
 }
 
 impl VecEnv for IpcEnv {

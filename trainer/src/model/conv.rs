@@ -1,4 +1,5 @@
-//! The valid strided convolution of the encoders, with a fast CPU path for training.
+//! The encoders' convolutions, with a fast CPU path: [`StridedConv`] (valid, strided) and
+//! [`conv2d_forward`] (burn's `Conv2d`, e.g. the residual blocks' padded 3×3).
 //!
 //! burn-ndarray computes the input gradient of a strided convolution as a transposed
 //! convolution that takes ~680 ms of a 750 ms train step (shared/STACK.md). On the ndarray
@@ -27,6 +28,8 @@ use burn::backend::autodiff::NodeId;
 use burn::backend::ndarray::{NdArrayTensor, SharedArray};
 use burn::backend::{Autodiff, NdArray};
 use burn::module::Param;
+use burn::nn::conv::Conv2d;
+use burn::nn::PaddingConfig2d;
 use burn::prelude::*;
 use burn::tensor::{TensorMetadata, TensorPrimitive};
 use ndarray::{ArrayViewD, Dimension, Ix1, Ix4};
@@ -97,6 +100,60 @@ fn same_type<T: 'static, U: 'static>(value: T) -> Result<U, T> {
     Ok(*boxed.downcast::<U>().expect("the type ids are equal"))
 }
 
+/// `x` convolved by `weight` `[out, in, k, k]` plus `bias` at `stride`, zero-padded by
+/// `padding` on each side, through [`conv_kernel`] on the ndarray backends; `Err(x)` on any
+/// other.
+fn cpu_kernel<B: Backend>(
+    x: Tensor<B, 4>,
+    weight: Tensor<B, 4>,
+    bias: Tensor<B, 1>,
+    stride: usize,
+    padding: usize,
+) -> Result<Tensor<B, 4>, Tensor<B, 4>> {
+    let x = match same_type::<_, Tensor<TrainCpu, 4>>(x) {
+        Ok(x) => {
+            let weight = same_type(weight).expect("weight on the input's backend");
+            let bias = same_type(bias).expect("bias on the input's backend");
+            let y = cpu_autodiff(x, weight, bias, [stride, padding]);
+            return Ok(same_type(y).expect("the output goes back to the input's backend"));
+        }
+        Err(x) => x,
+    };
+    let x = same_type::<_, Tensor<NdArray, 4>>(x)?;
+    let weight = same_type(weight).expect("weight on the input's backend");
+    let bias = same_type(bias).expect("bias on the input's backend");
+    let y = cpu_inference(x, weight, bias, [stride, padding]);
+    Ok(same_type(y).expect("the output goes back to the input's backend"))
+}
+
+/// `conv.forward(x)`, through [`conv_kernel`] on the ndarray backends when the convolution is
+/// one it computes (square kernel and stride, the same padding on all sides, a bias, no
+/// dilation or groups): burn-ndarray's own 3×3 convolution is several times slower, and its
+/// backward slower still.
+pub fn conv2d_forward<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
+    let padding = match conv.padding {
+        PaddingConfig2d::Valid => Some(0),
+        PaddingConfig2d::Explicit(top, left, bottom, right)
+            if top == left && left == bottom && bottom == right =>
+        {
+            Some(top)
+        }
+        _ => None,
+    };
+    let [k, k_w] = conv.kernel_size;
+    let [s, s_w] = conv.stride;
+    let plain = k == k_w && s == s_w && conv.dilation == [1, 1] && conv.groups == 1;
+    match (padding, &conv.bias) {
+        (Some(padding), Some(bias)) if plain => {
+            match cpu_kernel(x, conv.weight.val(), bias.val(), s, padding) {
+                Ok(y) => y,
+                Err(x) => conv.forward(x),
+            }
+        }
+        _ => conv.forward(x),
+    }
+}
+
 impl<B: Backend> StridedConv<B> {
     /// This convolution as an ONNX `Conv` at `scope` on `x`.
     pub(crate) fn onnx(&self, g: &mut Graph, scope: &Scope, x: &str) -> String {
@@ -106,22 +163,8 @@ impl<B: Backend> StridedConv<B> {
     /// `[batch, in, h, w]` → `[batch, out, (h − k)/s + 1, (w − k)/s + 1]`.
     pub fn forward(&self, x: Tensor<B, 4>) -> Tensor<B, 4> {
         let (weight, bias) = (self.weight.val(), self.bias.val());
-        let x = match same_type::<_, Tensor<TrainCpu, 4>>(x) {
-            Ok(x) => {
-                let weight = same_type(weight).expect("weight on the input's backend");
-                let bias = same_type(bias).expect("bias on the input's backend");
-                let y = cpu_autodiff(x, weight, bias, self.stride);
-                return same_type(y).expect("the output goes back to the input's backend");
-            }
-            Err(x) => x,
-        };
-        match same_type::<_, Tensor<NdArray, 4>>(x) {
-            Ok(x) => {
-                let weight = same_type(weight).expect("weight on the input's backend");
-                let bias = same_type(bias).expect("bias on the input's backend");
-                let y = cpu_inference(x, weight, bias, self.stride);
-                same_type(y).expect("the output goes back to the input's backend")
-            }
+        match cpu_kernel(x, weight, bias, self.stride, 0) {
+            Ok(y) => y,
             Err(x) => self.forward_as_matmul(x),
         }
     }
@@ -170,7 +213,10 @@ impl<B: Backend> StridedConv<B> {
     }
 }
 
-fn conv_shape(x: &[usize], weight: &[usize], stride: usize) -> ConvShape {
+/// The kernel's `[stride, padding]`.
+type Geometry = [usize; 2];
+
+fn conv_shape(x: &[usize], weight: &[usize], [stride, padding]: Geometry) -> ConvShape {
     assert_eq!(
         x[1], weight[1],
         "input channels {} do not match the weight's {}",
@@ -184,6 +230,7 @@ fn conv_shape(x: &[usize], weight: &[usize], stride: usize) -> ConvShape {
         out: weight[0],
         kernel: weight[2],
         stride,
+        padding,
     }
 }
 
@@ -224,10 +271,10 @@ fn forward_kernel(
     x: &NdArrayTensor,
     weight: &NdArrayTensor,
     bias: &NdArrayTensor,
-    stride: usize,
+    geometry: Geometry,
 ) -> NdArrayTensor {
     use burn::tensor::TensorMetadata;
-    let shape = conv_shape(&x.shape(), &weight.shape(), stride);
+    let shape = conv_shape(&x.shape(), &weight.shape(), geometry);
     let dims = shape.out_dims();
     let mut y = vec![0.0; dims.iter().product()];
     conv_kernel::forward(&shape, &values(x), &values(weight), &values(bias), &mut y);
@@ -238,13 +285,13 @@ fn cpu_inference(
     x: Tensor<NdArray, 4>,
     weight: Tensor<NdArray, 4>,
     bias: Tensor<NdArray, 1>,
-    stride: usize,
+    geometry: Geometry,
 ) -> Tensor<NdArray, 4> {
     let y = forward_kernel(
         &x.into_primitive().tensor(),
         &weight.into_primitive().tensor(),
         &bias.into_primitive().tensor(),
-        stride,
+        geometry,
     );
     Tensor::from_primitive(TensorPrimitive::Float(y))
 }
@@ -254,8 +301,8 @@ fn cpu_inference(
 struct ConvBackward;
 
 impl Backward<NdArray, 3> for ConvBackward {
-    /// The input's and the weight's nodes, and the stride.
-    type State = (NodeId, NodeId, usize);
+    /// The input's and the weight's nodes, the stride and the padding.
+    type State = (NodeId, NodeId, Geometry);
 
     fn backward(
         self,
@@ -265,11 +312,11 @@ impl Backward<NdArray, 3> for ConvBackward {
     ) {
         let [node_x, node_weight, node_bias] = ops.parents;
         let dy = grads.consume::<NdArray>(&ops.node);
-        let (x_state, weight_state, stride) = ops.state;
+        let (x_state, weight_state, geometry) = ops.state;
         let x = checkpointer.retrieve_node_output::<NdArrayTensor>(x_state);
         let weight = checkpointer.retrieve_node_output::<NdArrayTensor>(weight_state);
         let (x_dims, weight_dims) = (x.shape().to_vec(), weight.shape().to_vec());
-        let shape = conv_shape(&x_dims, &weight_dims, stride);
+        let shape = conv_shape(&x_dims, &weight_dims, geometry);
         let g = conv_kernel::backward(
             &shape,
             &values(&x),
@@ -293,7 +340,7 @@ fn cpu_autodiff(
     x: Tensor<TrainCpu, 4>,
     weight: Tensor<TrainCpu, 4>,
     bias: Tensor<TrainCpu, 1>,
-    stride: usize,
+    geometry: Geometry,
 ) -> Tensor<TrainCpu, 4> {
     let (x, weight, bias) = (
         x.into_primitive().tensor(),
@@ -308,14 +355,14 @@ fn cpu_autodiff(
         OpsKind::Tracked(mut prep) => {
             let x_state = prep.checkpoint(&x);
             let weight_state = prep.checkpoint(&weight);
-            let y = forward_kernel(&x.primitive, &weight.primitive, &bias.primitive, stride);
-            prep.finish((x_state, weight_state, stride), y)
+            let y = forward_kernel(&x.primitive, &weight.primitive, &bias.primitive, geometry);
+            prep.finish((x_state, weight_state, geometry), y)
         }
         OpsKind::UnTracked(prep) => prep.finish(forward_kernel(
             &x.primitive,
             &weight.primitive,
             &bias.primitive,
-            stride,
+            geometry,
         )),
     };
     Tensor::from_primitive(TensorPrimitive::Float(y))
@@ -325,6 +372,7 @@ fn cpu_autodiff(
 mod tests {
     use super::*;
     use burn::backend::{Autodiff, NdArray};
+    use burn::module::AutodiffModule;
     use burn::nn::conv::Conv2dConfig;
     use burn::tensor::Distribution;
 
@@ -389,6 +437,43 @@ mod tests {
         let conv = StridedConvConfig::new([4, 3], 4, 2).init::<NdArray>(&device, &mut init::rng(1));
         let x = Tensor::<NdArray, 4>::random([2, 4, 12, 15], Distribution::Default, &device);
         let d = max_diff(conv.forward(x.clone()), conv.forward_as_matmul(x));
+        assert!(d < 1e-5, "{d}");
+    }
+
+    /// `conv2d_forward` on a padded 3×3 (a residual block's) against `Conv2d::forward`, with
+    /// its gradients, and the inference backend's output too.
+    #[test]
+    fn padded_conv2d_takes_the_kernel_with_the_stock_result() {
+        let device = Default::default();
+        let stock = Conv2dConfig::new([3, 4], [3, 3])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .init::<B>(&device);
+        let x = Tensor::<B, 4>::random([2, 3, 6, 9], Distribution::Default, &device);
+        let (xa, xb) = (x.clone().require_grad(), x.require_grad());
+        let (ya, yb) = (
+            conv2d_forward(&stock, xa.clone()),
+            stock.forward(xb.clone()),
+        );
+        assert_eq!(ya.dims(), [2, 4, 6, 9]);
+        assert!(max_diff(ya.clone().inner(), yb.clone().inner()) < 1e-5);
+        let weights = |y: &Tensor<B, 4>| {
+            let n = y.shape().num_elements();
+            Tensor::<B, 1, Int>::arange(0..n as i64, &device)
+                .float()
+                .reshape(y.dims())
+                .sin()
+        };
+        let (wa, wb) = (weights(&ya), weights(&yb));
+        let (ga, gb) = ((ya * wa).sum().backward(), (yb * wb).sum().backward());
+        let dx = max_diff(xa.grad(&ga).unwrap(), xb.grad(&gb).unwrap());
+        let dw = max_diff(
+            stock.weight.val().grad(&ga).unwrap(),
+            stock.weight.val().grad(&gb).unwrap(),
+        );
+        assert!(dx < 1e-4 && dw < 1e-3, "{dx} {dw}");
+        let inference = stock.valid();
+        let x = xa.inner();
+        let d = max_diff(conv2d_forward(&inference, x.clone()), inference.forward(x));
         assert!(d < 1e-5, "{d}");
     }
 

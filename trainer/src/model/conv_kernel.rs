@@ -1,5 +1,5 @@
-//! The valid strided convolution on the CPU, forward and backward, as im2col plus matrix
-//! products on plain `f32` slices (NCHW, contiguous).
+//! The strided convolution on the CPU, forward and backward, as im2col plus matrix products
+//! on plain `f32` slices (NCHW, contiguous), unpadded or zero-padded on all four sides.
 //!
 //! burn-ndarray's own backward of a strided convolution is a transposed convolution that took
 //! ~680 ms of a 750 ms train step (shared/STACK.md), and a formulation in burn's tensor ops
@@ -12,13 +12,18 @@
 //! - forward: `Y = W·Pᵀ + b`, `[O, L]`, already NCHW;
 //! - weight gradient: `∂W += ∂Y·P`, bias gradient: `∂b += Σₗ ∂Y`;
 //! - input gradient: `∂P = ∂Yᵀ·W`, scattered back onto the input (col2im).
+//!
+//! A padded convolution (the residual blocks' 3×3, padding 1) first copies each sample into a
+//! zero-bordered scratch image and runs the unpadded one on that; its input gradient is
+//! scattered onto a bordered scratch and cropped. The copy costs one pass over the input,
+//! against the `C·k²`-fold gather that follows it.
 
-use ndarray::linalg::general_mat_mul;
-use ndarray::{ArrayView2, ArrayViewMut2};
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
 /// The sizes of one convolution: input `[batch, channels, height, width]`, weight
-/// `[out, channels, kernel, kernel]`, stride.
+/// `[out, channels, kernel, kernel]`, stride, zero padding.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ConvShape {
     /// Samples.
@@ -35,15 +40,28 @@ pub struct ConvShape {
     pub kernel: usize,
     /// Stride `s`.
     pub stride: usize,
+    /// Zeros added on each side of the input `p` (0: a valid convolution).
+    pub padding: usize,
 }
 
 impl ConvShape {
-    /// Output `[height, width]`: `(h − k)/s + 1` by `(w − k)/s + 1`.
+    /// Output `[height, width]`: `(h + 2p − k)/s + 1` by `(w + 2p − k)/s + 1`.
     pub fn out_hw(&self) -> [usize; 2] {
+        let padded = self.padded();
         [
-            (self.height - self.kernel) / self.stride + 1,
-            (self.width - self.kernel) / self.stride + 1,
+            (padded.height - self.kernel) / self.stride + 1,
+            (padded.width - self.kernel) / self.stride + 1,
         ]
+    }
+
+    /// The unpadded convolution on the bordered input, which computes the same output.
+    fn padded(&self) -> ConvShape {
+        ConvShape {
+            height: self.height + 2 * self.padding,
+            width: self.width + 2 * self.padding,
+            padding: 0,
+            ..*self
+        }
     }
 
     /// Output `[batch, out, height, width]`.
@@ -68,9 +86,79 @@ impl ConvShape {
     }
 }
 
+/// Copies one sample into the interior of `bordered` (`[C, H + 2p, W + 2p]`, whose border
+/// stays zero).
+fn pad(shape: &ConvShape, x: &[f32], bordered: &mut [f32]) {
+    let (p, w) = (shape.padding, shape.width);
+    let wide = w + 2 * p;
+    let rows = x.chunks_exact(w);
+    let interior = (0..shape.channels).flat_map(|c| {
+        (0..shape.height).map(move |i| ((c * (shape.height + 2 * p) + i + p) * wide) + p)
+    });
+    for (row, at) in rows.zip(interior) {
+        bordered[at..at + w].copy_from_slice(row);
+    }
+}
+
+/// Adds the interior of `bordered` (the gradient of the bordered image) onto `dx`.
+fn crop_add(shape: &ConvShape, bordered: &[f32], dx: &mut [f32]) {
+    let (p, w) = (shape.padding, shape.width);
+    let wide = w + 2 * p;
+    let rows = dx.chunks_exact_mut(w);
+    let interior = (0..shape.channels).flat_map(|c| {
+        (0..shape.height).map(move |i| ((c * (shape.height + 2 * p) + i + p) * wide) + p)
+    });
+    for (row, at) in rows.zip(interior) {
+        for (d, v) in row.iter_mut().zip(&bordered[at..at + w]) {
+            *d += v;
+        }
+    }
+}
+
+/// Per-sample scratch: the patch matrix and, for a padded convolution, the bordered image.
+struct Scratch {
+    patches: Vec<f32>,
+    bordered: Vec<f32>,
+}
+
+impl Scratch {
+    fn new(shape: &ConvShape) -> Self {
+        let bordered = if shape.padding > 0 {
+            shape.padded().sample_len()
+        } else {
+            0
+        };
+        Scratch {
+            patches: vec![0.0; shape.patch_rows() * shape.positions()],
+            bordered: vec![0.0; bordered],
+        }
+    }
+
+    /// One sample's patches, `[L, C·k²]`, gathered from its (bordered) input.
+    fn gather(&mut self, shape: &ConvShape, x: &[f32]) {
+        if shape.padding == 0 {
+            im2col(shape, x, &mut self.patches);
+        } else {
+            pad(shape, x, &mut self.bordered);
+            im2col(&shape.padded(), &self.bordered, &mut self.patches);
+        }
+    }
+
+    /// Adds the patch gradients in `self.patches` onto the sample's input gradient `dx`.
+    fn scatter(&mut self, shape: &ConvShape, dx: &mut [f32]) {
+        if shape.padding == 0 {
+            col2im(shape, &self.patches, dx);
+        } else {
+            self.bordered.fill(0.0);
+            col2im(&shape.padded(), &self.patches, &mut self.bordered);
+            crop_add(shape, &self.bordered, dx);
+        }
+    }
+}
+
 /// Gathers one sample's patches into `patches`, `[L, C·k²]`: output position `i·OW + j`
 /// holds its window, channel-major, then row by row, each row `k` contiguous pixels of the
-/// input (so both sides of every copy are contiguous).
+/// input (so both sides of every copy are contiguous). `shape` is unpadded.
 fn im2col(shape: &ConvShape, x: &[f32], patches: &mut [f32]) {
     // A kernel side known at compile time turns each row copy into a few vector moves
     // instead of a call to memmove; 0 stands for any other side.
@@ -133,20 +221,21 @@ fn scatter<const K: usize>(shape: &ConvShape, patches: &[f32], dx: &mut [f32]) {
     });
 }
 
-fn matrix(data: &[f32], rows: usize, cols: usize) -> ArrayView2<'_, f32> {
-    ArrayView2::from_shape((rows, cols), data).expect("slice length is rows × cols")
+fn matrix(data: &[f32], rows: usize, cols: usize) -> MatRef<'_, f32> {
+    MatRef::from_row_major_slice(data, rows, cols)
 }
 
-fn matrix_mut(data: &mut [f32], rows: usize, cols: usize) -> ArrayViewMut2<'_, f32> {
-    ArrayViewMut2::from_shape((rows, cols), data).expect("slice length is rows × cols")
+fn matrix_mut(data: &mut [f32], rows: usize, cols: usize) -> MatMut<'_, f32> {
+    MatMut::from_row_major_slice_mut(data, rows, cols)
 }
 
 fn check_lengths(shape: &ConvShape, x: &[f32], weight: &[f32]) {
+    let padded = shape.padded();
     assert!(
         shape.kernel > 0
             && shape.stride > 0
-            && shape.height >= shape.kernel
-            && shape.width >= shape.kernel,
+            && padded.height >= shape.kernel
+            && padded.width >= shape.kernel,
         "convolution {shape:?}: the kernel must fit the input"
     );
     assert_eq!(x.len(), shape.batch * shape.sample_len(), "input length");
@@ -170,18 +259,19 @@ pub fn forward(shape: &ConvShape, x: &[f32], weight: &[f32], bias: &[f32], y: &m
     y.par_chunks_mut(o * l)
         .zip(x.par_chunks(shape.sample_len()))
         .for_each_init(
-            || vec![0.0f32; rows * l],
-            |patches, (y, x)| {
-                im2col(shape, x, patches);
+            || Scratch::new(shape),
+            |scratch, (y, x)| {
+                scratch.gather(shape, x);
                 for (y_row, b) in y.chunks_exact_mut(l).zip(bias) {
                     y_row.fill(*b);
                 }
-                general_mat_mul(
+                matmul(
+                    matrix_mut(y, o, l),
+                    Accum::Add,
+                    w,
+                    matrix(&scratch.patches, l, rows).transpose(),
                     1.0,
-                    &w,
-                    &matrix(patches, l, rows).t(),
-                    1.0,
-                    &mut matrix_mut(y, o, l),
+                    Par::Seq,
                 );
             },
         );
@@ -202,9 +292,9 @@ pub struct ConvGrads {
 /// of any machine this runs on, fixed so that results do not depend on the core count).
 const GRADIENT_GROUPS: usize = 16;
 
-/// Per-group partial sums of the weight and bias gradients, and the scratch matrix.
+/// Per-group partial sums of the weight and bias gradients, and the scratch.
 struct Partial {
-    patches: Vec<f32>,
+    scratch: Scratch,
     weight: Vec<f32>,
     bias: Vec<f32>,
 }
@@ -212,7 +302,7 @@ struct Partial {
 impl Partial {
     fn new(shape: &ConvShape) -> Self {
         Partial {
-            patches: vec![0.0; shape.patch_rows() * shape.positions()],
+            scratch: Scratch::new(shape),
             weight: vec![0.0; shape.out * shape.patch_rows()],
             bias: vec![0.0; shape.out],
         }
@@ -250,23 +340,25 @@ pub fn backward(
         for (b, row) in acc.bias.iter_mut().zip(dy.chunks_exact(l)) {
             *b += row.iter().sum::<f32>();
         }
-        im2col(shape, x, &mut acc.patches);
-        general_mat_mul(
+        acc.scratch.gather(shape, x);
+        matmul(
+            matrix_mut(&mut acc.weight, o, rows),
+            Accum::Add,
+            dy_m,
+            matrix(&acc.scratch.patches, l, rows),
             1.0,
-            &dy_m,
-            &matrix(&acc.patches, l, rows),
-            1.0,
-            &mut matrix_mut(&mut acc.weight, o, rows),
+            Par::Seq,
         );
         if let Some(dx) = dx {
-            general_mat_mul(
+            matmul(
+                matrix_mut(&mut acc.scratch.patches, l, rows),
+                Accum::Replace,
+                dy_m.transpose(),
+                w,
                 1.0,
-                &dy_m.t(),
-                &w,
-                0.0,
-                &mut matrix_mut(&mut acc.patches, l, rows),
+                Par::Seq,
             );
-            col2im(shape, &acc.patches, dx);
+            acc.scratch.scatter(shape, dx);
         }
         acc
     };
@@ -317,12 +409,13 @@ mod tests {
     /// The definition, one output at a time.
     fn naive(shape: &ConvShape, x: &[f32], w: &[f32], b: &[f32]) -> Vec<f32> {
         let [oh, ow] = shape.out_hw();
-        let (c, h, wd, k, s) = (
+        let (c, h, wd, k, s, p) = (
             shape.channels,
             shape.height,
             shape.width,
             shape.kernel,
             shape.stride,
+            shape.padding as isize,
         );
         let mut y = vec![0.0; shape.batch * shape.out * oh * ow];
         for n in 0..shape.batch {
@@ -333,8 +426,17 @@ mod tests {
                         for ci in 0..c {
                             for kh in 0..k {
                                 for kw in 0..k {
+                                    // Input pixel (row, col) of the unbordered image; outside
+                                    // it, the padding's zeros.
+                                    let row = (i * s + kh) as isize - p;
+                                    let col = (j * s + kw) as isize - p;
+                                    if row < 0 || col < 0 || row >= h as isize || col >= wd as isize
+                                    {
+                                        continue;
+                                    }
+                                    let (row, col) = (row as usize, col as usize);
                                     acc += w[((o * c + ci) * k + kh) * k + kw]
-                                        * x[((n * c + ci) * h + i * s + kh) * wd + j * s + kw];
+                                        * x[((n * c + ci) * h + row) * wd + col];
                                 }
                             }
                         }
@@ -350,8 +452,8 @@ mod tests {
         (0..n).map(|i| ((i as f32 + seed) * 0.618).sin()).collect()
     }
 
-    fn shapes() -> [ConvShape; 3] {
-        let s = |batch, channels, height, width, out, kernel, stride| ConvShape {
+    fn shapes() -> [ConvShape; 5] {
+        let s = |batch, channels, height, width, out, kernel, stride, padding| ConvShape {
             batch,
             channels,
             height,
@@ -359,12 +461,16 @@ mod tests {
             out,
             kernel,
             stride,
+            padding,
         };
-        // conv1 and conv2 of SimpleCNN, smaller, and a kernel that is no multiple of its stride.
+        // conv1 and conv2 of SimpleCNN, smaller; a kernel that is no multiple of its stride;
+        // a residual block's padded 3×3; a padding wider than the image is tall.
         [
-            s(3, 1, 22, 31, 4, 8, 4),
-            s(2, 5, 20, 37, 6, 4, 2),
-            s(2, 3, 9, 11, 2, 3, 2),
+            s(3, 1, 22, 31, 4, 8, 4, 0),
+            s(2, 5, 20, 37, 6, 4, 2, 0),
+            s(2, 3, 9, 11, 2, 3, 2, 0),
+            s(2, 4, 7, 10, 3, 3, 1, 1),
+            s(1, 2, 1, 5, 2, 3, 2, 2),
         ]
     }
 

@@ -12,7 +12,7 @@ use burn::prelude::*;
 use burn::tensor::activation::{leaky_relu, sigmoid, silu, softmax};
 use rand_pcg::Pcg64Mcg;
 
-use super::conv::{StridedConv, StridedConvConfig};
+use super::conv::{conv2d_forward, StridedConv, StridedConvConfig};
 use super::simple::LEAKY_SLOPE;
 use super::{orthogonal, orthogonal_conv, tap2, tap4, LayerTap, RELU_GAIN};
 use crate::onnx::{Graph, Scope};
@@ -47,8 +47,8 @@ impl<B: Backend> ResidualBlock<B> {
     }
 
     fn forward(&self, x: Tensor<B, 4>) -> Tensor<B, 4> {
-        let y = leaky_relu(self.conv1.forward(x.clone()), LEAKY_SLOPE);
-        leaky_relu(self.conv2.forward(y) + x, LEAKY_SLOPE)
+        let y = leaky_relu(conv2d_forward(&self.conv1, x.clone()), LEAKY_SLOPE);
+        leaky_relu(conv2d_forward(&self.conv2, y) + x, LEAKY_SLOPE)
     }
 
     fn onnx(&self, g: &mut Graph, scope: &Scope, x: &str) -> String {

@@ -150,6 +150,11 @@ struct TrainArgs {
     /// Run name of the server (with --ipc).
     #[arg(long, default_value = "forage")]
     run: String,
+    /// With --ipc: seconds to wait for a new simulator on the same run when the one serving
+    /// dies or shuts down; the lost one's partial rollout is dropped, not trained on (0: exit
+    /// at once).
+    #[arg(long, default_value_t = 60, value_name = "SECONDS")]
+    reconnect_timeout: u64,
     /// The network.
     #[arg(long, value_enum, default_value_t = ModelKind::SimpleGluNorm)]
     model: ModelKind,
@@ -504,6 +509,40 @@ fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
             Ok(stats) => stats,
             // A signal during a wait on the simulator: the rollout so far is dropped, the
             // state before it kept.
+            Err(TrainError::Env(EnvError::Recv(
+                lost @ (RecvError::ServerGone { .. } | RecvError::ServerStopped { .. }),
+            ))) if args.ipc && args.reconnect_timeout > 0 => {
+                bar.suspend(|| {
+                    eprintln!(
+                        "forage-train: {lost} at step {}; its partial rollout is dropped; waiting up to {} s for a new simulator on run {:?}",
+                        trainer.step, args.reconnect_timeout, args.run
+                    )
+                });
+                let timeout = Duration::from_secs(args.reconnect_timeout);
+                // The same arena count as before, or the same refusal as at the start.
+                let ipc = match IpcEnv::connect(&args.run, arenas, timeout) {
+                    Ok(ipc) => ipc,
+                    Err(e) => {
+                        // Nothing since the last update is lost: it is written first.
+                        let path = checkpoint::path_for(&out, trainer.step);
+                        trainer.save(&path, None)?;
+                        return Err(anyhow::Error::new(e).context(format!(
+                            "reconnecting to forage-sim on run {:?} (checkpoint {} written)",
+                            args.run,
+                            path.display()
+                        )));
+                    }
+                };
+                bar.suspend(|| {
+                    eprintln!(
+                        "forage-train: reconnected to the simulator (pid {}); training on from step {}",
+                        ipc.server_pid(),
+                        trainer.step
+                    )
+                });
+                env = Box::new(ipc);
+                continue;
+            }
             Err(TrainError::Env(EnvError::Recv(RecvError::Terminated))) => {
                 trainer.save(&checkpoint::path_for(&out, trainer.step), env.save_state())?;
                 bar.abandon();

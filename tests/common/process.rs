@@ -1,0 +1,77 @@
+//! The binaries as real processes: built once per test binary, killed when dropped.
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// The release binary `name` (`forage-sim`, `forage-train`), built if needed.
+pub fn binary(name: &str) -> PathBuf {
+    escargot::CargoBuild::new()
+        .bin(name)
+        .current_release()
+        .run()
+        .unwrap_or_else(|e| panic!("building {name}: {e}"))
+        .path()
+        .to_path_buf()
+}
+
+/// A child process, killed when dropped.
+pub struct Killed(pub Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Where a server of `run` writes its messages.
+pub fn server_log(run: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("{run}.log"))
+}
+
+/// `forage-sim --envs envs --seed seed --run run --quiet extra...`, its stderr in
+/// [`server_log`].
+pub fn serve_with(run: &str, envs: usize, seed: u64, extra: &[&str]) -> Killed {
+    Killed(
+        Command::new(binary("forage-sim"))
+            .args(["--envs", &envs.to_string(), "--seed", &seed.to_string()])
+            .args(["--run", run, "--quiet"])
+            .args(extra)
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(server_log(run)).unwrap())
+            .spawn()
+            .expect("starting forage-sim"),
+    )
+}
+
+/// Waits (up to `limit`) until the file at `path` holds `needle`; the time it took.
+pub fn wait_for_text(path: &std::path::Path, needle: &str, limit: Duration) -> Option<Duration> {
+    let start = Instant::now();
+    while start.elapsed() < limit {
+        let text = std::fs::read_to_string(path).unwrap_or_default();
+        if text.contains(needle) {
+            return Some(start.elapsed());
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    None
+}
+
+/// Waits (up to `limit`) until the server's log holds `needle`; the time it took.
+pub fn wait_for_log(run: &str, needle: &str, limit: Duration) -> Option<Duration> {
+    wait_for_text(&server_log(run), needle, limit)
+}
+
+/// A client of `run`, waiting up to a minute for its server.
+pub fn connect(run: &str) -> forage_ipc::Client {
+    forage_ipc::ClientBuilder::new(run)
+        .timeout(Duration::from_secs(60))
+        .connect()
+        .expect("connecting to the server")
+}
+
+/// A run name of this test process.
+pub fn run_name(what: &str) -> String {
+    format!("test-{what}-{}", std::process::id())
+}
