@@ -1,17 +1,11 @@
 //! `forage-train` as a real process: in-process and over shared memory against a real
 //! `forage-sim`, the same seed giving the same first iterations.
 
+mod common;
+
 use std::process::{Command, Stdio};
 
-fn binary(package: &str) -> std::path::PathBuf {
-    escargot::CargoBuild::new()
-        .bin(package)
-        .current_release()
-        .run()
-        .unwrap_or_else(|e| panic!("building {package}: {e}"))
-        .path()
-        .to_path_buf()
-}
+use common::process::binary;
 
 /// A small run: 4 arenas, 2 updates of 32 decisions (`--steps` in `extra` changes that).
 fn train(out: &std::path::Path, extra: &[&str]) {

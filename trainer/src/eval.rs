@@ -58,6 +58,13 @@ impl Default for EvalConfig {
     }
 }
 
+impl EvalConfig {
+    /// Arenas stepped together: every condition's.
+    pub fn arenas(&self) -> usize {
+        self.conditions.len() * self.arenas_per_condition
+    }
+}
+
 /// How an evaluation turns the policy's Gaussian into actions.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
@@ -188,6 +195,22 @@ pub struct EvalReport {
 }
 
 impl EvalReport {
+    /// One line: each condition's success rate, then ASR, MSR and the score.
+    pub fn track1_line(&self) -> String {
+        let rates: Vec<String> = self
+            .conditions
+            .iter()
+            .map(|c| format!("{} {:.0}%", c.condition, 100.0 * c.success_rate))
+            .collect();
+        format!(
+            "{}  ASR {:.1}%  MSR {:.1}%  score {:.4}",
+            rates.join("  "),
+            100.0 * self.track1.overall_rate,
+            100.0 * self.track1.min_rate,
+            self.track1.score
+        )
+    }
+
     /// A plain-text table.
     pub fn table(&self) -> String {
         let mut s = format!(
@@ -324,7 +347,7 @@ pub fn evaluate_with(actor: &mut impl Actor, config: &EvalConfig) -> Result<Eval
         )));
     }
     let per_arena = config.episodes.div_ceil(per_condition);
-    let arenas = c * per_condition;
+    let arenas = config.arenas();
     let mut env = InProcessEnv::new(
         BatchConfig {
             num_arenas: arenas,

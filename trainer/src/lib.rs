@@ -14,5 +14,7 @@ pub mod neural;
 pub mod onnx;
 pub mod plot;
 pub mod ppo;
+pub mod session;
 pub mod tensorboard;
+pub mod track1;
 pub mod train;

@@ -21,7 +21,7 @@ use serde::Deserialize;
 use serde_yaml_ng::{Mapping, Value};
 
 use crate::model::ModelKind;
-use crate::ppo::LrSchedule;
+use crate::ppo::{LrSchedule, PpoConfig};
 
 /// Why a config was refused.
 #[derive(Debug, thiserror::Error)]
@@ -81,6 +81,35 @@ pub struct TrainerSettings {
     pub keep_checkpoints: Option<usize>,
     /// Keys named for the user: unknown, ignored, or read differently than in ML-Agents.
     pub warnings: Vec<String>,
+}
+
+impl TrainerSettings {
+    /// `ppo` with the settings that have no `forage-train` flag of their own: the
+    /// learning-rate schedule, β, ε, λ, γ, the reward scale and the time horizon.
+    pub fn apply_unflagged(&self, mut ppo: PpoConfig) -> PpoConfig {
+        if let Some(v) = self.lr_schedule {
+            ppo.lr_schedule = v;
+        }
+        ppo.beta = self.beta.unwrap_or(ppo.beta);
+        ppo.epsilon = self.epsilon.unwrap_or(ppo.epsilon);
+        ppo.lambd = self.lambd.unwrap_or(ppo.lambd);
+        ppo.gamma = self.gamma.unwrap_or(ppo.gamma);
+        ppo.reward_scale = self.reward_scale.unwrap_or(ppo.reward_scale);
+        ppo.time_horizon = self.time_horizon.unwrap_or(ppo.time_horizon);
+        ppo
+    }
+
+    /// `ppo` with every PPO setting the config gives ([`Self::apply_unflagged`], and the
+    /// buffer, batch, epochs, learning rate and run length).
+    pub fn apply(&self, ppo: PpoConfig) -> PpoConfig {
+        let mut ppo = self.apply_unflagged(ppo);
+        ppo.buffer_size = self.buffer_size.unwrap_or(ppo.buffer_size);
+        ppo.batch_size = self.batch_size.unwrap_or(ppo.batch_size);
+        ppo.num_epoch = self.num_epoch.unwrap_or(ppo.num_epoch);
+        ppo.learning_rate = self.learning_rate.unwrap_or(ppo.learning_rate);
+        ppo.max_steps = self.max_steps.unwrap_or(ppo.max_steps);
+        ppo
+    }
 }
 
 /// Keys of a behavior that ML-Agents knows and that do nothing here.

@@ -86,29 +86,28 @@ impl ConvShape {
     }
 }
 
-/// Copies one sample into the interior of `bordered` (`[C, H + 2p, W + 2p]`, whose border
-/// stays zero).
+/// Where each row of a sample (`[C, H, W]`, row by row) starts inside its bordered image
+/// (`[C, H + 2p, W + 2p]`).
+fn interior_rows(shape: &ConvShape) -> impl Iterator<Item = usize> + '_ {
+    let p = shape.padding;
+    let wide = shape.width + 2 * p;
+    (0..shape.channels).flat_map(move |c| {
+        (0..shape.height).map(move |i| (c * (shape.height + 2 * p) + i + p) * wide + p)
+    })
+}
+
+/// Copies one sample into the interior of `bordered`, whose border stays zero.
 fn pad(shape: &ConvShape, x: &[f32], bordered: &mut [f32]) {
-    let (p, w) = (shape.padding, shape.width);
-    let wide = w + 2 * p;
-    let rows = x.chunks_exact(w);
-    let interior = (0..shape.channels).flat_map(|c| {
-        (0..shape.height).map(move |i| ((c * (shape.height + 2 * p) + i + p) * wide) + p)
-    });
-    for (row, at) in rows.zip(interior) {
+    let w = shape.width;
+    for (row, at) in x.chunks_exact(w).zip(interior_rows(shape)) {
         bordered[at..at + w].copy_from_slice(row);
     }
 }
 
 /// Adds the interior of `bordered` (the gradient of the bordered image) onto `dx`.
 fn crop_add(shape: &ConvShape, bordered: &[f32], dx: &mut [f32]) {
-    let (p, w) = (shape.padding, shape.width);
-    let wide = w + 2 * p;
-    let rows = dx.chunks_exact_mut(w);
-    let interior = (0..shape.channels).flat_map(|c| {
-        (0..shape.height).map(move |i| ((c * (shape.height + 2 * p) + i + p) * wide) + p)
-    });
-    for (row, at) in rows.zip(interior) {
+    let w = shape.width;
+    for (row, at) in dx.chunks_exact_mut(w).zip(interior_rows(shape)) {
         for (d, v) in row.iter_mut().zip(&bordered[at..at + w]) {
             *d += v;
         }

@@ -161,17 +161,9 @@ pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
                 json_line(path, step, &report, args.perturbation_profile)?
             );
         } else if args.all_checkpoints {
-            let rates: Vec<String> = report
-                .conditions
-                .iter()
-                .map(|c| format!("{} {:.0}%", c.condition, 100.0 * c.success_rate))
-                .collect();
             println!(
-                "step {step:>9}  {}  ASR {:.1}%  MSR {:.1}%  score {:.4}  ({:.0} s)",
-                rates.join("  "),
-                100.0 * report.track1.overall_rate,
-                100.0 * report.track1.min_rate,
-                report.track1.score,
+                "step {step:>9}  {}  ({:.0} s)",
+                report.track1_line(),
                 started.elapsed().as_secs_f64()
             );
         } else {

@@ -12,19 +12,17 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use burn::backend::{Autodiff, NdArray};
 use clap::{Parser, Subcommand};
-use forage_ipc::RecvError;
 use forage_sim::render::{
     BackendChoice, PerturbationLook, PerturbationProfile, RenderConfig, RendererChoice,
 };
 use forage_sim::{BatchConfig, ConditionSchedule, CurriculumMode};
 use forage_train::checkpoint;
-use forage_train::env::{EnvError, InProcessEnv, IpcEnv, VecEnv};
+use forage_train::env::{InProcessEnv, IpcEnv, VecEnv};
 use forage_train::mlagents::{self, TrainerSettings};
 use forage_train::model::{ModelKind, PolicyConfig, POLICY_HEAD_GAIN};
 use forage_train::ppo::PpoConfig;
-use forage_train::tensorboard::EventWriter;
-use forage_train::train::{IterationStats, TrainError, Trainer};
-use indicatif::{ProgressBar, ProgressStyle};
+use forage_train::session::{self, CheckpointSchedule, RunEnd, RunOptions};
+use forage_train::train::Trainer;
 
 /// The training backend: burn's ndarray CPU backend under autodiff.
 type Backend = Autodiff<NdArray>;
@@ -61,6 +59,9 @@ enum Command {
     /// Track 2: how well a model's encoder predicts recorded neurons, as the organisers score
     /// it (`neural --checkpoint C --data a.npz`), and `neural synth` for a synthetic session.
     Neural(neural::NeuralArgs),
+    /// The seed's Track 1 recipe within a time budget: phase 1, phase 2 from phase 1's
+    /// checkpoint chosen on normal + fog, every checkpoint evaluated, DIR/report.md.
+    Track1(Track1Args),
     /// Learning curves of a run (success, return, curriculum distance, decisions/s) as a PNG.
     Plot(PlotArgs),
 }
@@ -105,6 +106,75 @@ fn init(args: &InitArgs) -> Result<()> {
         args.seed,
         args.policy_head_gain
     );
+    Ok(())
+}
+
+#[derive(clap::Args)]
+struct Track1Args {
+    /// The whole budget in minutes, training and evaluation.
+    #[arg(long, default_value_t = 60.0)]
+    minutes: f64,
+    /// Seed of the weights, the action sampling and the training arenas (seed + arena id).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output folder: phase1/, phase2/, report.md, report.json [default: runs/track1-seed-S].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// The recipe (YAML); its phase configs are read beside it.
+    #[arg(long, default_value = "trainer/configs/track1.yaml")]
+    recipe: PathBuf,
+    /// Replaces the recipe's evaluation episodes per condition (a quick look; the report's
+    /// figures are then not the 100-episode ones).
+    #[arg(long)]
+    eval_episodes: Option<usize>,
+    /// Replaces the recipe's training arena count.
+    #[arg(long)]
+    arenas: Option<usize>,
+    /// No progress bar (one line per update instead; also without a terminal).
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn track1(args: &Track1Args) -> Result<()> {
+    use forage_train::track1::{self, Recipe, Track1Options};
+    if !(args.minutes.is_finite() && args.minutes > 0.0) {
+        bail!(
+            "--minutes {}: expected a number of minutes above 0",
+            args.minutes
+        );
+    }
+    let mut recipe = Recipe::load(&args.recipe)?;
+    recipe.eval_episodes = args.eval_episodes.unwrap_or(recipe.eval_episodes);
+    recipe.arenas = args.arenas.unwrap_or(recipe.arenas);
+    recipe
+        .check()
+        .map_err(|why| anyhow::anyhow!("{why} (after the command line's replacements)"))?;
+    let options = Track1Options {
+        budget: Duration::from_secs_f64(args.minutes * 60.0),
+        seed: args.seed,
+        out: args
+            .out
+            .clone()
+            .unwrap_or_else(|| PathBuf::from(format!("runs/track1-seed-{}", args.seed))),
+        recipe_path: args.recipe.clone(),
+        recipe,
+        quiet: args.quiet,
+    };
+    let device = Default::default();
+    let report = track1::run::<Backend>(&options, &device)?;
+    for (label, (index, _)) in [
+        ("(a) normal + fog", report.chosen_training_pair),
+        ("(b) Track 1 score", report.chosen_leaderboard),
+    ] {
+        let row = &report.checkpoints[index];
+        println!(
+            "{label}: phase {} step {}: {}",
+            row.phase,
+            row.step,
+            row.report.track1_line()
+        );
+    }
+    println!("{}", options.out.join("report.md").display());
     Ok(())
 }
 
@@ -249,6 +319,7 @@ fn main() -> Result<()> {
         Some(Command::Init(args)) => init(&args),
         Some(Command::Neural(args)) => neural::run::<Backend>(&args),
         Some(Command::Plot(args)) => plot(&args),
+        Some(Command::Track1(args)) => track1(&args),
         None => train(cli.train, &given),
     }
 }
@@ -316,20 +387,6 @@ fn apply_config(
     Ok(s)
 }
 
-/// The PPO settings only a config sets (no flag of their own).
-fn config_ppo(mut ppo: PpoConfig, s: &TrainerSettings) -> PpoConfig {
-    if let Some(v) = s.lr_schedule {
-        ppo.lr_schedule = v;
-    }
-    ppo.beta = s.beta.unwrap_or(ppo.beta);
-    ppo.epsilon = s.epsilon.unwrap_or(ppo.epsilon);
-    ppo.lambd = s.lambd.unwrap_or(ppo.lambd);
-    ppo.gamma = s.gamma.unwrap_or(ppo.gamma);
-    ppo.reward_scale = s.reward_scale.unwrap_or(ppo.reward_scale);
-    ppo.time_horizon = s.time_horizon.unwrap_or(ppo.time_horizon);
-    ppo
-}
-
 fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
     let settings = match &args.config.clone() {
         Some(path) => Some(apply_config(path, &mut args, given)?),
@@ -351,6 +408,9 @@ fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
     }
     if args.envs == 0 {
         bail!("--envs 0 is invalid: expected at least 1 arena");
+    }
+    if args.checkpoint_interval == 0 {
+        bail!("--checkpoint-interval 0 is invalid: expected at least 1 decision");
     }
     let mut env: Box<dyn VecEnv> = if args.ipc {
         let env = IpcEnv::connect(&args.run, 0, Duration::from_secs(60))
@@ -401,7 +461,7 @@ fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
         None => {
             let mut ppo = PpoConfig::new().with_max_steps(args.steps);
             if let Some(s) = &settings {
-                ppo = config_ppo(ppo, s);
+                ppo = s.apply_unflagged(ppo);
             }
             let default_buffer = if arenas * 64 >= 4096 {
                 4096
@@ -463,21 +523,6 @@ fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
             "ipc": args.ipc, "seed": args.seed,
         }))?,
     )?;
-    let csv_path = out.join("progress.csv");
-    let append = args.resume.is_some() && csv_path.exists();
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(append)
-        .write(true)
-        .truncate(!append)
-        .open(&csv_path)
-        .with_context(|| format!("opening {}", csv_path.display()))?;
-    let mut events = EventWriter::create(&out)
-        .with_context(|| format!("a TensorBoard event file in {}", out.display()))?;
-    let mut csv = csv::WriterBuilder::new()
-        .has_headers(!append)
-        .from_writer(file);
-
     let max_steps = trainer.ppo.max_steps;
     eprintln!(
         "forage-train: {} ({} parameters) on {} arenas {}, {} decisions, buffer {}, batch {}, run folder {}",
@@ -490,113 +535,25 @@ fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
         trainer.ppo.batch_size,
         out.display()
     );
-    // Without a terminal (CI logs, pipes) a line per update instead of a bar.
-    args.quiet |= !std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let bar = if args.quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(max_steps)
+    let options = RunOptions {
+        checkpoints: CheckpointSchedule::Every(args.checkpoint_interval),
+        keep_checkpoints: args.keep_checkpoints,
+        reconnect: (args.ipc && args.reconnect_timeout > 0).then(|| {
+            (
+                args.run.clone(),
+                Duration::from_secs(args.reconnect_timeout),
+            )
+        }),
+        append: args.resume.is_some(),
+        quiet: args.quiet,
+        ..RunOptions::new(&out)
     };
-    bar.set_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} {elapsed_precise} {msg}")
-            .expect("a valid template"),
-    );
-    bar.set_position(trainer.step);
-    let mut next_checkpoint =
-        (trainer.step / args.checkpoint_interval + 1) * args.checkpoint_interval;
-    while trainer.step < max_steps {
-        let stats = match trainer.iterate(env.as_mut()) {
-            Ok(stats) => stats,
-            // A signal during a wait on the simulator: the rollout so far is dropped, the
-            // state before it kept.
-            Err(TrainError::Env(EnvError::Recv(
-                lost @ (RecvError::ServerGone { .. } | RecvError::ServerStopped { .. }),
-            ))) if args.ipc && args.reconnect_timeout > 0 => {
-                bar.suspend(|| {
-                    eprintln!(
-                        "forage-train: {lost} at step {}; its partial rollout is dropped; waiting up to {} s for a new simulator on run {:?}",
-                        trainer.step, args.reconnect_timeout, args.run
-                    )
-                });
-                let timeout = Duration::from_secs(args.reconnect_timeout);
-                // The same arena count as before, or the same refusal as at the start.
-                let ipc = match IpcEnv::connect(&args.run, arenas, timeout) {
-                    Ok(ipc) => ipc,
-                    Err(e) => {
-                        // Nothing since the last update is lost: it is written first.
-                        let path = checkpoint::path_for(&out, trainer.step);
-                        trainer.save(&path, None)?;
-                        return Err(anyhow::Error::new(e).context(format!(
-                            "reconnecting to forage-sim on run {:?} (checkpoint {} written)",
-                            args.run,
-                            path.display()
-                        )));
-                    }
-                };
-                bar.suspend(|| {
-                    eprintln!(
-                        "forage-train: reconnected to the simulator (pid {}); training on from step {}",
-                        ipc.server_pid(),
-                        trainer.step
-                    )
-                });
-                env = Box::new(ipc);
-                continue;
-            }
-            Err(TrainError::Env(EnvError::Recv(RecvError::Terminated))) => {
-                trainer.save(&checkpoint::path_for(&out, trainer.step), env.save_state())?;
-                bar.abandon();
-                eprintln!(
-                    "forage-train: stopped by a signal at step {}; checkpoint written",
-                    trainer.step
-                );
-                return Ok(());
-            }
-            Err(e) => return Err(e.into()),
-        };
-        csv.serialize(&stats)?;
-        csv.flush()?;
-        events.scalars(stats.step, &stats.scalars())?;
-        let line = progress_line(&stats);
-        bar.set_position(stats.step.min(max_steps));
-        bar.set_message(line.clone());
-        if args.quiet {
-            eprintln!("forage-train: step {} {line}", stats.step);
-        }
-        let last = trainer.step >= max_steps || env.stop_requested();
-        if trainer.step >= next_checkpoint || last {
-            let path = checkpoint::path_for(&out, trainer.step);
-            trainer.save(&path, env.save_state())?;
-            checkpoint::prune(&out, args.keep_checkpoints);
-            next_checkpoint =
-                (trainer.step / args.checkpoint_interval + 1) * args.checkpoint_interval;
-        }
-        if env.stop_requested() {
-            bar.abandon();
-            eprintln!(
-                "forage-train: stopped by a signal at step {}; checkpoint written",
-                trainer.step
-            );
-            return Ok(());
-        }
+    if session::run(&mut trainer, &mut env, &options)? == RunEnd::Done {
+        eprintln!(
+            "forage-train: done, {} decisions; checkpoints in {}",
+            trainer.step,
+            out.join("checkpoints").display()
+        );
     }
-    bar.finish();
-    eprintln!(
-        "forage-train: done, {} decisions; checkpoints in {}",
-        trainer.step,
-        out.join("checkpoints").display()
-    );
     Ok(())
-}
-
-fn progress_line(s: &IterationStats) -> String {
-    format!(
-        "{:.0} steps/s | return {:.2} | success {:.0}% | d {:.2} | kl {:.4} | ev {:.2}",
-        s.steps_per_second,
-        s.mean_return,
-        s.success_rate * 100.0,
-        s.curriculum_distance,
-        s.approx_kl,
-        s.explained_variance
-    )
 }

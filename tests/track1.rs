@@ -1,0 +1,172 @@
+//! `forage-train track1` as a real process: a small recipe in a two-minute budget runs both
+//! phases, evaluates every checkpoint, starts phase 2 from a phase-1 checkpoint, lets each
+//! phase's learning rate fall to near 0 at its deadline and writes the report; bad recipes
+//! and budgets are refused by name.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use common::process::binary;
+
+/// A phase config of the seed's shape with a small buffer, so that a minute holds many
+/// updates on two cores.
+fn phase_config(model: &str) -> String {
+    format!(
+        "behaviors:\n  Mouse:\n    trainer_type: ppo\n    hyperparameters:\n      \
+         batch_size: 32\n      buffer_size: 64\n      learning_rate: 1.0e-4\n      \
+         num_epoch: 1\n    network_settings:\n      forage_model: {model}\n"
+    )
+}
+
+fn recipe_folder(name: &str, recipe: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("forage-track1-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("one.yaml"), phase_config("simple-norm")).unwrap();
+    std::fs::write(dir.join("two.yaml"), phase_config("simple-glu-norm")).unwrap();
+    std::fs::write(dir.join("recipe.yaml"), recipe).unwrap();
+    dir
+}
+
+const SMALL: &str = "phase1: one.yaml\nphase2: two.yaml\narenas: 4\ncheckpoints_per_phase: 2\n\
+                     eval_episodes: 2\neval_arenas_per_condition: 1\nphase1_share: 0.5\n\
+                     phase2_share: 0.3\n";
+
+fn track1(dir: &Path, minutes: &str) -> std::process::Output {
+    Command::new(binary("forage-train"))
+        .args(["track1", "--minutes", minutes, "--seed", "5", "--quiet"])
+        .arg("--recipe")
+        .arg(dir.join("recipe.yaml"))
+        .arg("--out")
+        .arg(dir.join("out"))
+        .output()
+        .expect("forage-train runs")
+}
+
+/// The learning-rate column of a phase's progress.csv.
+fn learning_rates(csv: &Path) -> Vec<f64> {
+    let text = std::fs::read_to_string(csv).expect("progress.csv");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let at = header.iter().position(|h| *h == "learning_rate").unwrap();
+    lines
+        .map(|l| l.split(',').nth(at).unwrap().parse().unwrap())
+        .collect()
+}
+
+#[test]
+fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
+    let dir = recipe_folder("small", SMALL);
+    let output = track1(&dir, "2");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    let out = dir.join("out");
+
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let phases = report["phases"].as_array().unwrap();
+    assert_eq!(phases.len(), 2, "both phases ran: {stderr}");
+    assert_eq!(phases[0]["model"], "simple-norm");
+    assert_eq!(phases[1]["model"], "simple-glu-norm");
+
+    // Every checkpoint of both phases is evaluated on all five conditions.
+    let rows = report["checkpoints"].as_array().unwrap();
+    let on_disk: usize = ["phase1", "phase2"]
+        .iter()
+        .map(|p| {
+            std::fs::read_dir(out.join(p).join("checkpoints"))
+                .unwrap()
+                .filter(|e| {
+                    e.as_ref()
+                        .unwrap()
+                        .path()
+                        .extension()
+                        .is_some_and(|x| x == "ckpt")
+                })
+                .count()
+        })
+        .sum();
+    assert_eq!(rows.len(), on_disk);
+    assert!(rows
+        .iter()
+        .all(|r| r["report"]["conditions"].as_array().unwrap().len() == 5));
+
+    // Phase 2 starts from the phase-1 checkpoint with the best normal + fog success (ties:
+    // the higher mean return there, then the later one), whatever the held-out three say.
+    let pair_key = |r: &serde_json::Value| {
+        let pair: Vec<&serde_json::Value> = r["report"]["conditions"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|c| c["held_out"] == false)
+            .collect();
+        let mean = |k: &str| pair.iter().map(|c| c[k].as_f64().unwrap()).sum::<f64>() / 2.0;
+        (mean("success_rate"), mean("mean_return"))
+    };
+    let expected = rows
+        .iter()
+        .filter(|r| r["phase"] == 1)
+        .fold(None, |best: Option<&serde_json::Value>, r| match best {
+            Some(b) if pair_key(b) > pair_key(r) => Some(b),
+            _ => Some(r),
+        })
+        .unwrap();
+    let from = phases[1]["init_from"]
+        .as_str()
+        .expect("phase 2 has a start");
+    assert_eq!(from, expected["path"].as_str().unwrap(), "{rows:#?}");
+    assert!(stderr.contains("phase 2 (simple-glu-norm) starts from"));
+
+    // The budget is time: each phase's learning rate falls to near 0 at its deadline.
+    for phase in ["phase1", "phase2"] {
+        let lr = learning_rates(&out.join(phase).join("progress.csv"));
+        assert!(lr.len() >= 4, "{phase}: {} updates", lr.len());
+        let (first, last) = (lr[0], *lr.last().unwrap());
+        assert_eq!(first, 1e-4, "{phase} starts at the configured rate");
+        assert!(
+            last < 0.25 * first,
+            "{phase}: {first} at the first of {} updates, {last} at the last",
+            lr.len()
+        );
+    }
+
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for needle in [
+        "(a) chosen on normal + fog only",
+        "(b) chosen on the full Track 1 score",
+        "## Every checkpoint",
+        "success, harsh look",
+        "Training-time transformations: none",
+    ] {
+        assert!(md.contains(needle), "report.md lacks {needle:?}:\n{md}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_bad_recipe_or_budget_is_refused_by_name() {
+    let unknown = recipe_folder("unknown", &format!("{SMALL}phase3: three.yaml\n"));
+    let output = track1(&unknown, "1");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(
+        stderr.contains("recipe.yaml") && stderr.contains("phase3"),
+        "{stderr}"
+    );
+
+    let held_out = recipe_folder("held", &format!("{SMALL}conditions: normal,rdk\n"));
+    let stderr = String::from_utf8_lossy(&track1(&held_out, "1").stderr).to_string();
+    assert!(
+        stderr.contains("rdk") && stderr.contains("holds out"),
+        "{stderr}"
+    );
+
+    let output = track1(&unknown, "0");
+    assert!(!output.status.success());
+    assert!(String::from_utf8_lossy(&output.stderr).contains("--minutes 0"));
+    for dir in [unknown, held_out] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}

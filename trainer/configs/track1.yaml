@@ -1,0 +1,18 @@
+# forage-train track1: the seed's two-phase Track 1 recipe within a time budget.
+#   forage-train track1 --minutes 60 --seed 1 --out runs/track1-seed1
+# Phase 1 trains the seed's backbone (simple-norm) for phase1_share of the budget, phase 2
+# the GLU model (simple-glu-norm) from phase 1's checkpoint chosen on normal + fog for at
+# most phase2_share; the rest evaluates every checkpoint (d = 5, all five conditions,
+# sampled actions) and the two chosen ones under the harsh look. The phases' PPO settings
+# are the two ML-Agents files below; their max_steps is replaced by the time budget (the
+# learning rate falls linearly to 0 at each phase's deadline).
+phase1: track1-phase1.yaml
+phase2: track1-phase2.yaml
+phase1_share: 0.55
+phase2_share: 0.2
+arenas: 64
+conditions: normal,fog        # the training pair only: clutter, contrast, RDK are held out
+checkpoints_per_phase: 5
+eval_episodes: 100
+eval_arenas_per_condition: 10
+eval_seed: 1000000            # evaluation arenas 1,000,000..1,000,050, never trained on

@@ -1,0 +1,902 @@
+//! The seed's Track 1 recipe as one command within a time budget (`forage-train track1`):
+//! phase 1 (the seed's backbone, `simple-norm`) on normal and fog, its checkpoints
+//! evaluated; phase 2 (`simple-glu-norm`) from the phase-1 checkpoint chosen on normal + fog,
+//! its checkpoints evaluated; then `report.md` with the checkpoint each protocol chooses.
+//!
+//! The budget is wall-clock time, not decisions: each phase trains until its deadline, its
+//! learning rate re-aimed after every update so that the linear schedule reaches 0 there
+//! ([`crate::session::RunOptions::deadline`]), and phase 2 gets what is left of its share
+//! once phase 1's evaluations have shown what an evaluation costs on this machine.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime};
+
+use burn::tensor::backend::AutodiffBackend;
+use forage_sim::render::{PerturbationLook, PerturbationProfile, RenderConfig};
+use forage_sim::{BatchConfig, Condition, ConditionSchedule, CurriculumMode};
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::{self, CheckpointError};
+use crate::env::{EnvError, InProcessEnv, VecEnv};
+use crate::eval::{evaluate, ActionMode, EvalConfig, EvalError, EvalReport};
+use crate::mlagents::{self, ConfigError, TrainerSettings};
+use crate::model::{ModelKind, PolicyConfig};
+use crate::ppo::PpoConfig;
+use crate::session::{self, CheckpointSchedule, RunEnd, RunError, RunOptions};
+use crate::train::{TrainError, Trainer};
+
+/// The recipe's settings (`trainer/configs/track1.yaml`); every key is optional and its
+/// default is stated on its line.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Recipe {
+    /// Phase 1's ML-Agents config, relative to the recipe file. Default
+    /// `track1-phase1.yaml`.
+    pub phase1: PathBuf,
+    /// Phase 2's ML-Agents config, relative to the recipe file. Default
+    /// `track1-phase2.yaml`.
+    pub phase2: PathBuf,
+    /// Share of the budget phase 1 trains for. Default 0.55.
+    pub phase1_share: f64,
+    /// Share of the budget phase 2 trains for at most (less when evaluations take longer
+    /// than planned). Default 0.2. The rest is evaluation.
+    pub phase2_share: f64,
+    /// Arenas trained on, in this process. Default 64.
+    pub arenas: usize,
+    /// Training conditions, taken in turn over the arenas; only normal and fog are allowed
+    /// (the held-out three never reach training). Default `normal,fog`.
+    pub conditions: String,
+    /// Checkpoints per phase, evenly in time. Default 5.
+    pub checkpoints_per_phase: u32,
+    /// Evaluation episodes per condition. Default 100.
+    pub eval_episodes: usize,
+    /// Evaluation arenas per condition. Default 10.
+    pub eval_arenas_per_condition: usize,
+    /// Seed of the evaluation arenas (`eval_seed` + arena id) and its action noise; must not
+    /// overlap the training arenas' seeds. Default 1,000,000.
+    pub eval_seed: u64,
+}
+
+impl Default for Recipe {
+    fn default() -> Self {
+        Recipe {
+            phase1: "track1-phase1.yaml".into(),
+            phase2: "track1-phase2.yaml".into(),
+            phase1_share: 0.55,
+            phase2_share: 0.2,
+            arenas: 64,
+            conditions: "normal,fog".into(),
+            checkpoints_per_phase: 5,
+            eval_episodes: 100,
+            eval_arenas_per_condition: 10,
+            eval_seed: 1_000_000,
+        }
+    }
+}
+
+/// Why the recipe did not run to its report.
+#[derive(Debug, thiserror::Error)]
+pub enum Track1Error {
+    /// The recipe file or a value in it is wrong.
+    #[error("{}: {why}", path.display())]
+    Recipe {
+        /// The recipe file.
+        path: PathBuf,
+        /// What is wrong and what was expected.
+        why: String,
+    },
+    /// A phase's ML-Agents config was refused.
+    #[error("{}: {source}", path.display())]
+    PhaseConfig {
+        /// The config file.
+        path: PathBuf,
+        /// Why.
+        source: ConfigError,
+    },
+    /// A file could not be read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        source: std::io::Error,
+    },
+    /// The training arenas could not be built.
+    #[error("the training arenas: {0}")]
+    Env(#[from] EnvError),
+    /// Phase 2 could not start from phase 1's checkpoint.
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    /// A phase's run failed.
+    #[error(transparent)]
+    Run(#[from] RunError),
+    /// A checkpoint could not be read.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    /// A checkpoint could not be evaluated.
+    #[error("evaluating {}: {source}", path.display())]
+    Eval {
+        /// The checkpoint.
+        path: PathBuf,
+        /// Why.
+        source: EvalError,
+    },
+    /// A phase's settings do not make a trainer.
+    #[error("{}: {source}", path.display())]
+    Phase {
+        /// The phase's config file.
+        path: PathBuf,
+        /// Why.
+        source: TrainError,
+    },
+    /// The training seed's arenas would be evaluated on.
+    #[error("{0}")]
+    Seeds(String),
+    /// The output folder already holds a run's checkpoints.
+    #[error("{} already holds checkpoints of an earlier run: expected a new --out folder", .0.display())]
+    NotEmpty(PathBuf),
+    /// A phase ended without a checkpoint, or stopped.
+    #[error("{0}")]
+    Phase1(String),
+}
+
+impl Recipe {
+    /// Reads and checks a recipe file.
+    pub fn load(path: &Path) -> Result<Recipe, Track1Error> {
+        let text = std::fs::read_to_string(path).map_err(|source| Track1Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let recipe: Recipe = serde_yaml_ng::from_str(&text).map_err(|e| Track1Error::Recipe {
+            path: path.to_path_buf(),
+            why: e.to_string(),
+        })?;
+        recipe.check().map_err(|why| Track1Error::Recipe {
+            path: path.to_path_buf(),
+            why,
+        })?;
+        Ok(recipe)
+    }
+
+    /// What is wrong with the values, if anything.
+    pub fn check(&self) -> Result<(), String> {
+        let share = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 && v < 1.0 {
+                Ok(())
+            } else {
+                Err(format!(
+                    "{name}: {v} is invalid: expected a share between 0 and 1"
+                ))
+            }
+        };
+        share("phase1_share", self.phase1_share)?;
+        share("phase2_share", self.phase2_share)?;
+        if self.phase1_share + self.phase2_share >= 1.0 {
+            return Err(format!(
+                "phase1_share {} + phase2_share {} leave no time to evaluate: expected a sum \
+                 below 1",
+                self.phase1_share, self.phase2_share
+            ));
+        }
+        for (name, v) in [
+            ("arenas", self.arenas),
+            ("eval_episodes", self.eval_episodes),
+            ("eval_arenas_per_condition", self.eval_arenas_per_condition),
+            ("checkpoints_per_phase", self.checkpoints_per_phase as usize),
+        ] {
+            if v == 0 {
+                return Err(format!("{name}: 0 is invalid: expected at least 1"));
+            }
+        }
+        let schedule =
+            ConditionSchedule::parse(&self.conditions).map_err(|e| format!("conditions: {e}"))?;
+        if let Some(held) = schedule.conditions().iter().find(|c| c.is_held_out()) {
+            return Err(format!(
+                "conditions: {:?} includes {}, which Track 1 holds out: expected normal and fog \
+                 only",
+                self.conditions,
+                held.name()
+            ));
+        }
+        Ok(())
+    }
+
+    /// The evaluation arenas' seeds, `[first, end)` (saturating at u64::MAX).
+    fn eval_seeds(&self) -> [u64; 2] {
+        let arenas = eval_config(self, PerturbationProfile::Calibrated).arenas() as u64;
+        [self.eval_seed, self.eval_seed.saturating_add(arenas)]
+    }
+
+    /// The training arenas' seeds for `seed`, `[first, end)` (saturating at u64::MAX).
+    fn train_seeds(&self, seed: u64) -> [u64; 2] {
+        [seed, seed.saturating_add(self.arenas as u64)]
+    }
+}
+
+/// Which checkpoint a protocol chooses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum Protocol {
+    /// (a): on normal + fog alone, what a competitor without the held-out set can do. Ties
+    /// go to the higher mean return on the pair, then the later checkpoint.
+    TrainingPair,
+    /// (b): on the full Track 1 score, what the seed did with the leaderboard. Ties go to
+    /// the higher ASR, then the later checkpoint.
+    Leaderboard,
+}
+
+impl Protocol {
+    /// How the report labels it.
+    pub fn label(self) -> &'static str {
+        match self {
+            Protocol::TrainingPair => "(a) chosen on normal + fog only",
+            Protocol::Leaderboard => {
+                "(b) chosen on the full Track 1 score (held-out conditions seen)"
+            }
+        }
+    }
+
+    /// The numbers compared, first to last; NaN (nothing measured) counts as the least.
+    fn key(self, report: &EvalReport) -> [f64; 2] {
+        self.raw_key(report)
+            .map(|k| if k.is_nan() { f64::NEG_INFINITY } else { k })
+    }
+
+    fn raw_key(self, report: &EvalReport) -> [f64; 2] {
+        match self {
+            Protocol::TrainingPair => {
+                let pair: Vec<f64> = report
+                    .conditions
+                    .iter()
+                    .filter(|c| !c.held_out)
+                    .map(|c| c.mean_return)
+                    .collect();
+                let mean_return = pair.iter().sum::<f64>() / pair.len().max(1) as f64;
+                [report.training_rate.unwrap_or(f64::NAN), mean_return]
+            }
+            Protocol::Leaderboard => [report.track1.score, report.track1.overall_rate],
+        }
+    }
+}
+
+/// One evaluated checkpoint.
+#[derive(Clone, Debug, Serialize)]
+pub struct Evaluated {
+    /// 1 or 2.
+    pub phase: u8,
+    /// The file.
+    pub path: PathBuf,
+    /// Its decisions within its phase.
+    pub step: u64,
+    /// Minutes from the recipe's start to the checkpoint's writing.
+    pub minutes: f64,
+    /// Its Track 1 evaluation (calibrated look, sampled actions).
+    pub report: EvalReport,
+}
+
+/// The checkpoint `protocol` chooses among `rows` (the first of equals on every key is the
+/// later one, since rows run in time order).
+pub fn choose(rows: &[Evaluated], protocol: Protocol) -> Option<&Evaluated> {
+    rows.iter()
+        .rev()
+        .fold(None, |best: Option<&Evaluated>, row| {
+            let better = best.is_none_or(|b| {
+                let (k, kb) = (protocol.key(&row.report), protocol.key(&b.report));
+                k.iter()
+                    .zip(&kb)
+                    .map(|(x, y)| x.total_cmp(y))
+                    .find(|o| o.is_ne())
+                    .is_some_and(|o| o.is_gt())
+            });
+            if better {
+                Some(row)
+            } else {
+                best
+            }
+        })
+}
+
+/// Phase 2's training time: its share of the budget, or less if the time to the deadline,
+/// less the evaluations still to come at `eval_seconds` each, is shorter. `None` when
+/// under a quarter of its share is left (or the evaluations' cost is unknown).
+pub fn phase2_time(
+    share: Duration,
+    left: Duration,
+    evaluations_after: u32,
+    eval_seconds: f64,
+) -> Option<Duration> {
+    if !(eval_seconds.is_finite() && eval_seconds >= 0.0) {
+        return None;
+    }
+    let evals = Duration::from_secs_f64(eval_seconds * f64::from(evaluations_after));
+    let time = share.min(left.saturating_sub(evals));
+    (time >= share / 4).then_some(time)
+}
+
+/// What the command was asked.
+#[derive(Clone, Debug)]
+pub struct Track1Options {
+    /// The whole budget, training and evaluation.
+    pub budget: Duration,
+    /// Seed of the weights, the sampling and the training arenas (`seed` + arena id).
+    pub seed: u64,
+    /// Output folder: `phase1/`, `phase2/`, `report.md`, `report.json`.
+    pub out: PathBuf,
+    /// The recipe file (its phase configs are read relative to it).
+    pub recipe_path: PathBuf,
+    /// Its contents.
+    pub recipe: Recipe,
+    /// A line per update instead of a progress bar.
+    pub quiet: bool,
+}
+
+/// One phase as it ran.
+#[derive(Clone, Debug, Serialize)]
+pub struct PhaseRun {
+    /// 1 or 2.
+    pub phase: u8,
+    /// The network.
+    pub model: &'static str,
+    /// Its PPO settings (the learning rate as configured; its schedule ran to the deadline).
+    pub ppo: PpoConfig,
+    /// What it started from: `None` for fresh weights.
+    pub init_from: Option<PathBuf>,
+    /// Seconds trained.
+    pub seconds: f64,
+    /// Decisions trained.
+    pub decisions: u64,
+}
+
+/// Everything the report says.
+#[derive(Clone, Debug, Serialize)]
+pub struct Track1Report {
+    /// Minutes of budget.
+    pub budget_minutes: f64,
+    /// Seconds the whole recipe took.
+    pub wall_seconds: f64,
+    /// The training seed.
+    pub seed: u64,
+    /// The recipe.
+    pub recipe: Recipe,
+    /// Cores of the machine.
+    pub cores: usize,
+    /// The phases that ran.
+    pub phases: Vec<PhaseRun>,
+    /// Why phase 2 did not run, if it did not.
+    pub phase2_skipped: Option<String>,
+    /// Every checkpoint's evaluation, in time order.
+    pub checkpoints: Vec<Evaluated>,
+    /// Seconds one evaluation took, on average.
+    pub eval_seconds: f64,
+    /// Protocol (a)'s choice: index into `checkpoints`, and its evaluation under the harsh
+    /// look.
+    pub chosen_training_pair: (usize, EvalReport),
+    /// Protocol (b)'s choice, likewise.
+    pub chosen_leaderboard: (usize, EvalReport),
+}
+
+/// A phase's settings from its ML-Agents config.
+fn phase_settings(path: &Path) -> Result<(TrainerSettings, ModelKind), Track1Error> {
+    let text = std::fs::read_to_string(path).map_err(|source| Track1Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let settings = mlagents::parse(&text).map_err(|source| Track1Error::PhaseConfig {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let model = settings.model.ok_or_else(|| Track1Error::Recipe {
+        path: path.to_path_buf(),
+        why: "no network: expected network_settings.forage_model or vis_encode_type".into(),
+    })?;
+    Ok((settings, model))
+}
+
+/// The evaluation every checkpoint gets.
+fn eval_config(recipe: &Recipe, profile: PerturbationProfile) -> EvalConfig {
+    EvalConfig {
+        episodes: recipe.eval_episodes,
+        conditions: Condition::ALL.to_vec(),
+        arenas_per_condition: recipe.eval_arenas_per_condition,
+        distance: 5.0,
+        seed: recipe.eval_seed,
+        actions: ActionMode::Sampled,
+        render: RenderConfig {
+            perturbations: PerturbationLook::of(profile),
+            ..RenderConfig::default()
+        },
+    }
+}
+
+fn evaluate_file<B: AutodiffBackend>(
+    path: &Path,
+    config: &EvalConfig,
+    device: &B::Device,
+) -> Result<(u64, EvalReport), Track1Error> {
+    let (policy, meta) = checkpoint::load_policy::<B>(path, device)?;
+    let report =
+        evaluate(&policy, &meta.norm, config, device).map_err(|source| Track1Error::Eval {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    Ok((meta.step, report))
+}
+
+/// Minutes from `start` to the file's last change.
+fn minutes_since(start: SystemTime, path: &Path) -> f64 {
+    std::fs::metadata(path)
+        .and_then(|m| m.modified())
+        .ok()
+        .and_then(|t| t.duration_since(start).ok())
+        .map_or(f64::NAN, |d| d.as_secs_f64() / 60.0)
+}
+
+/// Runs the recipe and writes its report; returns what the report says.
+pub fn run<B: AutodiffBackend>(
+    options: &Track1Options,
+    device: &B::Device,
+) -> Result<Track1Report, Track1Error> {
+    let started = Instant::now();
+    let start_time = SystemTime::now();
+    let deadline = started + options.budget;
+    let recipe = &options.recipe;
+    let here = options.recipe_path.parent().unwrap_or(Path::new("."));
+    let [eval_first, eval_end] = recipe.eval_seeds();
+    let [_, train_end] = recipe.train_seeds(options.seed);
+    if options.seed < eval_end && eval_first < train_end {
+        return Err(Track1Error::Seeds(format!(
+            "--seed {}: the training arenas' seeds {}..{} overlap the evaluation's {}..{} \
+             (eval_seed in {}): expected a seed that evaluation never uses",
+            options.seed,
+            options.seed,
+            train_end,
+            eval_first,
+            eval_end,
+            options.recipe_path.display()
+        )));
+    }
+    let phases = [
+        phase_settings(&here.join(&recipe.phase1))?,
+        phase_settings(&here.join(&recipe.phase2))?,
+    ];
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| Track1Error::Io { path, source }
+    };
+    std::fs::create_dir_all(&options.out).map_err(io(&options.out))?;
+    for phase in ["phase1", "phase2"] {
+        let folder = options.out.join(phase);
+        if !checkpoint::list(&folder).is_empty() {
+            return Err(Track1Error::NotEmpty(folder));
+        }
+    }
+
+    let mut env: Box<dyn VecEnv> = Box::new(InProcessEnv::new(
+        BatchConfig {
+            num_arenas: recipe.arenas,
+            seed: options.seed,
+            conditions: ConditionSchedule::parse(&recipe.conditions)
+                .expect("checked with the recipe"),
+            curriculum: CurriculumMode::default(),
+            ..BatchConfig::default()
+        },
+        RenderConfig::default(),
+    )?);
+    let frame = env.frame_size();
+    let calibrated = eval_config(recipe, PerturbationProfile::Calibrated);
+    let mut rows: Vec<Evaluated> = Vec::new();
+    let mut runs: Vec<PhaseRun> = Vec::new();
+    let mut eval_seconds_total = 0.0;
+    let mut phase2_skipped = None;
+
+    for (index, (settings, model)) in phases.iter().enumerate() {
+        let phase = index as u8 + 1;
+        let phase_start = Instant::now();
+        let train_time = if phase == 1 {
+            options.budget.mul_f64(recipe.phase1_share)
+        } else {
+            let evaluations = rows.len().max(1) as f64;
+            let per_eval = eval_seconds_total / evaluations;
+            // Phase 2's own checkpoints and the two harsh-look evaluations come after it.
+            match phase2_time(
+                options.budget.mul_f64(recipe.phase2_share),
+                deadline.saturating_duration_since(Instant::now()),
+                recipe.checkpoints_per_phase + 2,
+                per_eval,
+            ) {
+                Some(time) => time,
+                None => {
+                    phase2_skipped = Some(format!(
+                        "under a quarter of its share was left after phase 1's evaluations \
+                         ({:.0} s each)",
+                        per_eval
+                    ));
+                    break;
+                }
+            }
+        };
+        let init_from = match phase {
+            1 => None,
+            _ => Some(
+                choose(&rows, Protocol::TrainingPair)
+                    .ok_or_else(|| Track1Error::Phase1("phase 1 wrote no checkpoint".into()))?
+                    .path
+                    .clone(),
+            ),
+        };
+        let ppo = settings.apply(PpoConfig::new());
+        let config_path = here.join(if phase == 1 {
+            &recipe.phase1
+        } else {
+            &recipe.phase2
+        });
+        let mut trainer = Trainer::<B>::new(
+            PolicyConfig::new(*model).with_hidden(settings.hidden_units.unwrap_or(256)),
+            ppo.clone(),
+            recipe.arenas,
+            frame,
+            options.seed,
+            device,
+        )
+        .map_err(|source| Track1Error::Phase {
+            path: config_path,
+            source,
+        })?;
+        if let Some(from) = &init_from {
+            let taken = trainer.init_from(from)?;
+            eprintln!(
+                "track1: phase 2 ({}) starts from {}: {}",
+                model.name(),
+                from.display(),
+                taken.join(", ")
+            );
+        }
+        let out = options.out.join(format!("phase{phase}"));
+        eprintln!(
+            "track1: phase {phase}: {} on {} arenas ({}) for {:.1} minutes, run folder {}",
+            model.name(),
+            recipe.arenas,
+            recipe.conditions,
+            train_time.as_secs_f64() / 60.0,
+            out.display()
+        );
+        let run_options = RunOptions {
+            checkpoints: CheckpointSchedule::Evenly(recipe.checkpoints_per_phase),
+            keep_checkpoints: 0,
+            deadline: Some(Instant::now() + train_time),
+            quiet: options.quiet,
+            label: format!("track1 phase {phase}"),
+            ..RunOptions::new(&out)
+        };
+        if session::run(&mut trainer, &mut env, &run_options)? == RunEnd::Stopped {
+            return Err(Track1Error::Phase1(format!(
+                "phase {phase} was stopped by a signal at step {}",
+                trainer.step
+            )));
+        }
+        runs.push(PhaseRun {
+            phase,
+            model: model.name(),
+            ppo,
+            init_from,
+            seconds: phase_start.elapsed().as_secs_f64(),
+            decisions: trainer.step,
+        });
+        for path in checkpoint::list(&out) {
+            let eval_start = Instant::now();
+            let (step, report) = evaluate_file::<B>(&path, &calibrated, device)?;
+            eval_seconds_total += eval_start.elapsed().as_secs_f64();
+            eprintln!(
+                "track1: phase {phase} step {step}: {} ({:.0} s)",
+                report.track1_line(),
+                eval_start.elapsed().as_secs_f64()
+            );
+            rows.push(Evaluated {
+                phase,
+                minutes: minutes_since(start_time, &path),
+                path,
+                step,
+                report,
+            });
+        }
+    }
+
+    let harsh = eval_config(recipe, PerturbationProfile::Harsh);
+    let mut chosen: Vec<(usize, EvalReport)> = Vec::new();
+    for protocol in [Protocol::TrainingPair, Protocol::Leaderboard] {
+        let row = choose(&rows, protocol).expect("phase 1 wrote a checkpoint");
+        let index = rows
+            .iter()
+            .position(|r| std::ptr::eq(r, row))
+            .expect("chosen among rows");
+        let harsh_report = match chosen.iter().find(|(i, _)| *i == index) {
+            Some((_, same)) => same.clone(),
+            None => evaluate_file::<B>(&row.path, &harsh, device)?.1,
+        };
+        chosen.push((index, harsh_report));
+    }
+    let [chosen_training_pair, chosen_leaderboard]: [(usize, EvalReport); 2] =
+        chosen.try_into().expect("two protocols");
+    let report = Track1Report {
+        budget_minutes: options.budget.as_secs_f64() / 60.0,
+        wall_seconds: started.elapsed().as_secs_f64(),
+        seed: options.seed,
+        recipe: recipe.clone(),
+        cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        phases: runs,
+        phase2_skipped,
+        eval_seconds: eval_seconds_total / rows.len().max(1) as f64,
+        checkpoints: rows,
+        chosen_training_pair,
+        chosen_leaderboard,
+    };
+    for phase in &report.phases {
+        let folder = options.out.join(format!("phase{}", phase.phase));
+        let title = format!(
+            "forage-train track1: phase {} ({})",
+            phase.phase, phase.model
+        );
+        if let Err(e) = crate::plot::plot(
+            &folder.join("progress.csv"),
+            &folder.join("curves.png"),
+            &title,
+            None,
+        ) {
+            eprintln!("track1: no curves for phase {}: {e}", phase.phase);
+        }
+    }
+    let json = options.out.join("report.json");
+    std::fs::write(
+        &json,
+        serde_json::to_string_pretty(&report).expect("the report serialises"),
+    )
+    .map_err(io(&json))?;
+    let md = options.out.join("report.md");
+    std::fs::write(&md, report.markdown(&options.recipe_path)).map_err(io(&md))?;
+    Ok(report)
+}
+
+/// A percentage with no decimals.
+fn pct(rate: f64) -> String {
+    format!("{:.0}%", 100.0 * rate)
+}
+
+impl Track1Report {
+    /// `report.md`.
+    pub fn markdown(&self, recipe_path: &Path) -> String {
+        let mut s = format!(
+            "# Track 1 recipe: seed {}, {:.0} minutes on {} cores\n\n",
+            self.seed, self.budget_minutes, self.cores
+        );
+        s += &format!(
+            "`forage-train track1 --minutes {} --seed {} --recipe {}`: wall time {:.1} minutes \
+             (training {:.1}, evaluation the rest, {:.0} s per checkpoint). Evaluation: d = 5, \
+             {} episodes per condition, sampled actions, arena seeds {}.., the calibrated \
+             look; the harsh look beside it for the chosen checkpoints. Score = ½·ASR + ½·MSR \
+             (the leaderboard's rule).\n\n",
+            self.budget_minutes,
+            self.seed,
+            recipe_path.display(),
+            self.wall_seconds / 60.0,
+            self.phases.iter().map(|p| p.seconds).sum::<f64>() / 60.0,
+            self.eval_seconds,
+            self.recipe.eval_episodes,
+            self.recipe.eval_seed,
+        );
+        for (protocol, (index, harsh)) in [
+            (Protocol::TrainingPair, &self.chosen_training_pair),
+            (Protocol::Leaderboard, &self.chosen_leaderboard),
+        ] {
+            let row = &self.checkpoints[*index];
+            s += &format!(
+                "## {}\n\nphase {} step {} ({}), minute {:.1}: **score {:.3}** (ASR {}, MSR {} \
+                 {}); harsh look: score {:.3} (ASR {}, MSR {} {})\n\n",
+                protocol.label(),
+                row.phase,
+                row.step,
+                row.path.display(),
+                row.minutes,
+                row.report.track1.score,
+                pct(row.report.track1.overall_rate),
+                pct(row.report.track1.min_rate),
+                row.report.track1.worst_condition,
+                harsh.track1.score,
+                pct(harsh.track1.overall_rate),
+                pct(harsh.track1.min_rate),
+                harsh.track1.worst_condition,
+            );
+            s += "| condition | held out | episodes | success | mean return | mean length | success, harsh look |\n";
+            s += "| --- | --- | ---: | ---: | ---: | ---: | ---: |\n";
+            for (c, h) in row.report.conditions.iter().zip(&harsh.conditions) {
+                s += &format!(
+                    "| {} | {} | {} | {} | {:.2} | {:.1} | {} |\n",
+                    c.condition,
+                    if c.held_out { "yes" } else { "no" },
+                    c.episodes,
+                    pct(c.success_rate),
+                    c.mean_return,
+                    c.mean_length,
+                    pct(h.success_rate)
+                );
+            }
+            s += "\n";
+        }
+        s += "## Every checkpoint\n\n| phase | decisions | minute |";
+        for c in Condition::ALL {
+            s += &format!(" {} |", c.name());
+        }
+        s += " ASR | MSR | score | normal + fog |\n| ---: | ---: | ---: |";
+        s += &" ---: |".repeat(Condition::ALL.len() + 4);
+        s += "\n";
+        for row in &self.checkpoints {
+            s += &format!("| {} | {} | {:.1} |", row.phase, row.step, row.minutes);
+            for c in &row.report.conditions {
+                s += &format!(" {} |", pct(c.success_rate));
+            }
+            let t = &row.report.track1;
+            s += &format!(
+                " {} | {} | {:.3} | {} |\n",
+                pct(t.overall_rate),
+                pct(t.min_rate),
+                t.score,
+                row.report.training_rate.map_or("–".into(), pct)
+            );
+        }
+        s += "\n## Phases\n\n| phase | model | from | minutes | decisions | decisions/s | learning rate | buffer | batch | epochs |\n";
+        s += "| ---: | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n";
+        for p in &self.phases {
+            s += &format!(
+                "| {} | {} | {} | {:.1} | {} | {:.0} | {:e} → 0 ({:?}) | {} | {} | {} |\n",
+                p.phase,
+                p.model,
+                p.init_from
+                    .as_ref()
+                    .map_or("fresh weights".into(), |f| f.display().to_string()),
+                p.seconds / 60.0,
+                p.decisions,
+                p.decisions as f64 / p.seconds.max(1e-9),
+                p.ppo.learning_rate,
+                p.ppo.lr_schedule,
+                p.ppo.buffer_size,
+                p.ppo.batch_size,
+                p.ppo.num_epoch
+            );
+        }
+        if let Some(why) = &self.phase2_skipped {
+            s += &format!("\nPhase 2 did not run: {why}.\n");
+        }
+        s += "\nCurves: ";
+        s += &self
+            .phases
+            .iter()
+            .map(|p| format!("![phase {0}](phase{0}/curves.png)", p.phase))
+            .collect::<Vec<_>>()
+            .join(" ");
+        s += &format!(
+            "\n\n## Settings\n\nRecipe ({}): `{}`\n\nTraining conditions: {} only, {} arenas \
+             seeded {}..{}; clutter, contrast and RDK are never drawn in training. Training-time \
+             transformations: none (no augmentation, no reward shaping beyond the task's). \
+             Within a phase the learning rate falls linearly to 0 at the phase's deadline \
+             (re-aimed after every update from the phase's speed so far). Phase 2 starts from \
+             the phase-1 checkpoint chosen by protocol (a).\n",
+            recipe_path.display(),
+            serde_json::to_string(&self.recipe).expect("serialises"),
+            self.recipe.conditions,
+            self.recipe.arenas,
+            self.recipe.train_seeds(self.seed)[0],
+            self.recipe.train_seeds(self.seed)[1]
+        );
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::{ConditionScore, Track1Score};
+
+    fn row(step: u64, rates: [f64; 5], returns: [f64; 2]) -> Evaluated {
+        let conditions: Vec<ConditionScore> = Condition::ALL
+            .iter()
+            .zip(rates)
+            .enumerate()
+            .map(|(i, (c, r))| ConditionScore {
+                condition: c.name(),
+                held_out: c.is_held_out(),
+                episodes: 100,
+                successes: (r * 100.0) as usize,
+                success_rate: r,
+                mean_return: returns.get(i).copied().unwrap_or(0.0),
+                mean_length: 30.0,
+            })
+            .collect();
+        let pairs: Vec<(Condition, f64)> = Condition::ALL.iter().copied().zip(rates).collect();
+        Evaluated {
+            phase: 1,
+            path: format!("step-{step}.ckpt").into(),
+            step,
+            minutes: step as f64,
+            report: EvalReport {
+                distance: 5.0,
+                conditions,
+                actions: ActionMode::Sampled,
+                track1: Track1Score::of(&pairs).unwrap(),
+                training_rate: crate::eval::training_rate(&pairs),
+                decisions: 0,
+            },
+        }
+    }
+
+    #[test]
+    fn protocol_a_never_looks_at_the_held_out_conditions() {
+        // Condition order: normal, fog, clutter, contrast, rdk.
+        let rows = [
+            row(1, [0.9, 0.9, 1.0, 1.0, 1.0], [0.0, 0.0]),
+            row(2, [1.0, 0.95, 0.1, 0.0, 0.0], [0.0, 0.0]),
+            row(3, [0.8, 0.8, 0.9, 0.9, 0.9], [0.0, 0.0]),
+        ];
+        assert_eq!(choose(&rows, Protocol::TrainingPair).unwrap().step, 2);
+        assert_eq!(choose(&rows, Protocol::Leaderboard).unwrap().step, 1);
+    }
+
+    #[test]
+    fn ties_go_to_the_training_pairs_return_then_the_later_checkpoint() {
+        let rows = [
+            row(1, [1.0, 1.0, 0.5, 0.5, 0.5], [-5.0, -6.0]),
+            row(2, [1.0, 1.0, 0.9, 0.9, 0.9], [-9.0, -9.0]),
+            row(3, [1.0, 1.0, 0.2, 0.2, 0.2], [-5.0, -6.0]),
+        ];
+        assert_eq!(choose(&rows, Protocol::TrainingPair).unwrap().step, 3);
+        let even = [
+            row(1, [1.0, 1.0, 0.5, 0.5, 0.5], [0.0, 0.0]),
+            row(2, [1.0, 1.0, 0.5, 0.5, 0.5], [0.0, 0.0]),
+        ];
+        assert_eq!(choose(&even, Protocol::Leaderboard).unwrap().step, 2);
+        assert!(choose(&[], Protocol::Leaderboard).is_none());
+        // A checkpoint with nothing measured never wins over one with a measure.
+        let mut unmeasured = row(1, [1.0, 1.0, 0.0, 0.0, 0.0], [0.0, 0.0]);
+        unmeasured.report.training_rate = None;
+        let measured = [unmeasured, row(2, [0.1, 0.1, 0.0, 0.0, 0.0], [0.0, 0.0])];
+        assert_eq!(choose(&measured, Protocol::TrainingPair).unwrap().step, 2);
+    }
+
+    #[test]
+    fn phase_2_gets_its_share_or_what_the_evaluations_leave() {
+        let min = |m: u64| Duration::from_secs(60 * m);
+        assert_eq!(phase2_time(min(12), min(30), 7, 60.0), Some(min(12)));
+        assert_eq!(phase2_time(min(12), min(15), 7, 60.0), Some(min(8)));
+        assert_eq!(phase2_time(min(12), min(10), 7, 60.0), Some(min(3)));
+        assert_eq!(
+            phase2_time(min(12), min(30), 7, f64::NAN),
+            None,
+            "no measure, no phase"
+        );
+        assert_eq!(phase2_time(min(12), min(9), 7, 60.0), None);
+    }
+
+    #[test]
+    fn a_recipe_that_trains_on_a_held_out_condition_is_refused() {
+        let mut recipe = Recipe::default();
+        assert_eq!(recipe.check(), Ok(()));
+        recipe.conditions = "normal,contrast".into();
+        let why = recipe.check().unwrap_err();
+        assert!(
+            why.contains("contrast") && why.contains("holds out"),
+            "{why}"
+        );
+        recipe.conditions = "normal".into();
+        recipe.phase2_share = 0.5;
+        assert!(recipe.check().unwrap_err().contains("no time to evaluate"));
+    }
+
+    #[test]
+    fn the_shipped_recipe_reads_and_names_its_phases() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+        let recipe = Recipe::load(&dir.join("track1.yaml")).unwrap();
+        let (_, one) = phase_settings(&dir.join(&recipe.phase1)).unwrap();
+        let (_, two) = phase_settings(&dir.join(&recipe.phase2)).unwrap();
+        assert_eq!(
+            (one, two),
+            (ModelKind::SimpleNorm, ModelKind::SimpleGluNorm)
+        );
+    }
+}
