@@ -8,8 +8,8 @@
 # learning rate falls linearly to 0 at each phase's deadline).
 phase1: track1-phase1.yaml
 phase2: track1-phase2.yaml
-phase1_share: 0.55
-phase2_share: 0.2
+phase1_share: 0.6
+phase2_share: 0.33          # the rest (7%) evaluates: 8-9 s per checkpoint on 2 cores
 arenas: 64
 conditions: normal,fog        # the training pair only: clutter, contrast, RDK are held out
 checkpoints_per_phase: 5

@@ -36,10 +36,11 @@ pub struct Recipe {
     /// Phase 2's ML-Agents config, relative to the recipe file. Default
     /// `track1-phase2.yaml`.
     pub phase2: PathBuf,
-    /// Share of the budget phase 1 trains for. Default 0.55.
+    /// Share of the budget phase 1 trains for. Default 0.6.
     pub phase1_share: f64,
     /// Share of the budget phase 2 trains for at most (less when evaluations take longer
-    /// than planned). Default 0.2. The rest is evaluation.
+    /// than planned). Default 0.33. The rest is evaluation (an evaluation of 100 episodes
+    /// per condition took 8–9 s on 2 cores: 14 of them, under 3% of an hour).
     pub phase2_share: f64,
     /// Arenas trained on, in this process. Default 64.
     pub arenas: usize,
@@ -62,8 +63,8 @@ impl Default for Recipe {
         Recipe {
             phase1: "track1-phase1.yaml".into(),
             phase2: "track1-phase2.yaml".into(),
-            phase1_share: 0.55,
-            phase2_share: 0.2,
+            phase1_share: 0.6,
+            phase2_share: 0.33,
             arenas: 64,
             conditions: "normal,fog".into(),
             checkpoints_per_phase: 5,
