@@ -19,7 +19,8 @@ OUTPUTS = [
     "continuous_action_output_shape",
     "deterministic_continuous_actions",
 ]
-MODELS = ["simple", "simple-norm", "simple-glu", "simple-glu-norm", "resnet-glu", "nature"]
+MODELS = ["simple", "simple-norm", "simple-glu", "simple-glu-norm", "simple-glu-norm+frame",
+          "resnet-glu", "nature"]
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +66,9 @@ def test_onnxruntime_acts_as_forage_does_on_forage_frames(exported, model):
     # The actions vary from frame to frame and some are clipped: the comparison is not of zeros.
     assert np.abs(mean).max() > 0.05, np.abs(mean).max()
     assert expected.std(axis=0).min() > 1e-3
-    np.testing.assert_allclose(outs["deterministic_continuous_actions"], expected, atol=1e-4, rtol=0)
+    # Standardising a dim frame (deviation 0.02) scales f32 rounding by 50: a looser bound.
+    atol = 1e-3 if model.endswith("+frame") else 1e-4
+    np.testing.assert_allclose(outs["deterministic_continuous_actions"], expected, atol=atol, rtol=0)
     assert outs["version_number"].tolist() == [3.0]
     assert outs["memory_size"].tolist() == [0.0]
     assert outs["continuous_action_output_shape"].tolist() == [3.0]
@@ -83,6 +86,28 @@ def test_sampled_actions_have_the_policys_mean_and_spread(exported):
     np.testing.assert_allclose(samples.mean(axis=0), reference.mean(axis=0), atol=0.02)
     np.testing.assert_allclose(samples.std(axis=0), reference.std(axis=0), atol=0.02)
     assert samples.min() == -1.0 and samples.max() == 1.0, "the clip applies"
+
+
+def test_a_frame_standardising_agent_acts_alike_at_any_brightness_and_contrast(exported):
+    """--obs-norm frame: the file's first operators standardise each frame, so a frame at half
+    its contrast and brighter (what the held-out contrast condition does to the whole image)
+    gets the actions of the frame itself; the seed's running normalisation does not."""
+    frames = exported["simple-glu-norm"][1]["frames"].astype(np.float32) / 255
+    faded = 0.5 * frames + 0.4
+    # The variance floor (0.01²) damps frames whose deviation comes near 0.01: compare those
+    # whose faded deviation is 0.04 or more (the floor then moves the scale under 3%).
+    kept = faded.reshape(len(faded), -1).std(axis=1) >= 0.04
+    assert kept.sum() >= 40, kept.sum()
+    frames, faded = frames[kept], faded[kept]
+
+    def actions(model, obs):
+        session = ort.InferenceSession(str(exported[model][0]), providers=["CPUExecutionProvider"])
+        return session.run(["deterministic_continuous_actions"], {"obs_0": obs})[0]
+
+    framed = "simple-glu-norm+frame"
+    np.testing.assert_allclose(actions(framed, faded), actions(framed, frames), atol=0.02, rtol=0)
+    running = "simple-glu-norm"
+    assert np.abs(actions(running, faded) - actions(running, frames)).max() > 0.1
 
 
 def test_names_follow_ml_agents_export(exported):

@@ -8,7 +8,8 @@
 //!     hyperparameters: {batch_size, buffer_size, learning_rate, learning_rate_schedule,
 //!                       beta, epsilon, lambd, num_epoch}
 //!     network_settings: {normalize, hidden_units, num_layers, vis_encode_type,
-//!                        forage_model}      # forage_model: ours, picks any forage model
+//!                        forage_model,      # forage_model: ours, picks any forage model
+//!                        forage_obs_norm}   # ours: running (the seed's) or frame
 //!     reward_signals: {extrinsic: {gamma, strength}}
 //!     max_steps, time_horizon, summary_freq, checkpoint_interval, keep_checkpoints
 //! ```
@@ -20,7 +21,7 @@
 use serde::Deserialize;
 use serde_yaml_ng::{Mapping, Value};
 
-use crate::model::ModelKind;
+use crate::model::{ModelKind, NormScope};
 use crate::ppo::{LrSchedule, PpoConfig};
 
 /// Why a config was refused.
@@ -49,6 +50,8 @@ pub struct TrainerSettings {
     pub behavior: String,
     /// The network (from `forage_model`, or `vis_encode_type` and `normalize`).
     pub model: Option<ModelKind>,
+    /// Whose statistics standardise frames (`forage_obs_norm`, forage's own key).
+    pub obs_norm: Option<NormScope>,
     /// Feature width.
     pub hidden_units: Option<usize>,
     /// Samples per gradient step.
@@ -177,6 +180,7 @@ struct NetworkSettings {
     num_layers: Option<Count>,
     vis_encode_type: Option<Encoder>,
     forage_model: Option<ForageModel>,
+    forage_obs_norm: Option<NormScope>,
     memory: Option<Value>,
     goal_conditioning_type: Option<Value>,
     deterministic: Option<Value>,
@@ -492,6 +496,7 @@ pub fn parse(text: &str) -> Result<TrainerSettings, ConfigError> {
             warnings.push(format!("{at}.{key}: ignored"));
         }
     }
+    out.obs_norm = n.forage_obs_norm;
     let forage_model = n.forage_model.map(|m| m.0);
     out.model = match (forage_model, n.vis_encode_type) {
         (Some(model), _) => Some(model),
@@ -687,5 +692,26 @@ torch_settings:
             "      vis_encode_type: simple\n      forage_model: simple-glu-norm",
         );
         assert_eq!(parse(&ours).unwrap().model, Some(ModelKind::SimpleGluNorm));
+    }
+
+    #[test]
+    fn forage_obs_norm_names_the_normalisations_scope() {
+        let with = |value: &str| {
+            STARTER_KIT.replace(
+                "      normalize: false",
+                &format!("      normalize: false\n      forage_obs_norm: {value}"),
+            )
+        };
+        assert_eq!(parse(STARTER_KIT).unwrap().obs_norm, None);
+        assert_eq!(
+            parse(&with("frame")).unwrap().obs_norm,
+            Some(NormScope::Frame)
+        );
+        assert_eq!(
+            parse(&with("running")).unwrap().obs_norm,
+            Some(NormScope::Running)
+        );
+        let err = parse(&with("pixel")).unwrap_err().to_string();
+        assert!(err.contains("pixel") && err.contains("frame"), "{err}");
     }
 }

@@ -20,7 +20,7 @@ use crate::checkpoint::{self, CheckpointError};
 use crate::env::{EnvError, InProcessEnv, VecEnv};
 use crate::eval::{evaluate, ActionMode, EvalConfig, EvalError, EvalReport};
 use crate::mlagents::{self, ConfigError, TrainerSettings};
-use crate::model::{ModelKind, PolicyConfig};
+use crate::model::{ModelKind, NormScope, PolicyConfig};
 use crate::ppo::PpoConfig;
 use crate::session::{self, CheckpointSchedule, RunEnd, RunError, RunOptions};
 use crate::train::{TrainError, Trainer};
@@ -337,6 +337,8 @@ pub struct PhaseRun {
     pub phase: u8,
     /// The network.
     pub model: &'static str,
+    /// Whose statistics standardised its frames (for models that normalise).
+    pub obs_norm: NormScope,
     /// Its PPO settings (the learning rate as configured; its schedule ran to the deadline).
     pub ppo: PpoConfig,
     /// What it started from: `None` for fresh weights.
@@ -538,6 +540,7 @@ pub fn run<B: AutodiffBackend>(
             options.seed,
             device,
         )
+        .and_then(|t| t.with_norm_scope(settings.obs_norm.unwrap_or_default()))
         .map_err(|source| Track1Error::Phase {
             path: config_path,
             source,
@@ -577,6 +580,7 @@ pub fn run<B: AutodiffBackend>(
         runs.push(PhaseRun {
             phase,
             model: model.name(),
+            obs_norm: trainer.norm.scope,
             ppo,
             init_from,
             seconds: phase_start.elapsed().as_secs_f64(),
@@ -742,13 +746,17 @@ impl Track1Report {
                 row.report.training_rate.map_or("–".into(), pct)
             );
         }
-        s += "\n## Phases\n\n| phase | model | from | minutes | decisions | decisions/s | learning rate | buffer | batch | epochs |\n";
-        s += "| ---: | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n";
+        s += "\n## Phases\n\n| phase | model | frames standardised by | from | minutes | decisions | decisions/s | learning rate | buffer | batch | epochs |\n";
+        s += "| ---: | --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n";
         for p in &self.phases {
             s += &format!(
-                "| {} | {} | {} | {:.1} | {} | {:.0} | {:e} → 0 ({:?}) | {} | {} | {} |\n",
+                "| {} | {} | {} | {} | {:.1} | {} | {:.0} | {:e} → 0 ({:?}) | {} | {} | {} |\n",
                 p.phase,
                 p.model,
+                match p.obs_norm {
+                    NormScope::Running => "running statistics",
+                    NormScope::Frame => "each frame's own",
+                },
                 p.init_from
                     .as_ref()
                     .map_or("fresh weights".into(), |f| f.display().to_string()),
@@ -775,7 +783,7 @@ impl Track1Report {
         s += &format!(
             "\n\n## Settings\n\nRecipe ({}): `{}`\n\nTraining conditions: {} only, {} arenas \
              seeded {}..{}; clutter, contrast and RDK are never drawn in training. Training-time \
-             transformations: none (no augmentation, no reward shaping beyond the task's). \
+             transformations: none (no augmentation, no reward shaping beyond the task's).{} \
              Within a phase the learning rate falls linearly to 0 at the phase's deadline \
              (re-aimed after every update from the phase's speed so far). Phase 2 starts from \
              the phase-1 checkpoint chosen by protocol (a).\n",
@@ -784,7 +792,15 @@ impl Track1Report {
             self.recipe.conditions,
             self.recipe.arenas,
             self.recipe.train_seeds(self.seed)[0],
-            self.recipe.train_seeds(self.seed)[1]
+            self.recipe.train_seeds(self.seed)[1],
+            if self.phases.iter().any(|p| p.obs_norm == NormScope::Frame) {
+                " Frames standardised by their own mean and deviation are part of the network \
+                 (its first operators, in the ONNX file too), not a transformation of the \
+                 training data: the same computation on any frame, trained or evaluated, and \
+                 no generator of a held-out condition is drawn from."
+            } else {
+                ""
+            }
         );
         s
     }

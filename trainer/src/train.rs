@@ -15,7 +15,7 @@ use serde::Serialize;
 
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
 use crate::env::{EnvError, VecEnv};
-use crate::model::{ObsNorm, Policy, PolicyConfig};
+use crate::model::{NormScope, ObsNorm, Policy, PolicyConfig};
 use crate::ppo::clip::clip_global_norm;
 use crate::ppo::gae::{gae, Discount, StepRecord};
 use crate::ppo::loss::{gaussian_entropy, gaussian_log_prob, ppo_loss, LossInputs};
@@ -291,6 +291,21 @@ impl<B: AutodiffBackend> Trainer<B> {
         Ok((t, meta.env))
     }
 
+    /// Standardises frames by `scope` (a fresh learner's choice; checkpoints keep it).
+    /// [`NormScope::Frame`] needs a model that normalises.
+    pub fn with_norm_scope(mut self, scope: NormScope) -> Result<Self, TrainError> {
+        if scope == NormScope::Frame && !self.norm.enabled {
+            return Err(TrainError::Config(format!(
+                "observation normalisation {}: {} does not normalise its frames (expected \
+                 simple-norm or simple-glu-norm)",
+                scope.name(),
+                self.model_config.kind.name()
+            )));
+        }
+        self.norm.scope = scope;
+        Ok(self)
+    }
+
     /// Starts this (fresh) learner from the weights of checkpoint `path` where the networks
     /// share parts ([`Policy::adopt`]), and from its normalisation statistics when both
     /// models normalise. Optimiser state, counters and the learning-rate schedule start anew.
@@ -302,7 +317,12 @@ impl<B: AutodiffBackend> Trainer<B> {
             .adopt(&self.model_config, loaded.model, &loaded.meta.model)
             .map_err(|e| TrainError::Config(format!("--init-from {}: {e}", path.display())))?;
         self.model = model;
-        if self.model_config.kind.normalises() && loaded.meta.model.kind.normalises() {
+        // Frame-scoped normalisation keeps no statistics, and running statistics mean
+        // nothing to a frame-scoped learner: only like takes from like.
+        if self.model_config.kind.normalises()
+            && loaded.meta.model.kind.normalises()
+            && self.norm.scope == loaded.meta.norm.scope
+        {
             self.norm = loaded.meta.norm;
             taken.push("normalisation statistics");
         }
@@ -551,6 +571,49 @@ mod tests {
     use burn::backend::{Autodiff, NdArray};
     use forage_sim::render::{RenderConfig, RendererChoice};
     use forage_sim::BatchConfig;
+
+    #[test]
+    fn frame_scoped_normalisation_needs_a_normalising_model_and_passes_only_to_its_like() {
+        let fresh = |kind, scope| {
+            Trainer::<Autodiff<NdArray>>::new(
+                PolicyConfig::new(kind),
+                PpoConfig::new().with_buffer_size(8).with_batch_size(8),
+                1,
+                [86, 155],
+                0,
+                &Default::default(),
+            )
+            .unwrap()
+            .with_norm_scope(scope)
+        };
+        let err = fresh(ModelKind::SimpleGlu, NormScope::Frame)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("frame") && err.contains("simple-glu does not"),
+            "{err}"
+        );
+        assert!(fresh(ModelKind::SimpleGlu, NormScope::Running).is_ok());
+
+        let dir = std::env::temp_dir().join(format!("forage-scope-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("running.ckpt");
+        let mut running = fresh(ModelKind::SimpleNorm, NormScope::Running).unwrap();
+        running.norm.update(&[10, 200, 30, 90]);
+        running.save(&path, None).unwrap();
+        let mut framed = fresh(ModelKind::SimpleGluNorm, NormScope::Frame).unwrap();
+        let taken = framed.init_from(&path).unwrap();
+        assert!(!taken.contains(&"normalisation statistics"), "{taken:?}");
+        assert_eq!(framed.norm.scope, NormScope::Frame);
+        let mut like = fresh(ModelKind::SimpleGluNorm, NormScope::Running).unwrap();
+        assert!(like
+            .init_from(&path)
+            .unwrap()
+            .contains(&"normalisation statistics"));
+        assert_eq!(like.norm, running.norm);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn the_first_minibatch_sees_the_rollouts_own_policy() {

@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 pub use conv::{StridedConv, StridedConvConfig};
 pub use glu::{Glu, GluConfig};
 pub use nature::{NatureCnn, NatureCnnConfig};
-pub use norm::ObsNorm;
+pub use norm::{pixel_stats, unit_stats, NormScope, ObsNorm, FRAME_VARIANCE_FLOOR};
 pub use resnet::{ResNetGlu, ResNetGluConfig};
 pub use simple::{SimpleCnn, SimpleCnnConfig};
 

@@ -24,7 +24,7 @@ pub use readout::{
 pub use session::{Session, SessionError, F16};
 pub use synth::{synthesize, SynthConfig, SynthError};
 
-use crate::model::{ObsNorm, Policy};
+use crate::model::{unit_stats, ObsNorm, Policy};
 
 /// Frames per forward pass (the organisers' batch).
 pub const BATCH: usize = 128;
@@ -78,16 +78,17 @@ pub fn score_session<B: Backend>(
     let spikes = session.kept_spikes(); // [T_kept, N]
     let (bins, neurons) = spikes.dim();
     let [_, _, h, w] = session.frames.shape().try_into().expect("4-D frames");
-    // The networks see a·pixel + b for pixels 0..=255; a session's frames are pixel / 255.
-    let (a, b) = norm.affine();
-    let scale = a * 255.0;
     let mut readouts: BTreeMap<usize, LayerReadout> = BTreeMap::new();
     let mut readout_seconds = 0.0;
     for (batch_index, chunk) in kept.chunks(BATCH).enumerate() {
         let start = batch_index * BATCH;
         let mut data = Vec::with_capacity(chunk.len() * h * w);
         for &t in chunk {
+            // The networks see a·pixel + b for pixels 0..=255; a session's frames are
+            // pixel / 255.
             let frame = session.frames.index_axis(ndarray::Axis(0), t);
+            let (a, b) = norm.frame_affine(|| unit_stats(frame.iter()));
+            let scale = a * 255.0;
             data.extend(frame.iter().map(|&v| scale * v + b));
         }
         let x = Tensor::<B, 4>::from_data(TensorData::new(data, [chunk.len(), 1, h, w]), device);

@@ -126,22 +126,11 @@ pub fn synthesize<B: Backend>(
     }
 
     // The chosen layer's features, batch by batch.
-    let (a, b) = norm.affine();
     let mut features: Vec<f32> = Vec::new();
     let mut width = 0;
     let mut known = Vec::new();
     for chunk in pixels.chunks(BATCH * h * w) {
-        let n = chunk.len() / (h * w);
-        let x = Tensor::<B, 4>::from_data(
-            TensorData::new(
-                chunk
-                    .iter()
-                    .map(|&p| a * f32::from(p) + b)
-                    .collect::<Vec<_>>(),
-                [n, 1, h, w],
-            ),
-            device,
-        );
+        let x = norm.frames_tensor::<B>(chunk, [h, w], device);
         let mut tap = |name: &str, t: Tensor<B, 2>| {
             if known.len() < 64 && !known.iter().any(|k: &String| k == name) {
                 known.push(name.to_string());

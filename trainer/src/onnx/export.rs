@@ -23,7 +23,7 @@ use super::proto::{
     Dimension, ModelProto, OperatorSetIdProto, StringStringEntryProto, TensorShapeProto,
     TensorTypeProto, TypeProto, ValueInfoProto, FLOAT,
 };
-use crate::model::{ObsNorm, Policy, PolicyConfig};
+use crate::model::{NormScope, ObsNorm, Policy, PolicyConfig, FRAME_VARIANCE_FLOOR};
 
 /// The operator set: ML-Agents 2.0 exports opset 9 (`Clip` with attribute bounds).
 pub const OPSET: i64 = 9;
@@ -92,18 +92,35 @@ pub fn export<B: Backend>(
     let root = Scope::root();
 
     // obs_0 is pixel / 255; forage's networks see a·pixel + b.
-    let (a, b) = norm.affine();
     let normalizer = root
         .child("network_body")
         .child("observation_encoder")
         .child("normalizer");
-    let x = if norm.enabled {
-        let scale = g.constant(normalizer.param("scale"), &[1], &[a * 255.0]);
-        let shift = g.constant(normalizer.param("shift"), &[1], &[b]);
-        let scaled = g.op(&normalizer, "Mul", &["obs_0", &scale], vec![]);
-        g.op(&normalizer, "Add", &[&scaled, &shift], vec![])
-    } else {
-        "obs_0".to_string()
+    let x = match (norm.enabled, norm.scope) {
+        (false, _) => "obs_0".to_string(),
+        (true, NormScope::Running) => {
+            let (a, b) = norm.frame_affine(|| unreachable!("running statistics"));
+            let scale = g.constant(normalizer.param("scale"), &[1], &[a * 255.0]);
+            let shift = g.constant(normalizer.param("shift"), &[1], &[b]);
+            let scaled = g.op(&normalizer, "Mul", &["obs_0", &scale], vec![]);
+            g.op(&normalizer, "Add", &[&scaled, &shift], vec![])
+        }
+        (true, NormScope::Frame) => {
+            // (x - mean) / sqrt(var + floor) per frame; the frames have one channel, so
+            // GlobalAveragePool is the frame's mean.
+            let mean = g.op(&normalizer, "GlobalAveragePool", &["obs_0"], vec![]); // [batch, 1, 1, 1]
+            let centred = g.op(&normalizer, "Sub", &["obs_0", &mean], vec![]);
+            let squares = g.op(&normalizer, "Mul", &[&centred, &centred], vec![]);
+            let var = g.op(&normalizer, "GlobalAveragePool", &[&squares], vec![]);
+            let floor = g.constant(
+                normalizer.param("variance_floor"),
+                &[1],
+                &[FRAME_VARIANCE_FLOOR as f32],
+            );
+            let floored = g.op(&normalizer, "Add", &[&var, &floor], vec![]);
+            let std = g.op(&normalizer, "Sqrt", &[&floored], vec![]);
+            g.op(&normalizer, "Div", &[&centred, &std], vec![])
+        }
     };
 
     let mean = policy.onnx_mean(&mut g, &x); // [batch, 3]
@@ -213,7 +230,7 @@ mod tests {
     use crate::onnx::proto::{AttributeProto, TensorProto};
 
     /// Operators Barracuda 2.0 imports (its `ONNXModelImporter`), of those an export may use.
-    const BARRACUDA_OPS: [&str; 17] = [
+    const BARRACUDA_OPS: [&str; 19] = [
         "Conv",
         "Gemm",
         "MatMul",
@@ -231,12 +248,18 @@ mod tests {
         "Flatten",
         "RandomNormalLike",
         "Identity",
+        "GlobalAveragePool",
+        "Sqrt",
     ];
 
     fn exported(kind: ModelKind) -> ModelProto {
+        exported_scoped(kind, NormScope::Running)
+    }
+
+    fn exported_scoped(kind: ModelKind, scope: NormScope) -> ModelProto {
         let config = PolicyConfig::new(kind);
         let policy = config.init::<NdArray>(&Default::default());
-        let mut norm = ObsNorm::new(kind.normalises());
+        let mut norm = ObsNorm::new(kind.normalises()).with_scope(scope);
         norm.update(&[10, 200, 30, 90]);
         let model = export(&policy, &config, &norm, &[("forage.step", "7".into())]);
         // What a reader gets back from the bytes.
@@ -367,7 +390,7 @@ mod tests {
         let graph = model.graph.unwrap();
         let mut norm = ObsNorm::new(true);
         norm.update(&[10, 200, 30, 90]);
-        let (a, b) = norm.affine();
+        let (a, b) = norm.frame_affine(|| unreachable!());
         let value = |name: &str| floats(graph.initializer.iter().find(|t| t.name == name).unwrap());
         let prefix = "network_body.observation_encoder.normalizer";
         assert_eq!(value(&format!("{prefix}.scale")), [a * 255.0]);
@@ -377,5 +400,34 @@ mod tests {
             (first.op_type.as_str(), first.input[0].as_str()),
             ("Mul", "obs_0")
         );
+    }
+
+    #[test]
+    fn frame_scoped_normalisation_is_each_frames_mean_and_deviation_from_obs_0() {
+        let graph = exported_scoped(ModelKind::SimpleGluNorm, NormScope::Frame)
+            .graph
+            .unwrap();
+        let ops: Vec<&str> = graph.node[..7].iter().map(|n| n.op_type.as_str()).collect();
+        assert_eq!(
+            ops,
+            [
+                "GlobalAveragePool",
+                "Sub",
+                "Mul",
+                "GlobalAveragePool",
+                "Add",
+                "Sqrt",
+                "Div"
+            ]
+        );
+        assert_eq!(graph.node[0].input, ["obs_0"]);
+        // The encoder reads the quotient.
+        assert_eq!(graph.node[7].input[0], graph.node[6].output[0]);
+        let floor = graph
+            .initializer
+            .iter()
+            .find(|t| t.name == "network_body.observation_encoder.normalizer.variance_floor")
+            .unwrap();
+        assert_eq!(floats(floor), [FRAME_VARIANCE_FLOOR as f32]);
     }
 }

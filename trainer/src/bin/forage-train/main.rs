@@ -19,7 +19,7 @@ use forage_sim::{BatchConfig, ConditionSchedule, CurriculumMode};
 use forage_train::checkpoint;
 use forage_train::env::{InProcessEnv, IpcEnv, VecEnv};
 use forage_train::mlagents::{self, TrainerSettings};
-use forage_train::model::{ModelKind, PolicyConfig, POLICY_HEAD_GAIN};
+use forage_train::model::{ModelKind, NormScope, PolicyConfig, POLICY_HEAD_GAIN};
 use forage_train::ppo::PpoConfig;
 use forage_train::session::{self, CheckpointSchedule, RunEnd, RunOptions};
 use forage_train::train::Trainer;
@@ -74,6 +74,10 @@ struct InitArgs {
     /// Seed of the weights.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Whose statistics standardise frames (models that normalise): running (the seed's) or
+    /// each frame's own.
+    #[arg(long, value_enum, default_value_t = NormScope::Running)]
+    obs_norm: NormScope,
     /// Orthogonal gain of the policy head (CleanRL's 0.01 starts every action near 0; a
     /// larger one gives an untrained agent that moves).
     #[arg(long, default_value_t = POLICY_HEAD_GAIN)]
@@ -95,7 +99,8 @@ fn init(args: &InitArgs) -> Result<()> {
     let camera = forage_sim::camera::CameraConfig::default();
     let frame = [camera.height as usize, camera.width as usize];
     let ppo = PpoConfig::new();
-    let mut trainer = Trainer::<Backend>::new(model, ppo, 1, frame, args.seed, &device)?;
+    let mut trainer = Trainer::<Backend>::new(model, ppo, 1, frame, args.seed, &device)?
+        .with_norm_scope(args.obs_norm)?;
     // The head is built with gain POLICY_HEAD_GAIN; orthogonal weights scale linearly.
     trainer.scale_policy_head(args.policy_head_gain / POLICY_HEAD_GAIN);
     trainer.save(&args.out, None)?;
@@ -228,6 +233,11 @@ struct TrainArgs {
     /// The network.
     #[arg(long, value_enum, default_value_t = ModelKind::SimpleGluNorm)]
     model: ModelKind,
+    /// Whose statistics standardise frames (models that normalise): running (the seed's:
+    /// one mean and deviation over all pixels trained on) or each frame's own (blind to a
+    /// frame's brightness and contrast).
+    #[arg(long, value_enum, default_value_t = NormScope::Running)]
+    obs_norm: NormScope,
     /// Decisions to train for (all arenas together); the learning rate reaches 0 there. With
     /// --resume: the checkpoint's run length unless given.
     #[arg(long, default_value_t = 1_750_000)]
@@ -365,6 +375,9 @@ fn apply_config(
     if let (Some(model), false) = (s.model, given("model")) {
         args.model = model;
     }
+    if let (Some(scope), false) = (s.obs_norm, given("obs_norm")) {
+        args.obs_norm = scope;
+    }
     if let (Some(steps), false) = (s.max_steps, given("steps")) {
         args.steps = steps;
     }
@@ -492,7 +505,8 @@ fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
                 frame,
                 args.seed,
                 &device,
-            )?;
+            )?
+            .with_norm_scope(args.obs_norm)?;
             if let Some(from) = &args.init_from {
                 let path = checkpoint::resolve(from)?;
                 let taken = trainer.init_from(&path)?;
