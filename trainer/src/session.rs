@@ -129,11 +129,7 @@ struct Logs {
 
 impl Logs {
     fn open(out: &Path, append: bool) -> Result<Logs, RunError> {
-        let log = |path: &Path| {
-            let path = path.to_path_buf();
-            move |source| RunError::Log { path, source }
-        };
-        std::fs::create_dir_all(out).map_err(log(out))?;
+        std::fs::create_dir_all(out).map_err(log_error(out))?;
         let csv_path = out.join("progress.csv");
         let append = append && csv_path.exists();
         let file = std::fs::OpenOptions::new()
@@ -142,11 +138,11 @@ impl Logs {
             .write(true)
             .truncate(!append)
             .open(&csv_path)
-            .map_err(log(&csv_path))?;
+            .map_err(log_error(&csv_path))?;
         let csv = csv::WriterBuilder::new()
             .has_headers(!append)
             .from_writer(file);
-        let events = EventWriter::create(out).map_err(log(out))?;
+        let events = EventWriter::create(out).map_err(log_error(out))?;
         Ok(Logs {
             csv,
             csv_path,
@@ -155,22 +151,21 @@ impl Logs {
     }
 
     fn write(&mut self, stats: &IterationStats) -> Result<(), RunError> {
-        let csv_error = |source| RunError::Csv {
-            path: self.csv_path.clone(),
-            source,
-        };
-        self.csv.serialize(stats).map_err(csv_error)?;
-        self.csv.flush().map_err(|source| RunError::Log {
+        self.csv.serialize(stats).map_err(|source| RunError::Csv {
             path: self.csv_path.clone(),
             source,
         })?;
+        self.csv.flush().map_err(log_error(&self.csv_path))?;
         self.events
             .scalars(stats.step, &stats.scalars())
-            .map_err(|source| RunError::Log {
-                path: self.csv_path.with_file_name("events.out.tfevents"),
-                source,
-            })
+            .map_err(log_error(self.events.path()))
     }
+}
+
+/// The error of a failed write to the log file `path`.
+fn log_error(path: &Path) -> impl FnOnce(std::io::Error) -> RunError {
+    let path = path.to_path_buf();
+    move |source| RunError::Log { path, source }
 }
 
 /// Which update is due a checkpoint.

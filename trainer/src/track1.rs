@@ -20,7 +20,7 @@ use crate::checkpoint::{self, CheckpointError};
 use crate::env::{EnvError, InProcessEnv, VecEnv};
 use crate::eval::{evaluate, ActionMode, EvalConfig, EvalError, EvalReport};
 use crate::mlagents::{self, ConfigError, TrainerSettings};
-use crate::model::{ModelKind, NormScope, PolicyConfig};
+use crate::model::{GluStart, ModelKind, NormScope, PolicyConfig};
 use crate::ppo::PpoConfig;
 use crate::session::{self, CheckpointSchedule, RunEnd, RunError, RunOptions};
 use crate::train::{TrainError, Trainer};
@@ -56,6 +56,9 @@ pub struct Recipe {
     /// Seed of the evaluation arenas (`eval_seed` + arena id) and its action noise; must not
     /// overlap the training arenas' seeds. Default 1,000,000.
     pub eval_seed: u64,
+    /// How phase 2 starts the GLU block phase 1 did not have: `fresh` (orthogonal, the
+    /// seed's) or `near-identity` (phase 1's policy carries over). Default `fresh`.
+    pub glu_start: GluStart,
 }
 
 impl Default for Recipe {
@@ -71,6 +74,7 @@ impl Default for Recipe {
             eval_episodes: 100,
             eval_arenas_per_condition: 10,
             eval_seed: 1_000_000,
+            glu_start: GluStart::Fresh,
         }
     }
 }
@@ -546,7 +550,7 @@ pub fn run<B: AutodiffBackend>(
             source,
         })?;
         if let Some(from) = &init_from {
-            let taken = trainer.init_from(from)?;
+            let taken = trainer.init_from(from, recipe.glu_start)?;
             eprintln!(
                 "track1: phase 2 ({}) starts from {}: {}",
                 model.name(),
@@ -786,7 +790,7 @@ impl Track1Report {
              transformations: none (no augmentation, no reward shaping beyond the task's).{} \
              Within a phase the learning rate falls linearly to 0 at the phase's deadline \
              (re-aimed after every update from the phase's speed so far). Phase 2 starts from \
-             the phase-1 checkpoint chosen by protocol (a).\n",
+             the phase-1 checkpoint chosen by protocol (a), its GLU block {}.\n",
             recipe_path.display(),
             serde_json::to_string(&self.recipe).expect("serialises"),
             self.recipe.conditions,
@@ -800,6 +804,10 @@ impl Track1Report {
                  no generator of a held-out condition is drawn from."
             } else {
                 ""
+            },
+            match self.recipe.glu_start {
+                GluStart::Fresh => "fresh (orthogonal weights, the seed's)",
+                GluStart::NearIdentity => "near the identity (phase 1's policy carries over)",
             }
         );
         s

@@ -15,7 +15,7 @@ use serde::Serialize;
 
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
 use crate::env::{EnvError, VecEnv};
-use crate::model::{NormScope, ObsNorm, Policy, PolicyConfig};
+use crate::model::{GluStart, NormScope, ObsNorm, Policy, PolicyConfig};
 use crate::ppo::clip::clip_global_norm;
 use crate::ppo::gae::{gae, Discount, StepRecord};
 use crate::ppo::loss::{gaussian_entropy, gaussian_log_prob, ppo_loss, LossInputs};
@@ -310,11 +310,20 @@ impl<B: AutodiffBackend> Trainer<B> {
     /// share parts ([`Policy::adopt`]), and from its normalisation statistics when both
     /// models normalise. Optimiser state, counters and the learning-rate schedule start anew.
     /// Returns the parts taken.
-    pub fn init_from(&mut self, path: &std::path::Path) -> Result<Vec<&'static str>, TrainError> {
+    pub fn init_from(
+        &mut self,
+        path: &std::path::Path,
+        glu_start: GluStart,
+    ) -> Result<Vec<&'static str>, TrainError> {
         let loaded = checkpoint::load::<B>(path, None, false, &self.device)?;
         let fresh = self.model.clone();
         let (model, mut taken) = fresh
-            .adopt(&self.model_config, loaded.model, &loaded.meta.model)
+            .adopt(
+                &self.model_config,
+                loaded.model,
+                &loaded.meta.model,
+                glu_start,
+            )
             .map_err(|e| TrainError::Config(format!("--init-from {}: {e}", path.display())))?;
         self.model = model;
         // Frame-scoped normalisation keeps no statistics, and running statistics mean
@@ -603,12 +612,12 @@ mod tests {
         running.norm.update(&[10, 200, 30, 90]);
         running.save(&path, None).unwrap();
         let mut framed = fresh(ModelKind::SimpleGluNorm, NormScope::Frame).unwrap();
-        let taken = framed.init_from(&path).unwrap();
+        let taken = framed.init_from(&path, GluStart::Fresh).unwrap();
         assert!(!taken.contains(&"normalisation statistics"), "{taken:?}");
         assert_eq!(framed.norm.scope, NormScope::Frame);
         let mut like = fresh(ModelKind::SimpleGluNorm, NormScope::Running).unwrap();
         assert!(like
-            .init_from(&path)
+            .init_from(&path, GluStart::Fresh)
             .unwrap()
             .contains(&"normalisation statistics"));
         assert_eq!(like.norm, running.norm);

@@ -1,9 +1,11 @@
 //! The Track 1 GLU block: Swish(FC(z)) ⊙ σ(FC(z)), projected back to the feature width.
 
+use burn::module::Param;
 use burn::nn::Linear;
 use burn::prelude::*;
 use burn::tensor::activation::{sigmoid, silu};
 use rand_pcg::Pcg64Mcg;
+use serde::{Deserialize, Serialize};
 
 use super::orthogonal;
 use crate::onnx::{Graph, Scope};
@@ -35,7 +37,72 @@ impl GluConfig {
     }
 }
 
+/// Feature-path bias of [`GluConfig::init_near_identity`]: Swish(z + c) - c = (z + c)·σ(z + c)
+/// - c differs from z by under 0.003 for z ≥ 0, 0.015 at z = -2 and 0.05 at z = -3.4.
+pub const NEAR_IDENTITY_SHIFT: f64 = 8.0;
+
+/// Gate bias of [`GluConfig::init_near_identity`]: every gate starts at σ(2) = 0.88, open
+/// and with room to close (σ' = 0.10, where σ(4) would leave 0.018).
+pub const NEAR_IDENTITY_GATE_BIAS: f64 = 2.0;
+
+/// How phase 2 starts a GLU block that phase 1's checkpoint did not have.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum GluStart {
+    /// Orthogonal weights (the seed's): the heads see new features, and the policy is lost
+    /// until they relearn them (phase 2's first minutes of a 30-minute run fall to 0-20%
+    /// success on normal).
+    #[default]
+    Fresh,
+    /// Near the identity (`NEAR_IDENTITY_*`): the block passes phase 1's features through,
+    /// so phase 2 starts from phase 1's policy, and the gates and paths learn from there.
+    NearIdentity,
+}
+
+impl GluStart {
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            GluStart::Fresh => "fresh",
+            GluStart::NearIdentity => "near-identity",
+        }
+    }
+}
+
+fn scaled_identity<B: Backend>(
+    width: usize,
+    gain: f64,
+    bias: f64,
+    device: &B::Device,
+) -> Linear<B> {
+    let weight = Tensor::<B, 2>::eye(width, device).mul_scalar(gain);
+    Linear {
+        weight: Param::from_tensor(weight),
+        bias: Some(Param::from_tensor(Tensor::full([width], bias, device))),
+    }
+}
+
+impl GluConfig {
+    /// Builds it as near the identity as Swish and a gate allow: feature path I with bias c,
+    /// gate path 0 with bias b, output I / σ(b) with bias -c, so that the block gives
+    /// Swish(z + c)·σ(b)/σ(b) - c ≈ z while z + c stays where Swish is linear.
+    pub fn init_near_identity<B: Backend>(&self, device: &B::Device) -> Glu<B> {
+        let (w, c, b) = (self.width, NEAR_IDENTITY_SHIFT, NEAR_IDENTITY_GATE_BIAS);
+        let open = 1.0 / (1.0 + (-b).exp());
+        Glu {
+            feature: scaled_identity(w, 1.0, c, device),
+            gate: scaled_identity(w, 0.0, b, device),
+            output: scaled_identity(w, 1.0 / open, -c, device),
+        }
+    }
+}
+
 impl<B: Backend> Glu<B> {
+    /// Feature width in and out.
+    pub fn width(&self) -> usize {
+        self.output.weight.dims()[1]
+    }
+
     /// `[batch, width]` → `[batch, width]`.
     pub fn forward(&self, z: Tensor<B, 2>) -> Tensor<B, 2> {
         let f = silu(self.feature.forward(z.clone())); // Swish

@@ -19,7 +19,7 @@ use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
 pub use conv::{StridedConv, StridedConvConfig};
-pub use glu::{Glu, GluConfig};
+pub use glu::{Glu, GluConfig, GluStart, NEAR_IDENTITY_GATE_BIAS, NEAR_IDENTITY_SHIFT};
 pub use nature::{NatureCnn, NatureCnnConfig};
 pub use norm::{pixel_stats, unit_stats, NormScope, ObsNorm, FRAME_VARIANCE_FLOOR};
 pub use resnet::{ResNetGlu, ResNetGluConfig};
@@ -225,7 +225,8 @@ impl<B: Backend> Policy<B> {
     /// This network with the weights of `from` wherever the two have the same part: the
     /// encoder, the GLU block (when both have one), both heads and the log-std. Phase 2 of
     /// the seed's Track 1 recipe: `simple-norm` trained first, then `simple-glu-norm` from it
-    /// with a new GLU block. Returns the network and the names of the parts taken.
+    /// with a new GLU block, started as `glu_start` says. Returns the network and the names
+    /// of the parts taken.
     ///
     /// # Errors
     /// When the encoders differ (another family, frame size or width): nothing would carry.
@@ -234,6 +235,7 @@ impl<B: Backend> Policy<B> {
         mine: &PolicyConfig,
         from: Policy<B>,
         theirs: &PolicyConfig,
+        glu_start: GluStart,
     ) -> Result<(Policy<B>, Vec<&'static str>), String> {
         let family = |k: ModelKind| match k {
             ModelKind::ResnetGlu => "resnet",
@@ -251,12 +253,16 @@ impl<B: Backend> Policy<B> {
             ));
         }
         let mut taken = vec!["encoder", "policy head", "value head", "log-std"];
-        let glu = match (self.glu, from.glu) {
-            (Some(_), Some(theirs)) => {
+        let glu = match (self.glu, from.glu, glu_start) {
+            (Some(_), Some(theirs), _) => {
                 taken.insert(1, "GLU block");
                 Some(theirs)
             }
-            (mine, _) => mine,
+            (Some(mine), None, GluStart::NearIdentity) => {
+                taken.push("GLU block started near the identity");
+                Some(GluConfig::new(mine.width()).init_near_identity(&from.log_std.val().device()))
+            }
+            (mine, _, _) => mine,
         };
         let policy = Policy {
             encoder: from.encoder,
@@ -339,6 +345,7 @@ impl<B: Backend> Policy<B> {
 mod tests {
     use super::*;
     use burn::backend::NdArray;
+    use rand::{Rng, SeedableRng};
 
     type B = NdArray;
 
@@ -364,7 +371,7 @@ mod tests {
             Encoder::Simple(e) => e.forward(x.clone()),
             _ => unreachable!(),
         };
-        let (adopted, taken) = phase2.adopt(&c2, phase1, &c1).unwrap();
+        let (adopted, taken) = phase2.adopt(&c2, phase1, &c1, GluStart::Fresh).unwrap();
         assert_eq!(
             taken,
             ["encoder", "policy head", "value head", "log-std"],
@@ -385,9 +392,54 @@ mod tests {
         let resnet = PolicyConfig::new(ModelKind::ResnetGlu);
         let err = resnet
             .init::<B>(&device)
-            .adopt(&resnet, c1.init::<B>(&device), &c1)
+            .adopt(&resnet, c1.init::<B>(&device), &c1, GluStart::Fresh)
             .unwrap_err();
         assert!(err.contains("cannot start from simple-norm"), "{err}");
+    }
+
+    #[test]
+    fn a_glu_block_started_near_the_identity_keeps_phase_1s_actions() {
+        type B = NdArray;
+        let device = Default::default();
+        let c1 = PolicyConfig::new(ModelKind::SimpleNorm).with_seed(4);
+        let c2 = PolicyConfig::new(ModelKind::SimpleGluNorm).with_seed(5);
+        let phase1 = c1.init::<B>(&device).scale_policy_head(100.0);
+        let mut rng = Pcg64Mcg::seed_from_u64(9);
+        let frames: Vec<f32> = (0..8 * 86 * 155)
+            .map(|_| rng.random_range(-1.5..1.5))
+            .collect();
+        let x = Tensor::<B, 4>::from_data(TensorData::new(frames, [8, 1, 86, 155]), &device);
+        let means = |p: &Policy<B>| values(p.forward(x.clone()).0.flatten(0, 1));
+        let before = means(&phase1);
+        let distance = |start| {
+            let (adopted, taken) = c2
+                .init::<B>(&device)
+                .adopt(&c2, phase1.clone(), &c1, start)
+                .unwrap();
+            let after = means(&adopted);
+            let d = before
+                .iter()
+                .zip(&after)
+                .map(|(a, b)| (a - b).powi(2))
+                .sum::<f32>();
+            (d.sqrt(), taken)
+        };
+        let size = before.iter().map(|a| a * a).sum::<f32>().sqrt();
+        let (near, taken) = distance(GluStart::NearIdentity);
+        let (fresh, _) = distance(GluStart::Fresh);
+        assert!(
+            taken.contains(&"GLU block started near the identity"),
+            "{taken:?}"
+        );
+        assert!(size > 0.1, "the actions are not all 0: {size}");
+        assert!(
+            near < 0.1 * size,
+            "near identity moves the means by {near} of {size}"
+        );
+        assert!(
+            fresh > 0.5 * size,
+            "fresh weights move them by {fresh} of {size}"
+        );
     }
 
     #[test]

@@ -19,7 +19,7 @@ use forage_sim::{BatchConfig, ConditionSchedule, CurriculumMode};
 use forage_train::checkpoint;
 use forage_train::env::{InProcessEnv, IpcEnv, VecEnv};
 use forage_train::mlagents::{self, TrainerSettings};
-use forage_train::model::{ModelKind, NormScope, PolicyConfig, POLICY_HEAD_GAIN};
+use forage_train::model::{GluStart, ModelKind, NormScope, PolicyConfig, POLICY_HEAD_GAIN};
 use forage_train::ppo::PpoConfig;
 use forage_train::session::{self, CheckpointSchedule, RunEnd, RunOptions};
 use forage_train::train::Trainer;
@@ -262,6 +262,10 @@ struct TrainArgs {
     /// rate start anew.
     #[arg(long, conflicts_with = "resume")]
     init_from: Option<PathBuf>,
+    /// With --init-from, how a GLU block the checkpoint lacks starts: fresh (orthogonal, the
+    /// seed's) or near-identity (the checkpoint's policy carries over).
+    #[arg(long, value_enum, default_value_t = GluStart::Fresh, requires = "init_from")]
+    glu_start: GluStart,
     /// Decisions between checkpoints.
     #[arg(long, default_value_t = 20_000)]
     checkpoint_interval: u64,
@@ -509,7 +513,7 @@ fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
             .with_norm_scope(args.obs_norm)?;
             if let Some(from) = &args.init_from {
                 let path = checkpoint::resolve(from)?;
-                let taken = trainer.init_from(&path)?;
+                let taken = trainer.init_from(&path, args.glu_start)?;
                 eprintln!(
                     "forage-train: {} starts from {}: {}",
                     args.model.name(),
