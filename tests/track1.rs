@@ -1,7 +1,8 @@
 //! `forage-train track1` as a real process: a small recipe in a two-minute budget runs both
 //! phases, evaluates every checkpoint, starts phase 2 from a phase-1 checkpoint, lets each
-//! phase's learning rate fall to near 0 at its deadline and writes the report; bad recipes
-//! and budgets are refused by name.
+//! phase's learning rate fall to near 0 at its deadline, passes the recipe's normalisation
+//! and GLU start to the phases and writes the report; bad recipes and budgets are refused by
+//! name.
 
 mod common;
 
@@ -16,7 +17,8 @@ fn phase_config(model: &str) -> String {
     format!(
         "behaviors:\n  Mouse:\n    trainer_type: ppo\n    hyperparameters:\n      \
          batch_size: 32\n      buffer_size: 64\n      learning_rate: 1.0e-4\n      \
-         num_epoch: 1\n    network_settings:\n      forage_model: {model}\n"
+         num_epoch: 1\n    network_settings:\n      forage_model: {model}\n      \
+         forage_obs_norm: frame\n"
     )
 }
 
@@ -32,7 +34,7 @@ fn recipe_folder(name: &str, recipe: &str) -> PathBuf {
 
 const SMALL: &str = "phase1: one.yaml\nphase2: two.yaml\narenas: 4\ncheckpoints_per_phase: 2\n\
                      eval_episodes: 2\neval_arenas_per_condition: 1\nphase1_share: 0.5\n\
-                     phase2_share: 0.3\n";
+                     phase2_share: 0.3\nglu_start: near-identity\n";
 
 fn track1(dir: &Path, minutes: &str) -> std::process::Output {
     Command::new(binary("forage-train"))
@@ -118,6 +120,13 @@ fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
         .expect("phase 2 has a start");
     assert_eq!(from, expected["path"].as_str().unwrap(), "{rows:#?}");
     assert!(stderr.contains("phase 2 (simple-glu-norm) starts from"));
+    // The recipe's choices reach the phases: frames standardised each by its own statistics
+    // in both, phase 2's GLU block started near the identity.
+    assert!(phases.iter().all(|p| p["obs_norm"] == "frame"), "{phases:#?}");
+    assert!(
+        stderr.contains("GLU block started near the identity"),
+        "{stderr}"
+    );
 
     // The budget is time: each phase's learning rate falls to near 0 at its deadline.
     for phase in ["phase1", "phase2"] {
@@ -139,6 +148,8 @@ fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
         "## Every checkpoint",
         "success, harsh look",
         "Training-time transformations: none",
+        "| each frame's own |",
+        "its GLU block near the identity",
     ] {
         assert!(md.contains(needle), "report.md lacks {needle:?}:\n{md}");
     }

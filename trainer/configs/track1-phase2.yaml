@@ -1,6 +1,6 @@
 # Track 1, phase 2: the GLU block added to the best phase-1 checkpoint, 350,000 more decisions.
 #   forage-train --config trainer/configs/track1-phase2.yaml --condition normal,fog \
-#       --init-from runs/phase1/checkpoints/step-NNNNNNNNNN.ckpt --out runs/phase2
+#       --init-from runs/phase1/checkpoints/step-NNNNNNNNNN.ckpt --glu-start near-identity --out runs/phase2
 # (pick the checkpoint with `forage-train eval --checkpoint runs/phase1 --all-checkpoints`).
 behaviors:
   Mouse:
@@ -20,6 +20,7 @@ behaviors:
       num_layers: 1
       vis_encode_type: simple
       forage_model: simple-glu-norm
+      forage_obs_norm: frame      # each frame by its own mean and deviation (the seed's: running)
     reward_signals:
       extrinsic:
         gamma: 0.99

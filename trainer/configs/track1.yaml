@@ -10,9 +10,10 @@ phase1: track1-phase1.yaml
 phase2: track1-phase2.yaml
 phase1_share: 0.6
 phase2_share: 0.33          # the rest (7%) evaluates: 8-9 s per checkpoint on 2 cores
-arenas: 64
+arenas: 16                    # the seed's 8-16: each arena's curriculum reaches d = 5 in time
 conditions: normal,fog        # the training pair only: clutter, contrast, RDK are held out
 checkpoints_per_phase: 5
 eval_episodes: 100
 eval_arenas_per_condition: 10
 eval_seed: 1000000            # evaluation arenas 1,000,000..1,000,050, never trained on
+glu_start: near-identity      # phase 2's new GLU block passes phase 1's features on (fresh: the seed's)

@@ -42,7 +42,9 @@ pub struct Recipe {
     /// than planned). Default 0.33. The rest is evaluation (an evaluation of 100 episodes
     /// per condition took 8–9 s on 2 cores: 14 of them, under 3% of an hour).
     pub phase2_share: f64,
-    /// Arenas trained on, in this process. Default 64.
+    /// Arenas trained on, in this process. Default 16 (the seed's 8-16 Unity instances: each
+    /// arena keeps its own curriculum, which needs 80 × 15 trials of its own to reach d = 5,
+    /// so 64 arenas held phase 1 at d = 2.9 for a 30-minute run where 16 reached 5).
     pub arenas: usize,
     /// Training conditions, taken in turn over the arenas; only normal and fog are allowed
     /// (the held-out three never reach training). Default `normal,fog`.
@@ -57,7 +59,7 @@ pub struct Recipe {
     /// overlap the training arenas' seeds. Default 1,000,000.
     pub eval_seed: u64,
     /// How phase 2 starts the GLU block phase 1 did not have: `fresh` (orthogonal, the
-    /// seed's) or `near-identity` (phase 1's policy carries over). Default `fresh`.
+    /// seed's) or `near-identity` (phase 1's policy carries over). Default `near-identity`.
     pub glu_start: GluStart,
 }
 
@@ -68,13 +70,13 @@ impl Default for Recipe {
             phase2: "track1-phase2.yaml".into(),
             phase1_share: 0.6,
             phase2_share: 0.33,
-            arenas: 64,
+            arenas: 16,
             conditions: "normal,fog".into(),
             checkpoints_per_phase: 5,
             eval_episodes: 100,
             eval_arenas_per_condition: 10,
             eval_seed: 1_000_000,
-            glu_start: GluStart::Fresh,
+            glu_start: GluStart::NearIdentity,
         }
     }
 }
