@@ -13,6 +13,8 @@
 //! conditions (`overall_rate`), MSR the lowest one (`min_rate`, naming `worst_condition`),
 //! score ½·ASR + ½·MSR.
 
+use std::path::{Path, PathBuf};
+
 use burn::prelude::*;
 use forage_sim::render::RenderConfig;
 use forage_sim::{BatchConfig, Condition, ConditionSchedule, CurriculumMode};
@@ -42,6 +44,9 @@ pub struct EvalConfig {
     pub actions: ActionMode,
     /// The renderer. Default [`RenderConfig::default`].
     pub render: RenderConfig,
+    /// Failed episodes kept frame by frame, per condition: the first to end among the
+    /// counted ones ([`EvalReport::failures`]). Default 0 (the loop then keeps nothing).
+    pub record_failures: usize,
 }
 
 impl Default for EvalConfig {
@@ -54,6 +59,7 @@ impl Default for EvalConfig {
             seed: 0,
             actions: ActionMode::Sampled,
             render: RenderConfig::default(),
+            record_failures: 0,
         }
     }
 }
@@ -155,6 +161,14 @@ pub enum EvalError {
     /// The policy produced a non-finite action.
     #[error("the policy produced a non-finite action mean")]
     NonFinite,
+    /// A recorded episode could not be written.
+    #[error("writing {path}: {reason}")]
+    Write {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What failed.
+        reason: String,
+    },
 }
 
 /// One condition's episodes.
@@ -192,6 +206,59 @@ pub struct EvalReport {
     pub training_rate: Option<f64>,
     /// Decisions stepped (all arenas).
     pub decisions: u64,
+    /// The failed episodes kept ([`EvalConfig::record_failures`]), in the order they ended.
+    #[serde(skip)]
+    pub failures: Vec<RecordedEpisode>,
+}
+
+/// One failed episode as the agent saw and acted on it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RecordedEpisode {
+    /// Its condition.
+    pub condition: Condition,
+    /// The arena it ran in (its seed is the evaluation's seed + this).
+    pub arena: usize,
+    /// Frame rows and columns.
+    pub frame_size: [usize; 2],
+    /// Each decision's frame (`[decisions, h, w]` bytes), the one the action was chosen on.
+    pub frames: Vec<u8>,
+    /// Each decision's action as sent (`[strafe, forward, yaw]`, clipped).
+    pub actions: Vec<[f32; 3]>,
+}
+
+impl RecordedEpisode {
+    /// Writes it into `dir` as `<condition>-arena<N>.gif` (the frames at 10 a second, 3×),
+    /// `.png` (every frame on one sheet, in reading order) and `.csv` (decision, strafe,
+    /// forward, yaw). Returns the GIF's path.
+    pub fn write(&self, dir: &Path) -> Result<PathBuf, EvalError> {
+        let [h, w] = self.frame_size;
+        let stem = dir.join(format!("{}-arena{:02}", self.condition.name(), self.arena));
+        let at = |ext: &str| stem.with_extension(ext);
+        let failed = |path: PathBuf| {
+            move |e: &dyn std::fmt::Display| EvalError::Write {
+                path,
+                reason: e.to_string(),
+            }
+        };
+        std::fs::create_dir_all(dir).map_err(|e| failed(dir.to_path_buf())(&e))?;
+        let frames: Vec<Vec<u8>> = self
+            .frames
+            .chunks_exact(h * w)
+            .map(<[u8]>::to_vec)
+            .collect();
+        let (wu, hu) = (w as u32, h as u32);
+        forage_sim::snapshot::write_gif(&at("gif"), &frames, wu, hu, 3, 100)
+            .map_err(|e| failed(at("gif"))(&e))?;
+        forage_sim::snapshot::contact_sheet(&self.frames, wu, hu)
+            .save(at("png"))
+            .map_err(|e| failed(at("png"))(&e))?;
+        let mut csv = String::from("decision,strafe,forward,yaw\n");
+        for (i, [s, f, y]) in self.actions.iter().enumerate() {
+            csv += &format!("{i},{s},{f},{y}\n");
+        }
+        std::fs::write(at("csv"), csv).map_err(|e| failed(at("csv"))(&e))?;
+        Ok(at("gif"))
+    }
 }
 
 impl EvalReport {
@@ -363,8 +430,32 @@ pub fn evaluate_with(actor: &mut impl Actor, config: &EvalConfig) -> Result<Eval
     let mut tallies = vec![Tally::default(); arenas];
     let mut actions = vec![[0.0f32; 3]; arenas];
     let mut decisions = 0u64;
+    // Episodes under way, kept only while a condition still wants failures.
+    let [h, w] = env.frame_size();
+    let mut under_way: Vec<RecordedEpisode> = (0..arenas)
+        .map(|arena| RecordedEpisode {
+            condition: config.conditions[arena % c],
+            arena,
+            frame_size: [h, w],
+            frames: Vec::new(),
+            actions: Vec::new(),
+        })
+        .collect();
+    let mut failures = Vec::new();
+    let mut kept = vec![0usize; c];
     while tallies.iter().any(|t| t.episodes < per_arena) {
         actor.act(&env, &mut actions)?;
+        if config.record_failures > 0 {
+            let frames = env.observe().frames;
+            for (i, episode) in under_way.iter_mut().enumerate() {
+                if kept[i % c] < config.record_failures {
+                    episode
+                        .frames
+                        .extend_from_slice(&frames[i * h * w..(i + 1) * h * w]);
+                    episode.actions.push(actions[i]);
+                }
+            }
+        }
         env.step(&actions)?;
         decisions += arenas as u64;
         let obs = env.observe().columns;
@@ -373,12 +464,27 @@ pub fn evaluate_with(actor: &mut impl Actor, config: &EvalConfig) -> Result<Eval
             if !obs.done(i) {
                 continue;
             }
+            let success = obs.success[i] != 0;
             if t.episodes < per_arena {
                 t.episodes += 1;
-                t.successes += usize::from(obs.success[i] != 0);
+                t.successes += usize::from(success);
                 t.return_sum += f64::from(obs.episode_return[i]);
                 t.length_sum += t.running;
+                let k = i % c;
+                if !success && kept[k] < config.record_failures {
+                    kept[k] += 1;
+                    let episode = &mut under_way[i];
+                    failures.push(RecordedEpisode {
+                        condition: episode.condition,
+                        arena: episode.arena,
+                        frame_size: episode.frame_size,
+                        frames: std::mem::take(&mut episode.frames),
+                        actions: std::mem::take(&mut episode.actions),
+                    });
+                }
             }
+            under_way[i].frames.clear();
+            under_way[i].actions.clear();
             t.running = 0;
         }
     }
@@ -419,6 +525,7 @@ pub fn evaluate_with(actor: &mut impl Actor, config: &EvalConfig) -> Result<Eval
         track1: Track1Score::of(&rates).expect("at least one condition"),
         training_rate: training_rate(&rates),
         decisions,
+        failures,
     })
 }
 
@@ -516,6 +623,100 @@ mod tests {
             }
             Ok(())
         }
+    }
+
+    /// [`Scripted`] for the first `walk_for` decisions, then still everywhere.
+    struct WalkThenStand {
+        walker: Scripted,
+        decisions: usize,
+        walk_for: usize,
+    }
+
+    impl Actor for WalkThenStand {
+        fn act(&mut self, env: &InProcessEnv, actions: &mut [[f32; 3]]) -> Result<(), EvalError> {
+            self.decisions += 1;
+            if self.decisions <= self.walk_for {
+                return self.walker.act(env, actions);
+            }
+            actions.fill([0.0; 3]);
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn failures_are_recorded_frame_by_frame_per_condition_and_only_when_asked() {
+        // Normal's arenas walk to the target for their first decisions, then stand still;
+        // fog and RDK stand still throughout: every recorded failure is one whole timed-out
+        // episode, its frames and actions, never the successes before it.
+        let mut config = EvalConfig {
+            episodes: 6,
+            conditions: vec![Condition::Normal, Condition::Fog, Condition::Rdk],
+            arenas_per_condition: 2,
+            distance: 1.0,
+            seed: 5,
+            record_failures: 2,
+            ..EvalConfig::default()
+        };
+        let walk = || WalkThenStand {
+            walker: Scripted {
+                walk: vec![Condition::Normal],
+            },
+            decisions: 0,
+            walk_for: 6,
+        };
+        let report = evaluate_with(&mut walk(), &config).unwrap();
+        assert!(
+            (1..6).contains(&report.conditions[0].successes),
+            "normal should succeed, then fail: {:?}",
+            report.conditions[0]
+        );
+        let frame = 86 * 155;
+        let per: Vec<(Condition, usize)> = report
+            .failures
+            .iter()
+            .map(|e| (e.condition, e.arena % 3))
+            .collect();
+        assert_eq!(per.len(), 6, "{per:?}");
+        for condition in &config.conditions {
+            assert_eq!(per.iter().filter(|(c, _)| c == condition).count(), 2);
+        }
+        let lengths = report.conditions[1].mean_length;
+        for episode in &report.failures {
+            assert_eq!(episode.condition, config.conditions[episode.arena % 3]);
+            assert_eq!(episode.frames.len(), episode.actions.len() * frame);
+            // A failure runs to the time limit: the episode's full length.
+            assert_eq!(episode.actions.len() as f64, lengths, "{}", episode.arena);
+        }
+        // The frames are the arena's own: the first is the arena's first view.
+        let first = &report.failures[0];
+        let env = InProcessEnv::new(
+            BatchConfig {
+                num_arenas: config.arenas(),
+                seed: config.seed,
+                conditions: ConditionSchedule::PerArena(config.conditions.clone()),
+                curriculum: CurriculumMode::Evaluation { distance: 1.0 },
+                ..BatchConfig::default()
+            },
+            config.render.clone(),
+        )
+        .unwrap();
+        let view = &env.observe().frames[first.arena * frame..(first.arena + 1) * frame];
+        assert_eq!(&first.frames[..frame], view);
+
+        let dir = std::env::temp_dir().join(format!("forage-failures-{}", std::process::id()));
+        let gif = first.write(&dir).unwrap();
+        for ext in ["gif", "png", "csv"] {
+            assert!(gif.with_extension(ext).exists(), "{ext}");
+        }
+        let csv = std::fs::read_to_string(gif.with_extension("csv")).unwrap();
+        assert_eq!(csv.lines().count(), first.actions.len() + 1);
+        let _ = std::fs::remove_dir_all(&dir);
+
+        config.record_failures = 0;
+        assert!(evaluate_with(&mut walk(), &config)
+            .unwrap()
+            .failures
+            .is_empty());
     }
 
     #[test]

@@ -413,6 +413,7 @@ fn eval_config(recipe: &Recipe, profile: PerturbationProfile) -> EvalConfig {
             perturbations: PerturbationLook::of(profile),
             ..RenderConfig::default()
         },
+        record_failures: 0,
     }
 }
 
@@ -849,6 +850,7 @@ mod tests {
                 track1: Track1Score::of(&pairs).unwrap(),
                 training_rate: crate::eval::training_rate(&pairs),
                 decisions: 0,
+                failures: Vec::new(),
             },
         }
     }

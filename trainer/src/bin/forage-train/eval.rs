@@ -65,6 +65,18 @@ pub struct EvalArgs {
     /// first look, for reproducing earlier tables).
     #[arg(long, value_enum, default_value_t = PerturbationProfile::Calibrated)]
     perturbation_profile: PerturbationProfile,
+    /// Keep this many failed episodes per condition as pictures in --record-dir: a GIF, a
+    /// PNG sheet of every frame and a CSV of the actions each (the first to end).
+    #[arg(
+        long,
+        default_value_t = 0,
+        requires = "record_dir",
+        conflicts_with = "all_checkpoints"
+    )]
+    record_failures: usize,
+    /// Folder of the recorded failures.
+    #[arg(long)]
+    record_dir: Option<PathBuf>,
 }
 
 fn conditions(list: &str) -> Result<Vec<Condition>> {
@@ -128,6 +140,7 @@ pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
             perturbations: PerturbationLook::of(args.perturbation_profile),
             ..RenderConfig::default()
         },
+        record_failures: args.record_failures,
     };
     if args.rank_by == RankBy::Training && config.conditions.iter().all(|c| c.is_held_out()) {
         bail!(
@@ -178,6 +191,17 @@ pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
                 args.perturbation_profile.name()
             );
             print!("{}", report.table());
+        }
+        if let Some(dir) = &args.record_dir {
+            for episode in &report.failures {
+                let gif = episode.write(dir)?;
+                println!(
+                    "failed {} episode ({} decisions): {}",
+                    episode.condition.name(),
+                    episode.actions.len(),
+                    gif.display()
+                );
+            }
         }
         if best.as_ref().is_none_or(|b| score > b.0) {
             best = Some((score, path.clone(), step, report));
