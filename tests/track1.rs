@@ -122,7 +122,10 @@ fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
     assert!(stderr.contains("phase 2 (simple-glu-norm) starts from"));
     // The recipe's choices reach the phases: frames standardised each by its own statistics
     // in both, phase 2's GLU block started near the identity.
-    assert!(phases.iter().all(|p| p["obs_norm"] == "frame"), "{phases:#?}");
+    assert!(
+        phases.iter().all(|p| p["obs_norm"] == "frame"),
+        "{phases:#?}"
+    );
     assert!(
         stderr.contains("GLU block started near the identity"),
         "{stderr}"
