@@ -165,7 +165,7 @@ pub enum EvalError {
     #[error("writing {path}: {reason}")]
     Write {
         /// The file.
-        path: std::path::PathBuf,
+        path: PathBuf,
         /// What failed.
         reason: String,
     },
