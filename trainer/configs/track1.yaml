@@ -17,3 +17,4 @@ eval_episodes: 100
 eval_arenas_per_condition: 10
 eval_seed: 1000000            # evaluation arenas 1,000,000..1,000,050, never trained on
 glu_start: near-identity      # phase 2's new GLU block passes phase 1's features on (fresh: the seed's)
+pair_tolerance: 0.01           # (a): the earliest checkpoint within 1 point of the best normal + fog success
