@@ -95,25 +95,23 @@ fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
         .iter()
         .all(|r| r["report"]["conditions"].as_array().unwrap().len() == 5));
 
-    // Phase 2 starts from the phase-1 checkpoint with the best normal + fog success (ties:
-    // the higher mean return there, then the later one), whatever the held-out three say.
-    let pair_key = |r: &serde_json::Value| {
-        let pair: Vec<&serde_json::Value> = r["report"]["conditions"]
+    // Phase 2 starts from the earliest phase-1 checkpoint within the default pair_tolerance
+    // (1 point) of the best normal + fog success, whatever the held-out three say.
+    let pair_rate = |r: &serde_json::Value| {
+        r["report"]["conditions"]
             .as_array()
             .unwrap()
             .iter()
             .filter(|c| c["held_out"] == false)
-            .collect();
-        let mean = |k: &str| pair.iter().map(|c| c[k].as_f64().unwrap()).sum::<f64>() / 2.0;
-        (mean("success_rate"), mean("mean_return"))
+            .map(|c| c["success_rate"].as_f64().unwrap())
+            .sum::<f64>()
+            / 2.0
     };
-    let expected = rows
+    let phase1: Vec<&serde_json::Value> = rows.iter().filter(|r| r["phase"] == 1).collect();
+    let best = phase1.iter().map(|r| pair_rate(r)).fold(f64::MIN, f64::max);
+    let expected = phase1
         .iter()
-        .filter(|r| r["phase"] == 1)
-        .fold(None, |best: Option<&serde_json::Value>, r| match best {
-            Some(b) if pair_key(b) > pair_key(r) => Some(b),
-            _ => Some(r),
-        })
+        .find(|r| pair_rate(r) >= best - 0.01 - 1e-12)
         .unwrap();
     let from = phases[1]["init_from"]
         .as_str()
@@ -153,6 +151,7 @@ fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
         "Training-time transformations: none",
         "| each frame's own |",
         "its GLU block near the identity",
+        "within 1.0 points of the best",
     ] {
         assert!(md.contains(needle), "report.md lacks {needle:?}:\n{md}");
     }
