@@ -1,8 +1,8 @@
 //! `forage-train track1` as a real process: a small recipe in a two-minute budget runs both
 //! phases, evaluates every checkpoint, starts phase 2 from a phase-1 checkpoint, lets each
 //! phase's learning rate fall to near 0 at its deadline, passes the recipe's normalisation
-//! and GLU start to the phases and writes the report; bad recipes and budgets are refused by
-//! name.
+//! and GLU start to the phases and writes the report, which `track1-summary` reads back; bad
+//! recipes and budgets are refused by name.
 
 mod common;
 
@@ -155,6 +155,21 @@ fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
     ] {
         assert!(md.contains(needle), "report.md lacks {needle:?}:\n{md}");
     }
+
+    // track1-summary reads the real report.json back and re-chooses as the run chose.
+    let summary = Command::new(binary("forage-train"))
+        .arg("track1-summary")
+        .arg(&out)
+        .output()
+        .expect("forage-train runs");
+    let text = String::from_utf8_lossy(&summary.stdout);
+    assert!(
+        summary.status.success(),
+        "{}",
+        String::from_utf8_lossy(&summary.stderr)
+    );
+    assert!(text.contains("Score over 1 runs"), "{text}");
+    assert!(!text.contains("under an older rule"), "{text}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

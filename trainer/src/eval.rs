@@ -21,7 +21,7 @@ use forage_sim::{BatchConfig, Condition, ConditionSchedule, CurriculumMode};
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 use rand_pcg::Pcg64Mcg;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::env::{EnvError, InProcessEnv, VecEnv};
 use crate::model::{ObsNorm, Policy};
@@ -72,7 +72,7 @@ impl EvalConfig {
 }
 
 /// How an evaluation turns the policy's Gaussian into actions.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum ActionMode {
     /// Mean plus std times seeded normal noise: what the competition's build does with an
@@ -95,7 +95,7 @@ impl ActionMode {
 
 /// The leaderboard's Track 1 summary of per-condition success rates (the organisers' files:
 /// `overall_rate`, `min_rate`, `worst_type`, `score`; the winner's row 0.968, 0.94, 0.954).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Track1Score {
     /// ASR: the mean of the conditions' success rates (each condition counts once, whatever
     /// its episodes).
@@ -103,7 +103,8 @@ pub struct Track1Score {
     /// MSR: the lowest condition's success rate.
     pub min_rate: f64,
     /// The condition with `min_rate` (the first in table order on a tie).
-    pub worst_condition: &'static str,
+    #[serde(deserialize_with = "condition_name")]
+    pub worst_condition: StaticName,
     /// ½·ASR + ½·MSR.
     pub score: f64,
     /// Whether all five conditions were evaluated: only then is this the leaderboard's figure.
@@ -172,10 +173,11 @@ pub enum EvalError {
 }
 
 /// One condition's episodes.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ConditionScore {
     /// Its name.
-    pub condition: &'static str,
+    #[serde(deserialize_with = "condition_name")]
+    pub condition: StaticName,
     /// Whether Track 1 holds it out of training.
     pub held_out: bool,
     /// Episodes counted.
@@ -190,8 +192,24 @@ pub struct ConditionScore {
     pub mean_length: f64,
 }
 
+/// A name from a fixed set (a condition's, a model's) in a saved report. The alias keeps
+/// serde from borrowing it from the input (it does so for a field written `&str`, which
+/// would tie a report to the text it was read from); the field's `deserialize_with` finds
+/// the static spelling instead.
+pub type StaticName = &'static str;
+
+/// A condition's name read back (a saved report's) as [`Condition::name`] spells it.
+fn condition_name<'de, D: serde::Deserializer<'de>>(d: D) -> Result<StaticName, D::Error> {
+    let text = String::deserialize(d)?;
+    Condition::parse(&text).map(Condition::name).ok_or_else(|| {
+        serde::de::Error::custom(format!(
+            "{text:?} is not a condition: expected normal, fog, clutter, contrast or rdk"
+        ))
+    })
+}
+
 /// The table and the scores.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct EvalReport {
     /// Target distance.
     pub distance: f32,

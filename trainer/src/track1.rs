@@ -18,12 +18,15 @@ use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::{self, CheckpointError};
 use crate::env::{EnvError, InProcessEnv, VecEnv};
-use crate::eval::{evaluate, ActionMode, EvalConfig, EvalError, EvalReport};
+use crate::eval::{evaluate, ActionMode, EvalConfig, EvalError, EvalReport, StaticName};
 use crate::mlagents::{self, ConfigError, TrainerSettings};
 use crate::model::{GluStart, ModelKind, NormScope, PolicyConfig};
 use crate::ppo::PpoConfig;
 use crate::session::{self, CheckpointSchedule, RunEnd, RunError, RunOptions};
 use crate::train::{TrainError, Trainer};
+
+mod summary;
+pub use summary::summary;
 
 /// The recipe's settings (`trainer/configs/track1.yaml`); every key is optional and its
 /// default is stated on its line.
@@ -106,6 +109,14 @@ pub enum Track1Error {
         path: PathBuf,
         /// Why.
         source: ConfigError,
+    },
+    /// A saved `report.json` is not one.
+    #[error("{}: {why}", path.display())]
+    Report {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong and what was expected.
+        why: String,
     },
     /// A file could not be read or written.
     #[error("{}: {source}", path.display())]
@@ -246,6 +257,14 @@ pub enum Protocol {
 }
 
 impl Protocol {
+    /// `(a)` or `(b)`.
+    pub fn letter(self) -> &'static str {
+        match self {
+            Protocol::TrainingPair => "(a)",
+            Protocol::Leaderboard => "(b)",
+        }
+    }
+
     /// How the report labels it.
     pub fn label(self) -> &'static str {
         match self {
@@ -269,7 +288,7 @@ impl Protocol {
 }
 
 /// One evaluated checkpoint.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Evaluated {
     /// 1 or 2.
     pub phase: u8,
@@ -357,13 +376,16 @@ pub struct Track1Options {
 }
 
 /// One phase as it ran.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct PhaseRun {
     /// 1 or 2.
     pub phase: u8,
     /// The network.
-    pub model: &'static str,
-    /// Whose statistics standardised its frames (for models that normalise).
+    #[serde(deserialize_with = "model_name")]
+    pub model: StaticName,
+    /// Whose statistics standardised its frames (for models that normalise); reports
+    /// written before it was a choice say nothing: they ran the running statistics.
+    #[serde(default)]
     pub obs_norm: NormScope,
     /// Its PPO settings (the learning rate as configured; its schedule ran to the deadline).
     pub ppo: PpoConfig,
@@ -375,8 +397,13 @@ pub struct PhaseRun {
     pub decisions: u64,
 }
 
-/// Everything the report says.
-#[derive(Clone, Debug, Serialize)]
+/// A model's name read back (a saved report's) as [`ModelKind::name`] spells it.
+fn model_name<'de, D: serde::Deserializer<'de>>(d: D) -> Result<StaticName, D::Error> {
+    ModelKind::deserialize(d).map(ModelKind::name)
+}
+
+/// Everything the report says (`report.json`; [`Track1Report::load`] reads it back).
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Track1Report {
     /// Minutes of budget.
     pub budget_minutes: f64,
@@ -846,7 +873,7 @@ mod tests {
     use super::*;
     use crate::eval::{ConditionScore, Track1Score};
 
-    fn row(step: u64, rates: [f64; 5], returns: [f64; 2]) -> Evaluated {
+    pub(super) fn row(step: u64, rates: [f64; 5], returns: [f64; 2]) -> Evaluated {
         let conditions: Vec<ConditionScore> = Condition::ALL
             .iter()
             .zip(rates)

@@ -62,6 +62,9 @@ enum Command {
     /// The seed's Track 1 recipe within a time budget: phase 1, phase 2 from phase 1's
     /// checkpoint chosen on normal + fog, every checkpoint evaluated, DIR/report.md.
     Track1(Track1Args),
+    /// The track1 recipe over several runs (one per seed): each run's chosen checkpoints
+    /// (by the current rules), each protocol's mean and spread, the best run.
+    Track1Summary(Track1SummaryArgs),
     /// Learning curves of a run (success, return, curriculum distance, decisions/s) as a PNG.
     Plot(PlotArgs),
 }
@@ -180,6 +183,31 @@ fn track1(args: &Track1Args) -> Result<()> {
         );
     }
     println!("{}", options.out.join("report.md").display());
+    Ok(())
+}
+
+#[derive(clap::Args)]
+struct Track1SummaryArgs {
+    /// Run folders of `forage-train track1` (or their report.json files).
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// Also write the table to this markdown file.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+fn track1_summary(args: &Track1SummaryArgs) -> Result<()> {
+    use forage_train::track1::{summary, Track1Report};
+    let runs = args
+        .runs
+        .iter()
+        .map(|path| Ok((path.clone(), Track1Report::load(path)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let text = summary(&runs);
+    print!("{text}");
+    if let Some(out) = &args.out {
+        std::fs::write(out, &text).with_context(|| format!("writing --out {}", out.display()))?;
+    }
     Ok(())
 }
 
@@ -334,6 +362,7 @@ fn main() -> Result<()> {
         Some(Command::Neural(args)) => neural::run::<Backend>(&args),
         Some(Command::Plot(args)) => plot(&args),
         Some(Command::Track1(args)) => track1(&args),
+        Some(Command::Track1Summary(args)) => track1_summary(&args),
         None => train(cli.train, &given),
     }
 }
