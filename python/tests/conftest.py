@@ -37,9 +37,11 @@ def checkpoints(train: str, tmp_path_factory) -> dict[str, Path]:
         path = folder / f"{model}.ckpt"
         run(train, "init", "--model", model, "--seed", "3", "--policy-head-gain", "2", "--out", str(path))
         made[model] = path
-    # The seed's model with each frame standardised by its own statistics (--obs-norm frame).
-    path = folder / "simple-glu-norm+frame.ckpt"
-    run(train, "init", "--model", "simple-glu-norm", "--obs-norm", "frame", "--seed", "3",
-        "--policy-head-gain", "2", "--out", str(path))
-    made["simple-glu-norm+frame"] = path
+    # The seed's model with each frame standardised by its own statistics (--obs-norm frame),
+    # and with each pixel standardised by its neighbourhood's (--obs-norm local).
+    for scope in ["frame", "local"]:
+        path = folder / f"simple-glu-norm+{scope}.ckpt"
+        run(train, "init", "--model", "simple-glu-norm", "--obs-norm", scope, "--seed", "3",
+            "--policy-head-gain", "2", "--out", str(path))
+        made[f"simple-glu-norm+{scope}"] = path
     return made

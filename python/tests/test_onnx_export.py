@@ -20,7 +20,7 @@ OUTPUTS = [
     "deterministic_continuous_actions",
 ]
 MODELS = ["simple", "simple-norm", "simple-glu", "simple-glu-norm", "simple-glu-norm+frame",
-          "resnet-glu", "nature"]
+          "simple-glu-norm+local", "resnet-glu", "nature"]
 
 
 @pytest.fixture(scope="module")
@@ -66,8 +66,9 @@ def test_onnxruntime_acts_as_forage_does_on_forage_frames(exported, model):
     # The actions vary from frame to frame and some are clipped: the comparison is not of zeros.
     assert np.abs(mean).max() > 0.05, np.abs(mean).max()
     assert expected.std(axis=0).min() > 1e-3
-    # Standardising a dim frame (deviation 0.02) scales f32 rounding by 50: a looser bound.
-    atol = 1e-3 if model.endswith("+frame") else 1e-4
+    # Standardising a dim frame (deviation 0.02) or a flat patch scales f32 rounding by 50
+    # or more: a looser bound.
+    atol = 1e-3 if model.endswith(("+frame", "+local")) else 1e-4
     np.testing.assert_allclose(outs["deterministic_continuous_actions"], expected, atol=atol, rtol=0)
     assert outs["version_number"].tolist() == [3.0]
     assert outs["memory_size"].tolist() == [0.0]

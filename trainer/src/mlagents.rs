@@ -9,7 +9,7 @@
 //!                       beta, epsilon, lambd, num_epoch}
 //!     network_settings: {normalize, hidden_units, num_layers, vis_encode_type,
 //!                        forage_model,      # forage_model: ours, picks any forage model
-//!                        forage_obs_norm}   # ours: running (the seed's) or frame
+//!                        forage_obs_norm}   # ours: running (the seed's), frame or local
 //!     reward_signals: {extrinsic: {gamma, strength}}
 //!     max_steps, time_horizon, summary_freq, checkpoint_interval, keep_checkpoints
 //! ```

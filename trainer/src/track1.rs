@@ -811,6 +811,7 @@ impl Track1Report {
                 match p.obs_norm {
                     NormScope::Running => "running statistics",
                     NormScope::Frame => "each frame's own",
+                    NormScope::Local => "each pixel's 9×9 neighbourhood",
                 },
                 p.init_from
                     .as_ref()
@@ -850,8 +851,9 @@ impl Track1Report {
             self.recipe.arenas,
             self.recipe.train_seeds(self.seed)[0],
             self.recipe.train_seeds(self.seed)[1],
-            if self.phases.iter().any(|p| p.obs_norm == NormScope::Frame) {
-                " Frames standardised by their own mean and deviation are part of the network \
+            if self.phases.iter().any(|p| p.obs_norm != NormScope::Running) {
+                " Frames standardised by their own (or each pixel's neighbourhood's) mean and \
+                 deviation are part of the network \
                  (its first operators, in the ONNX file too), not a transformation of the \
                  training data: the same computation on any frame, trained or evaluated, and \
                  no generator of a held-out condition is drawn from."

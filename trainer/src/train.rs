@@ -292,9 +292,9 @@ impl<B: AutodiffBackend> Trainer<B> {
     }
 
     /// Standardises frames by `scope` (a fresh learner's choice; checkpoints keep it).
-    /// [`NormScope::Frame`] needs a model that normalises.
+    /// [`NormScope::Frame`] and [`NormScope::Local`] need a model that normalises.
     pub fn with_norm_scope(mut self, scope: NormScope) -> Result<Self, TrainError> {
-        if scope == NormScope::Frame && !self.norm.enabled {
+        if scope != NormScope::Running && !self.norm.enabled {
             return Err(TrainError::Config(format!(
                 "observation normalisation {}: {} does not normalise its frames (expected \
                  simple-norm or simple-glu-norm)",

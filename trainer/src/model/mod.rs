@@ -21,7 +21,10 @@ use serde::{Deserialize, Serialize};
 pub use conv::{StridedConv, StridedConvConfig};
 pub use glu::{Glu, GluConfig, GluStart, NEAR_IDENTITY_GATE_BIAS, NEAR_IDENTITY_SHIFT};
 pub use nature::{NatureCnn, NatureCnnConfig};
-pub use norm::{pixel_stats, unit_stats, NormScope, ObsNorm, FRAME_VARIANCE_FLOOR};
+pub use norm::{
+    pixel_stats, standardise_locally, unit_stats, NormScope, ObsNorm, FRAME_VARIANCE_FLOOR,
+    LOCAL_WINDOW,
+};
 pub use resnet::{ResNetGlu, ResNetGluConfig};
 pub use simple::{SimpleCnn, SimpleCnnConfig};
 

@@ -1,6 +1,9 @@
 //! Observation normalisation, folded into the u8 → f32 conversion: the seed's "Norm" (one
 //! running mean and standard deviation over every pixel seen; the frames have one channel),
-//! or each frame standardised by its own mean and standard deviation ([`NormScope::Frame`]).
+//! each frame standardised by its own mean and standard deviation ([`NormScope::Frame`]), or
+//! each pixel by its neighbourhood's ([`NormScope::Local`]).
+
+use std::cell::RefCell;
 
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -8,10 +11,16 @@ use serde::{Deserialize, Serialize};
 /// Added to the standard deviation (the seed's ε).
 pub const NORM_EPSILON: f64 = 1e-8;
 
-/// Added to a frame's variance (in [0, 1] units) before its square root under
-/// [`NormScope::Frame`], so that a flat frame (a wall filling the view) is not blown up:
+/// Added to a frame's (or a neighbourhood's) variance (in [0, 1] units) before its square
+/// root under [`NormScope::Frame`] and [`NormScope::Local`], so that a flat frame (a wall filling the view) is not blown up:
 /// 0.01², under a tenth of the standard deviation of the dimmest evaluation frames.
 pub const FRAME_VARIANCE_FLOOR: f64 = 1e-4;
+
+/// Side in pixels of the square neighbourhood that standardises a pixel under
+/// [`NormScope::Local`] (clipped at the frame's border): the 9×9 of local contrast
+/// normalisation in Jarrett et al. (2009) and Pinto et al. (2008), not tuned to any
+/// evaluation condition.
+pub const LOCAL_WINDOW: usize = 9;
 
 /// Whose statistics standardise a frame (`forage-train --obs-norm`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -24,6 +33,10 @@ pub enum NormScope {
     /// Each frame by its own mean and standard deviation: a frame and any brightness or
     /// contrast change of it (`g·frame + c`, g > 0) look the same to the network.
     Frame,
+    /// Each pixel by the mean and standard deviation of its [`LOCAL_WINDOW`]² neighbourhood
+    /// (local contrast normalisation, as a retina's gain control works): brightness and
+    /// contrast that change across the frame, slower than the window, look the same too.
+    Local,
 }
 
 impl NormScope {
@@ -32,6 +45,7 @@ impl NormScope {
         match self {
             NormScope::Running => "running",
             NormScope::Frame => "frame",
+            NormScope::Local => "local",
         }
     }
 }
@@ -74,7 +88,8 @@ impl ObsNorm {
 
     /// `(a, b)` such that a pixel `p` (0..=255) of one frame becomes `a·p + b`;
     /// `frame_stats` gives that frame's mean and variance in [0, 1] units, and is called
-    /// only under [`NormScope::Frame`].
+    /// only under [`NormScope::Frame`]. Not for [`NormScope::Local`], whose map is not one
+    /// per frame ([`Self::convert`] and [`Self::convert_unit`] take it apart).
     pub fn frame_affine(&self, frame_stats: impl FnOnce() -> (f64, f64)) -> (f32, f32) {
         if !self.enabled {
             return (1.0 / 255.0, 0.0);
@@ -85,17 +100,27 @@ impl ObsNorm {
                 let (mean, var) = frame_stats();
                 (mean, 1.0 / (var + FRAME_VARIANCE_FLOOR).sqrt())
             }
+            NormScope::Local => unreachable!("local standardisation is per pixel, not per frame"),
         };
         ((inv / 255.0) as f32, (-mean * inv) as f32)
     }
 
-    /// Writes `frames` (u8, frames of `pixels` each) as normalised f32 into `out`: the one
-    /// pass over the pixels (two under [`NormScope::Frame`]: the frame's sums first).
-    pub fn convert(&self, frames: &[u8], pixels: usize, out: &mut [f32]) {
+    /// Writes `frames` (u8, frames of `h·w` pixels each) as normalised f32 into `out`: the
+    /// one pass over the pixels (two under [`NormScope::Frame`]: the frame's sums first;
+    /// under [`NormScope::Local`] a pass for the neighbourhood sums, another to standardise).
+    pub fn convert(&self, frames: &[u8], [h, w]: [usize; 2], out: &mut [f32]) {
+        let pixels = h * w;
         for (out, frame) in out
             .chunks_exact_mut(pixels)
             .zip(frames.chunks_exact(pixels))
         {
+            if self.enabled && self.scope == NormScope::Local {
+                for (o, &p) in out.iter_mut().zip(frame) {
+                    *o = p as f32 / 255.0;
+                }
+                standardise_locally(out, [h, w]);
+                continue;
+            }
             let (a, b) = self.frame_affine(|| pixel_stats(frame));
             for (o, &p) in out.iter_mut().zip(frame) {
                 *o = a * p as f32 + b;
@@ -103,10 +128,25 @@ impl ObsNorm {
         }
     }
 
+    /// Writes one frame already in [0, 1] units (`h·w`, as recorded sessions hold them)
+    /// normalised into `out`, as [`Self::convert`] would the same frame in u8.
+    pub fn convert_unit(&self, frame: &[f32], [h, w]: [usize; 2], out: &mut [f32]) {
+        if self.enabled && self.scope == NormScope::Local {
+            out.copy_from_slice(frame);
+            standardise_locally(out, [h, w]);
+            return;
+        }
+        let (a, b) = self.frame_affine(|| unit_stats(frame.iter()));
+        let scale = a * 255.0;
+        for (o, &v) in out.iter_mut().zip(frame) {
+            *o = scale * v + b;
+        }
+    }
+
     /// Folds the pixels of `frames` into the statistics (nothing when disabled or scoped
-    /// to frames, which need none).
+    /// to frames or neighbourhoods, which need none).
     pub fn update(&mut self, frames: &[u8]) {
-        if !self.enabled || self.scope == NormScope::Frame || frames.is_empty() {
+        if !self.enabled || self.scope != NormScope::Running || frames.is_empty() {
             return;
         }
         let mut hist = [0u64; 256];
@@ -147,7 +187,7 @@ impl ObsNorm {
         device: &B::Device,
     ) -> Tensor<B, 4> {
         let mut data = vec![0.0f32; frames.len()];
-        self.convert(frames, h * w, &mut data);
+        self.convert(frames, [h, w], &mut data);
         Tensor::from_data(
             TensorData::new(data, [frames.len() / (h * w), 1, h, w]),
             device,
@@ -167,7 +207,7 @@ impl ObsNorm {
         let pixels = h * w;
         let mut data = vec![0.0f32; picks.len() * pixels];
         for (out, &i) in data.chunks_exact_mut(pixels).zip(picks) {
-            self.convert(&store[i * pixels..(i + 1) * pixels], pixels, out);
+            self.convert(&store[i * pixels..(i + 1) * pixels], [h, w], out);
         }
         Tensor::from_data(TensorData::new(data, [picks.len(), 1, h, w]), device)
     }
@@ -184,6 +224,55 @@ pub fn pixel_stats(frame: &[u8]) -> (f64, f64) {
     let mean = sum as f64 / n;
     let var = (sum_sq as f64 / n - mean * mean).max(0.0);
     (mean / 255.0, var / (255.0 * 255.0))
+}
+
+thread_local! {
+    /// Summed-area tables of the values and their squares, `(h + 1)·(w + 1)` each, kept
+    /// between frames so that the conversion allocates once per thread and frame size.
+    static AREA_SUMS: RefCell<(Vec<f64>, Vec<f64>)> = const { RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// Standardises `frame` (`h·w` values in [0, 1], row by row) in place, each pixel by the
+/// mean and variance of the [`LOCAL_WINDOW`]² square around it, clipped at the border (the
+/// pixels inside the frame count): `(v - mean) / sqrt(var + FRAME_VARIANCE_FLOOR)`. The
+/// window sums come from summed-area tables: four lookups a pixel, whatever the window.
+pub fn standardise_locally(frame: &mut [f32], [h, w]: [usize; 2]) {
+    assert_eq!(frame.len(), h * w, "a frame of {h}×{w}");
+    AREA_SUMS.with_borrow_mut(|(sums, squares)| {
+        let stride = w + 1;
+        sums.clear();
+        sums.resize(stride * (h + 1), 0.0);
+        squares.clear();
+        squares.resize(stride * (h + 1), 0.0);
+        for y in 0..h {
+            let (mut row_sum, mut row_square) = (0.0f64, 0.0f64);
+            for x in 0..w {
+                let v = frame[y * w + x] as f64;
+                row_sum += v;
+                row_square += v * v;
+                let at = (y + 1) * stride + x + 1;
+                sums[at] = sums[at - stride] + row_sum;
+                squares[at] = squares[at - stride] + row_square;
+            }
+        }
+        let half = LOCAL_WINDOW / 2;
+        let box_sum = |table: &[f64], [y0, y1, x0, x1]: [usize; 4]| {
+            table[y1 * stride + x1] - table[y0 * stride + x1] - table[y1 * stride + x0]
+                + table[y0 * stride + x0]
+        };
+        for y in 0..h {
+            let (y0, y1) = (y.saturating_sub(half), (y + half + 1).min(h));
+            for x in 0..w {
+                let (x0, x1) = (x.saturating_sub(half), (x + half + 1).min(w));
+                let n = ((y1 - y0) * (x1 - x0)) as f64;
+                let window = [y0, y1, x0, x1];
+                let mean = box_sum(sums, window) / n;
+                let var = (box_sum(squares, window) / n - mean * mean).max(0.0);
+                let v = &mut frame[y * w + x];
+                *v = ((*v as f64 - mean) / (var + FRAME_VARIANCE_FLOOR).sqrt()) as f32;
+            }
+        }
+    });
 }
 
 /// Mean and variance of one frame already in [0, 1] units.
@@ -218,7 +307,7 @@ mod tests {
         let mut norm = ObsNorm::new(true);
         norm.update(&frames);
         let mut out = vec![0.0; frames.len()];
-        norm.convert(&frames, frames.len(), &mut out);
+        norm.convert(&frames, [1, frames.len()], &mut out);
         let m = out.iter().map(|&x| x as f64).sum::<f64>() / 1000.0;
         let v = out.iter().map(|&x| (x as f64 - m).powi(2)).sum::<f64>() / 1000.0;
         assert!(m.abs() < 1e-5 && (v - 1.0).abs() < 1e-4, "{m} {v}");
@@ -229,7 +318,7 @@ mod tests {
         let mut norm = ObsNorm::new(false);
         norm.update(&[0, 255]);
         let mut out = [0.0; 2];
-        norm.convert(&[0, 255], 2, &mut out);
+        norm.convert(&[0, 255], [1, 2], &mut out);
         assert_eq!(out, [0.0, 1.0]);
         assert_eq!(norm.count, 0.0);
     }
@@ -242,7 +331,7 @@ mod tests {
         let faded: Vec<u8> = frame.iter().map(|&p| (p as i32 / 3 + 167) as u8).collect();
         let frames = [frame.as_slice(), faded.as_slice()].concat();
         let mut out = vec![0.0; frames.len()];
-        norm.convert(&frames, 1000, &mut out);
+        norm.convert(&frames, [20, 50], &mut out);
         for half in out.chunks_exact(1000) {
             let m = half.iter().map(|&x| x as f64).sum::<f64>() / 1000.0;
             let v = half.iter().map(|&x| (x as f64 - m).powi(2)).sum::<f64>() / 1000.0;
@@ -263,6 +352,97 @@ mod tests {
         let mut kept = norm.clone();
         kept.update(&frames);
         assert_eq!(kept, norm);
+    }
+
+    /// A 30×40 frame of checks and a ramp, and the same frame under a brightness and
+    /// contrast that change slowly across it (gain 0.4 → 0.6 left to right, offset 0 → 0.3
+    /// top to bottom): what local standardisation is for.
+    fn frame_and_its_shaded_copy() -> (Vec<u8>, Vec<u8>) {
+        let [h, w] = [30, 40];
+        let frame: Vec<u8> = (0..h * w)
+            .map(|i| {
+                let (y, x) = (i / w, i % w);
+                (60 + 100 * ((x / 3 + y / 4) % 2) + x) as u8
+            })
+            .collect();
+        let shaded = frame
+            .iter()
+            .enumerate()
+            .map(|(i, &p)| {
+                let (y, x) = ((i / w) as f32, (i % w) as f32);
+                let gain = 0.4 + 0.2 * x / w as f32;
+                let offset = 0.3 * y / h as f32;
+                ((gain * p as f32 / 255.0 + offset) * 255.0).round() as u8
+            })
+            .collect();
+        (frame, shaded)
+    }
+
+    #[test]
+    fn local_scope_undoes_brightness_and_contrast_that_change_across_the_frame() {
+        let (frame, shaded) = frame_and_its_shaded_copy();
+        let shape = [30, 40];
+        let convert = |scope: NormScope, frame: &[u8]| {
+            let mut out = vec![0.0; frame.len()];
+            ObsNorm::new(true)
+                .with_scope(scope)
+                .convert(frame, shape, &mut out);
+            out
+        };
+        let largest_difference = |scope| {
+            let (a, b) = (convert(scope, &frame), convert(scope, &shaded));
+            a.iter()
+                .zip(&b)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f32::max)
+        };
+        let local = largest_difference(NormScope::Local);
+        let whole = largest_difference(NormScope::Frame);
+        // Nearly constant within a window, so nearly undone there (0.30 measured, in
+        // deviations); over the whole frame, not at all (1.60).
+        assert!(local < 0.4 && whole > 4.0 * local, "local {local}, frame {whole}");
+        // The frames' own structure survives: neighbourhoods are standardised, not flattened.
+        let out = convert(NormScope::Local, &frame);
+        let var = out.iter().map(|&v| (v as f64).powi(2)).sum::<f64>() / out.len() as f64;
+        assert!(var > 0.5, "{var}");
+        // A frame in [0, 1] units converts as the same frame in u8 does.
+        let unit: Vec<f32> = frame.iter().map(|&p| p as f32 / 255.0).collect();
+        let mut from_unit = vec![0.0; unit.len()];
+        ObsNorm::new(true)
+            .with_scope(NormScope::Local)
+            .convert_unit(&unit, shape, &mut from_unit);
+        assert_eq!(from_unit, out);
+    }
+
+    #[test]
+    fn a_local_window_is_the_mean_and_deviation_of_its_pixels() {
+        let [h, w] = [12, 14];
+        let frame: Vec<u8> = (0..h * w).map(|i| (i * 37 % 256) as u8).collect();
+        let mut out = vec![0.0f32; h * w];
+        ObsNorm::new(true)
+            .with_scope(NormScope::Local)
+            .convert(&frame, [h, w], &mut out);
+        // Each pixel against its window summed directly, the border clipping it.
+        let r = (LOCAL_WINDOW / 2) as i64;
+        for y in 0..h as i64 {
+            for x in 0..w as i64 {
+                let window: Vec<f64> = (y - r..=y + r)
+                    .flat_map(|wy| (x - r..=x + r).map(move |wx| (wy, wx)))
+                    .filter(|&(wy, wx)| (0..h as i64).contains(&wy) && (0..w as i64).contains(&wx))
+                    .map(|(wy, wx)| frame[wy as usize * w + wx as usize] as f64 / 255.0)
+                    .collect();
+                let n = window.len() as f64;
+                let mean = window.iter().sum::<f64>() / n;
+                let var = window.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+                let v = frame[y as usize * w + x as usize] as f64 / 255.0;
+                let expected = (v - mean) / (var + FRAME_VARIANCE_FLOOR).sqrt();
+                let got = out[y as usize * w + x as usize] as f64;
+                assert!(
+                    (got - expected).abs() < 1e-5,
+                    "({y}, {x}): {got} against {expected}"
+                );
+            }
+        }
     }
 
     #[test]

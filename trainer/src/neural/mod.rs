@@ -24,7 +24,7 @@ pub use readout::{
 pub use session::{Session, SessionError, F16};
 pub use synth::{synthesize, SynthConfig, SynthError};
 
-use crate::model::{unit_stats, ObsNorm, Policy};
+use crate::model::{ObsNorm, Policy};
 
 /// Frames per forward pass (the organisers' batch).
 pub const BATCH: usize = 128;
@@ -82,14 +82,15 @@ pub fn score_session<B: Backend>(
     let mut readout_seconds = 0.0;
     for (batch_index, chunk) in kept.chunks(BATCH).enumerate() {
         let start = batch_index * BATCH;
-        let mut data = Vec::with_capacity(chunk.len() * h * w);
-        for &t in chunk {
-            // The networks see a·pixel + b for pixels 0..=255; a session's frames are
-            // pixel / 255.
+        let mut data = vec![0.0f32; chunk.len() * h * w];
+        for (out, &t) in data.chunks_exact_mut(h * w).zip(chunk) {
+            // A session's frames are pixel / 255; a file in Fortran order is copied.
             let frame = session.frames.index_axis(ndarray::Axis(0), t);
-            let (a, b) = norm.frame_affine(|| unit_stats(frame.iter()));
-            let scale = a * 255.0;
-            data.extend(frame.iter().map(|&v| scale * v + b));
+            let frame: std::borrow::Cow<[f32]> = match frame.as_slice() {
+                Some(contiguous) => contiguous.into(),
+                None => frame.iter().copied().collect::<Vec<_>>().into(),
+            };
+            norm.convert_unit(&frame, [h, w], out);
         }
         let x = Tensor::<B, 4>::from_data(TensorData::new(data, [chunk.len(), 1, h, w]), device);
         let mut layer = 0;

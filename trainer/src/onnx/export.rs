@@ -18,12 +18,12 @@ use std::path::{Path, PathBuf};
 use burn::prelude::*;
 use prost::Message;
 
-use super::graph::{attr_float, attr_int, Graph, Scope};
+use super::graph::{attr_float, attr_int, attr_ints, Graph, Scope};
 use super::proto::{
     Dimension, ModelProto, OperatorSetIdProto, StringStringEntryProto, TensorShapeProto,
     TensorTypeProto, TypeProto, ValueInfoProto, FLOAT,
 };
-use crate::model::{NormScope, ObsNorm, Policy, PolicyConfig, FRAME_VARIANCE_FLOOR};
+use crate::model::{NormScope, ObsNorm, Policy, PolicyConfig, FRAME_VARIANCE_FLOOR, LOCAL_WINDOW};
 
 /// The operator set: ML-Agents 2.0 exports opset 9 (`Clip` with attribute bounds).
 pub const OPSET: i64 = 9;
@@ -119,6 +119,35 @@ pub fn export<B: Backend>(
             );
             let floored = g.op(&normalizer, "Add", &[&var, &floor], vec![]);
             let std = g.op(&normalizer, "Sqrt", &[&floored], vec![]);
+            g.op(&normalizer, "Div", &[&centred, &std], vec![])
+        }
+        (true, NormScope::Local) => {
+            // (x - mean) / sqrt(var + floor) over each pixel's LOCAL_WINDOW² neighbourhood,
+            // the border's pixels outside the frame not counted (count_include_pad 0).
+            let k = LOCAL_WINDOW as i64;
+            let pool = || {
+                vec![
+                    attr_ints("kernel_shape", &[k, k]),
+                    attr_ints("pads", &[k / 2; 4]),
+                    attr_ints("strides", &[1, 1]),
+                    attr_int("count_include_pad", 0),
+                ]
+            };
+            let mean = g.op(&normalizer, "AveragePool", &["obs_0"], pool()); // [batch, 1, h, w]
+            let squares = g.op(&normalizer, "Mul", &["obs_0", "obs_0"], vec![]);
+            let mean_square = g.op(&normalizer, "AveragePool", &[&squares], pool());
+            let mean_squared = g.op(&normalizer, "Mul", &[&mean, &mean], vec![]);
+            let var = g.op(&normalizer, "Sub", &[&mean_square, &mean_squared], vec![]);
+            // E[x²] - E[x]² can fall a rounding below 0 on a flat patch.
+            let var = g.op(&normalizer, "Relu", &[&var], vec![]);
+            let floor = g.constant(
+                normalizer.param("variance_floor"),
+                &[1],
+                &[FRAME_VARIANCE_FLOOR as f32],
+            );
+            let floored = g.op(&normalizer, "Add", &[&var, &floor], vec![]);
+            let std = g.op(&normalizer, "Sqrt", &[&floored], vec![]);
+            let centred = g.op(&normalizer, "Sub", &["obs_0", &mean], vec![]);
             g.op(&normalizer, "Div", &[&centred, &std], vec![])
         }
     };
@@ -227,10 +256,10 @@ mod tests {
 
     use super::*;
     use crate::model::ModelKind;
-    use crate::onnx::proto::{AttributeProto, TensorProto};
+    use crate::onnx::proto::{AttributeProto, NodeProto, TensorProto};
 
     /// Operators Barracuda 2.0 imports (its `ONNXModelImporter`), of those an export may use.
-    const BARRACUDA_OPS: [&str; 19] = [
+    const BARRACUDA_OPS: [&str; 20] = [
         "Conv",
         "Gemm",
         "MatMul",
@@ -249,6 +278,7 @@ mod tests {
         "RandomNormalLike",
         "Identity",
         "GlobalAveragePool",
+        "AveragePool",
         "Sqrt",
     ];
 
@@ -337,8 +367,12 @@ mod tests {
 
     #[test]
     fn every_model_is_a_topological_graph_of_barracuda_operators_named_as_ml_agents() {
-        for kind in ModelKind::ALL {
-            let model = exported(kind);
+        let scoped = [NormScope::Frame, NormScope::Local].map(|scope| {
+            let kind = ModelKind::SimpleGluNorm;
+            (kind, exported_scoped(kind, scope))
+        });
+        let models = ModelKind::ALL.map(|kind| (kind, exported(kind)));
+        for (kind, model) in models.iter().chain(&scoped) {
             let graph = model.graph.as_ref().unwrap();
             let mut known: HashSet<&str> =
                 graph.initializer.iter().map(|t| t.name.as_str()).collect();
@@ -379,7 +413,8 @@ mod tests {
             );
             let glu = init("network_body._body_endoder.seq_layers.0.weight");
             assert_eq!(glu.is_some(), kind.has_glu(), "{kind:?}");
-            let normalizer = init("network_body.observation_encoder.normalizer.scale");
+            let normalizer = init("network_body.observation_encoder.normalizer.scale")
+                .or_else(|| init("network_body.observation_encoder.normalizer.variance_floor"));
             assert_eq!(normalizer.is_some(), kind.normalises(), "{kind:?}");
         }
     }
@@ -429,5 +464,30 @@ mod tests {
             .find(|t| t.name == "network_body.observation_encoder.normalizer.variance_floor")
             .unwrap();
         assert_eq!(floats(floor), [FRAME_VARIANCE_FLOOR as f32]);
+    }
+
+    #[test]
+    fn locally_scoped_normalisation_pools_each_pixels_window_from_obs_0() {
+        let graph = exported_scoped(ModelKind::SimpleGluNorm, NormScope::Local)
+            .graph
+            .unwrap();
+        let pools: Vec<&NodeProto> = graph
+            .node
+            .iter()
+            .filter(|n| n.op_type == "AveragePool")
+            .collect();
+        assert_eq!(pools.len(), 2);
+        assert_eq!(pools[0].input, ["obs_0"]);
+        let k = LOCAL_WINDOW as i64;
+        for pool in pools {
+            assert_eq!(attr(&pool.attribute, "kernel_shape").ints, [k, k]);
+            assert_eq!(attr(&pool.attribute, "pads").ints, [k / 2; 4]);
+            assert_eq!(attr(&pool.attribute, "count_include_pad").i, Some(0));
+        }
+        let divide = graph.node.iter().position(|n| n.op_type == "Div").unwrap();
+        assert_eq!(
+            graph.node[divide + 1].input[0],
+            graph.node[divide].output[0]
+        );
     }
 }
