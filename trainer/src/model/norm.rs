@@ -400,7 +400,10 @@ mod tests {
         let whole = largest_difference(NormScope::Frame);
         // Nearly constant within a window, so nearly undone there (0.30 measured, in
         // deviations); over the whole frame, not at all (1.60).
-        assert!(local < 0.4 && whole > 4.0 * local, "local {local}, frame {whole}");
+        assert!(
+            local < 0.4 && whole > 4.0 * local,
+            "local {local}, frame {whole}"
+        );
         // The frames' own structure survives: neighbourhoods are standardised, not flattened.
         let out = convert(NormScope::Local, &frame);
         let var = out.iter().map(|&v| (v as f64).powi(2)).sum::<f64>() / out.len() as f64;
