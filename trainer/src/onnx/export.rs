@@ -80,6 +80,19 @@ fn tensor_info(name: &str, dims: &[Option<usize>]) -> ValueInfoProto {
     }
 }
 
+/// `centred / sqrt(var + FRAME_VARIANCE_FLOOR)`: the last operators of the frame and local
+/// standardisations, as `ObsNorm` computes them (`Add` of the floor, `Sqrt`, `Div`).
+fn divide_by_deviation(g: &mut Graph, normalizer: &Scope, centred: &str, var: &str) -> String {
+    let floor = g.constant(
+        normalizer.param("variance_floor"),
+        &[1],
+        &[FRAME_VARIANCE_FLOOR as f32],
+    );
+    let floored = g.op(normalizer, "Add", &[var, &floor], vec![]);
+    let std = g.op(normalizer, "Sqrt", &[&floored], vec![]);
+    g.op(normalizer, "Div", &[centred, &std], vec![])
+}
+
 /// The ONNX model of `policy` (built as `config`) with its observation statistics `norm`;
 /// `metadata` goes into the file's metadata (checkpoint, step).
 pub fn export<B: Backend>(
@@ -112,14 +125,7 @@ pub fn export<B: Backend>(
             let centred = g.op(&normalizer, "Sub", &["obs_0", &mean], vec![]);
             let squares = g.op(&normalizer, "Mul", &[&centred, &centred], vec![]);
             let var = g.op(&normalizer, "GlobalAveragePool", &[&squares], vec![]);
-            let floor = g.constant(
-                normalizer.param("variance_floor"),
-                &[1],
-                &[FRAME_VARIANCE_FLOOR as f32],
-            );
-            let floored = g.op(&normalizer, "Add", &[&var, &floor], vec![]);
-            let std = g.op(&normalizer, "Sqrt", &[&floored], vec![]);
-            g.op(&normalizer, "Div", &[&centred, &std], vec![])
+            divide_by_deviation(&mut g, &normalizer, &centred, &var)
         }
         (true, NormScope::Local) => {
             // (x - mean) / sqrt(var + floor) over each pixel's LOCAL_WINDOW² neighbourhood,
@@ -140,15 +146,8 @@ pub fn export<B: Backend>(
             let var = g.op(&normalizer, "Sub", &[&mean_square, &mean_squared], vec![]);
             // E[x²] - E[x]² can fall a rounding below 0 on a flat patch.
             let var = g.op(&normalizer, "Relu", &[&var], vec![]);
-            let floor = g.constant(
-                normalizer.param("variance_floor"),
-                &[1],
-                &[FRAME_VARIANCE_FLOOR as f32],
-            );
-            let floored = g.op(&normalizer, "Add", &[&var, &floor], vec![]);
-            let std = g.op(&normalizer, "Sqrt", &[&floored], vec![]);
             let centred = g.op(&normalizer, "Sub", &["obs_0", &mean], vec![]);
-            g.op(&normalizer, "Div", &[&centred, &std], vec![])
+            divide_by_deviation(&mut g, &normalizer, &centred, &var)
         }
     };
 
