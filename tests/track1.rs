@@ -18,7 +18,7 @@ fn phase_config(model: &str) -> String {
         "behaviors:\n  Mouse:\n    trainer_type: ppo\n    hyperparameters:\n      \
          batch_size: 32\n      buffer_size: 64\n      learning_rate: 1.0e-4\n      \
          num_epoch: 1\n    network_settings:\n      forage_model: {model}\n      \
-         forage_obs_norm: frame\n"
+         forage_obs_norm: local\n"
     )
 }
 
@@ -118,10 +118,10 @@ fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
         .expect("phase 2 has a start");
     assert_eq!(from, expected["path"].as_str().unwrap(), "{rows:#?}");
     assert!(stderr.contains("phase 2 (simple-glu-norm) starts from"));
-    // The recipe's choices reach the phases: frames standardised each by its own statistics
+    // The recipe's choices reach the phases: each pixel standardised by its neighbourhood
     // in both, phase 2's GLU block started near the identity.
     assert!(
-        phases.iter().all(|p| p["obs_norm"] == "frame"),
+        phases.iter().all(|p| p["obs_norm"] == "local"),
         "{phases:#?}"
     );
     assert!(
@@ -149,7 +149,7 @@ fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
         "## Every checkpoint",
         "success, harsh look",
         "Training-time transformations: none",
-        "| each frame's own |",
+        "| each pixel's 9×9 neighbourhood |",
         "its GLU block near the identity",
         "within 1.0 points of the best",
     ] {

@@ -31,11 +31,11 @@ pub fn contact_sheet(frames: &[u8], width: u32, height: u32) -> GrayImage {
     sheet
 }
 
-/// Writes a sequence of grey frames as an animated GIF, `delay_ms` per frame, scaled up
-/// `scale` times so it can be looked at.
+/// Writes a sequence of grey frames (`width·height` bytes each, back to back) as an
+/// animated GIF, `delay_ms` per frame, scaled up `scale` times so it can be looked at.
 pub fn write_gif(
     path: &Path,
-    frames: &[Vec<u8>],
+    frames: &[u8],
     width: u32,
     height: u32,
     scale: u32,
@@ -46,7 +46,7 @@ pub fn write_gif(
     let file = std::fs::File::create(path)?;
     let mut encoder = GifEncoder::new_with_speed(file, 10);
     encoder.set_repeat(Repeat::Infinite)?;
-    for frame in frames {
+    for frame in frames.chunks_exact((width * height) as usize) {
         let img = RgbaImage::from_fn(width * scale, height * scale, |x, y| {
             let v = frame[((y / scale) * width + x / scale) as usize];
             Rgba([v, v, v, 255])

@@ -259,22 +259,22 @@ impl RecordedEpisode {
             }
         };
         std::fs::create_dir_all(dir).map_err(|e| failed(dir.to_path_buf())(&e))?;
-        let frames: Vec<Vec<u8>> = self
-            .frames
-            .chunks_exact(h * w)
-            .map(<[u8]>::to_vec)
-            .collect();
         let (wu, hu) = (w as u32, h as u32);
-        forage_sim::snapshot::write_gif(&at("gif"), &frames, wu, hu, 3, 100)
+        forage_sim::snapshot::write_gif(&at("gif"), &self.frames, wu, hu, 3, 100)
             .map_err(|e| failed(at("gif"))(&e))?;
         forage_sim::snapshot::contact_sheet(&self.frames, wu, hu)
             .save(at("png"))
             .map_err(|e| failed(at("png"))(&e))?;
-        let mut csv = String::from("decision,strafe,forward,yaw\n");
-        for (i, [s, f, y]) in self.actions.iter().enumerate() {
-            csv += &format!("{i},{s},{f},{y}\n");
-        }
-        std::fs::write(at("csv"), csv).map_err(|e| failed(at("csv"))(&e))?;
+        let write_actions = || -> Result<(), csv::Error> {
+            let mut csv = csv::Writer::from_path(at("csv"))?;
+            csv.write_record(["decision", "strafe", "forward", "yaw"])?;
+            for (i, [s, f, y]) in self.actions.iter().enumerate() {
+                csv.serialize((i, s, f, y))?;
+            }
+            csv.flush()?;
+            Ok(())
+        };
+        write_actions().map_err(|e| failed(at("csv"))(&e))?;
         Ok(at("gif"))
     }
 }
@@ -728,6 +728,23 @@ mod tests {
         }
         let csv = std::fs::read_to_string(gif.with_extension("csv")).unwrap();
         assert_eq!(csv.lines().count(), first.actions.len() + 1);
+        assert_eq!(csv.lines().next(), Some("decision,strafe,forward,yaw"));
+        let second: Vec<f32> = csv
+            .lines()
+            .nth(2)
+            .unwrap()
+            .split(',')
+            .map(|v| v.parse().unwrap())
+            .collect();
+        let [s, f, y] = first.actions[1];
+        assert_eq!(second, [1.0, s, f, y]);
+        // One GIF frame a decision.
+        use image::AnimationDecoder;
+        let decoder = image::codecs::gif::GifDecoder::new(std::io::BufReader::new(
+            std::fs::File::open(&gif).unwrap(),
+        ))
+        .unwrap();
+        assert_eq!(decoder.into_frames().count(), first.actions.len());
         let _ = std::fs::remove_dir_all(&dir);
 
         config.record_failures = 0;

@@ -302,42 +302,40 @@ pub struct Evaluated {
     pub report: EvalReport,
 }
 
-/// The checkpoint `protocol` chooses among `rows` (in time order); `pair_tolerance` is
-/// protocol (a)'s (see [`Recipe::pair_tolerance`]). `None` only when `rows` is empty.
-pub fn choose(rows: &[Evaluated], protocol: Protocol, pair_tolerance: f64) -> Option<&Evaluated> {
+/// The index of the checkpoint `protocol` chooses among `rows` (in time order);
+/// `pair_tolerance` is protocol (a)'s (see [`Recipe::pair_tolerance`]). `None` only when
+/// `rows` is empty.
+pub fn choose(rows: &[Evaluated], protocol: Protocol, pair_tolerance: f64) -> Option<usize> {
     match protocol {
         Protocol::TrainingPair => {
             let rate = |row: &Evaluated| row.report.training_rate.filter(|r| !r.is_nan());
             match rows.iter().filter_map(rate).max_by(f64::total_cmp) {
                 // Nothing measured on the pair: nothing to stop on, so the last.
-                None => rows.last(),
+                None => rows.len().checked_sub(1),
                 Some(best) => rows
                     .iter()
-                    .find(|row| rate(row).is_some_and(|r| r >= best - pair_tolerance - 1e-12)),
+                    .position(|row| rate(row).is_some_and(|r| r >= best - pair_tolerance - 1e-12)),
             }
         }
         // Equals on every key go to the later checkpoint.
-        Protocol::Leaderboard => rows
-            .iter()
-            .rev()
-            .fold(None, |best: Option<&Evaluated>, row| {
-                let better = best.is_none_or(|b| {
-                    let (k, kb) = (
-                        Protocol::leaderboard_key(&row.report),
-                        Protocol::leaderboard_key(&b.report),
-                    );
-                    k.iter()
-                        .zip(&kb)
-                        .map(|(x, y)| x.total_cmp(y))
-                        .find(|o| o.is_ne())
-                        .is_some_and(|o| o.is_gt())
-                });
-                if better {
-                    Some(row)
-                } else {
-                    best
-                }
-            }),
+        Protocol::Leaderboard => (0..rows.len()).rev().fold(None, |best: Option<usize>, i| {
+            let better = best.is_none_or(|b| {
+                let (k, kb) = (
+                    Protocol::leaderboard_key(&rows[i].report),
+                    Protocol::leaderboard_key(&rows[b].report),
+                );
+                k.iter()
+                    .zip(&kb)
+                    .map(|(x, y)| x.total_cmp(y))
+                    .find(|o| o.is_ne())
+                    .is_some_and(|o| o.is_gt())
+            });
+            if better {
+                Some(i)
+            } else {
+                best
+            }
+        }),
     }
 }
 
@@ -573,12 +571,11 @@ pub fn run<B: AutodiffBackend>(
         };
         let init_from = match phase {
             1 => None,
-            _ => Some(
-                choose(&rows, Protocol::TrainingPair, recipe.pair_tolerance)
-                    .ok_or_else(|| Track1Error::Phase1("phase 1 wrote no checkpoint".into()))?
-                    .path
-                    .clone(),
-            ),
+            _ => {
+                let chosen = choose(&rows, Protocol::TrainingPair, recipe.pair_tolerance)
+                    .ok_or_else(|| Track1Error::Phase1("phase 1 wrote no checkpoint".into()))?;
+                Some(rows[chosen].path.clone())
+            }
         };
         let ppo = settings.apply(PpoConfig::new());
         let config_path = here.join(if phase == 1 {
@@ -662,15 +659,11 @@ pub fn run<B: AutodiffBackend>(
     let harsh = eval_config(recipe, PerturbationProfile::Harsh);
     let mut chosen: Vec<(usize, EvalReport)> = Vec::new();
     for protocol in [Protocol::TrainingPair, Protocol::Leaderboard] {
-        let row =
+        let index =
             choose(&rows, protocol, recipe.pair_tolerance).expect("phase 1 wrote a checkpoint");
-        let index = rows
-            .iter()
-            .position(|r| std::ptr::eq(r, row))
-            .expect("chosen among rows");
         let harsh_report = match chosen.iter().find(|(i, _)| *i == index) {
             Some((_, same)) => same.clone(),
-            None => evaluate_file::<B>(&row.path, &harsh, device)?.1,
+            None => evaluate_file::<B>(&rows[index].path, &harsh, device)?.1,
         };
         chosen.push((index, harsh_report));
     }
@@ -916,8 +909,12 @@ mod tests {
             row(2, [1.0, 0.95, 0.1, 0.0, 0.0], [0.0, 0.0]),
             row(3, [0.8, 0.8, 0.9, 0.9, 0.9], [0.0, 0.0]),
         ];
-        assert_eq!(choose(&rows, Protocol::TrainingPair, 0.0).unwrap().step, 2);
-        assert_eq!(choose(&rows, Protocol::Leaderboard, 0.0).unwrap().step, 1);
+        assert_eq!(
+            choose(&rows, Protocol::TrainingPair, 0.0),
+            Some(1),
+            "step 2"
+        );
+        assert_eq!(choose(&rows, Protocol::Leaderboard, 0.0), Some(0), "step 1");
     }
 
     #[test]
@@ -929,9 +926,8 @@ mod tests {
             row(4, [1.0, 1.0, 0.1, 0.1, 0.1], [-4.0, -4.0]),
         ];
         let pick = |tolerance| {
-            choose(&rows, Protocol::TrainingPair, tolerance)
-                .unwrap()
-                .step
+            let chosen = choose(&rows, Protocol::TrainingPair, tolerance).unwrap();
+            rows[chosen].step
         };
         assert_eq!(pick(0.01), 2, "99.5% is within a point of 100%");
         assert_eq!(
@@ -945,8 +941,9 @@ mod tests {
         unmeasured.report.training_rate = None;
         let measured = [unmeasured, row(2, [0.1, 0.1, 0.0, 0.0, 0.0], [0.0, 0.0])];
         assert_eq!(
-            choose(&measured, Protocol::TrainingPair, 1.0).unwrap().step,
-            2
+            choose(&measured, Protocol::TrainingPair, 1.0),
+            Some(1),
+            "step 2"
         );
         assert!(choose(&[], Protocol::TrainingPair, 0.0).is_none());
     }
@@ -957,7 +954,7 @@ mod tests {
             row(1, [1.0, 1.0, 0.5, 0.5, 0.5], [0.0, 0.0]),
             row(2, [1.0, 1.0, 0.5, 0.5, 0.5], [0.0, 0.0]),
         ];
-        assert_eq!(choose(&even, Protocol::Leaderboard, 0.0).unwrap().step, 2);
+        assert_eq!(choose(&even, Protocol::Leaderboard, 0.0), Some(1), "step 2");
         assert!(choose(&[], Protocol::Leaderboard, 0.0).is_none());
     }
 

@@ -115,10 +115,7 @@ impl ObsNorm {
             .zip(frames.chunks_exact(pixels))
         {
             if self.enabled && self.scope == NormScope::Local {
-                for (o, &p) in out.iter_mut().zip(frame) {
-                    *o = p as f32 / 255.0;
-                }
-                standardise_locally(out, [h, w]);
+                standardise_locally(frame, [h, w], out);
                 continue;
             }
             let (a, b) = self.frame_affine(|| pixel_stats(frame));
@@ -129,11 +126,19 @@ impl ObsNorm {
     }
 
     /// Writes one frame already in [0, 1] units (`h·w`, as recorded sessions hold them)
-    /// normalised into `out`, as [`Self::convert`] would the same frame in u8.
+    /// normalised into `out`, as [`Self::convert`] would the same frame in u8 (under
+    /// [`NormScope::Local`] the frame is brought back to the 8 bits frames are rendered in).
     pub fn convert_unit(&self, frame: &[f32], [h, w]: [usize; 2], out: &mut [f32]) {
         if self.enabled && self.scope == NormScope::Local {
-            out.copy_from_slice(frame);
-            standardise_locally(out, [h, w]);
+            UNIT_BYTES.with_borrow_mut(|bytes| {
+                bytes.clear();
+                bytes.extend(
+                    frame
+                        .iter()
+                        .map(|&v| (v * 255.0).round().clamp(0.0, 255.0) as u8),
+                );
+                standardise_locally(bytes, [h, w], out);
+            });
             return;
         }
         let (a, b) = self.frame_affine(|| unit_stats(frame.iter()));
@@ -227,49 +232,116 @@ pub fn pixel_stats(frame: &[u8]) -> (f64, f64) {
 }
 
 thread_local! {
-    /// Summed-area tables of the values and their squares, `(h + 1)·(w + 1)` each, kept
-    /// between frames so that the conversion allocates once per thread and frame size.
-    static AREA_SUMS: RefCell<(Vec<f64>, Vec<f64>)> = const { RefCell::new((Vec::new(), Vec::new())) };
+    /// Summed-area tables of the pixels and their squares, `(h + 1)·(w + 1)` each, and one
+    /// row of window-height column sums of each, kept between frames so that the conversion
+    /// allocates once per thread and frame size.
+    static AREA_SUMS: RefCell<LocalScratch> = RefCell::new(LocalScratch::default());
+    /// A frame in [0, 1] units brought back to its 8 bits, for [`ObsNorm::convert_unit`].
+    static UNIT_BYTES: RefCell<Vec<u8>> = const { RefCell::new(Vec::new()) };
 }
 
-/// Standardises `frame` (`h·w` values in [0, 1], row by row) in place, each pixel by the
+#[derive(Default)]
+struct LocalScratch {
+    sums: Vec<u32>,
+    squares: Vec<u32>,
+    column_sums: Vec<u32>,
+    column_squares: Vec<u32>,
+}
+
+/// Writes `frame` (`h·w` pixels, row by row) into `out` with each pixel standardised by the
 /// mean and variance of the [`LOCAL_WINDOW`]² square around it, clipped at the border (the
-/// pixels inside the frame count): `(v - mean) / sqrt(var + FRAME_VARIANCE_FLOOR)`. The
-/// window sums come from summed-area tables: four lookups a pixel, whatever the window.
-pub fn standardise_locally(frame: &mut [f32], [h, w]: [usize; 2]) {
+/// pixels inside the frame count): `(v - mean) / sqrt(var + FRAME_VARIANCE_FLOOR)` in [0, 1]
+/// units. The window sums come from summed-area tables of integers (exact: a frame's
+/// squares sum to under 2³² up to 255² · 66,000 pixels): for each output row the table's
+/// rows at the window's top and bottom are differenced once, then each window is two
+/// lookups; across the frame's interior columns that is a vectorised pass of shifted slices.
+pub fn standardise_locally(frame: &[u8], [h, w]: [usize; 2], out: &mut [f32]) {
     assert_eq!(frame.len(), h * w, "a frame of {h}×{w}");
-    AREA_SUMS.with_borrow_mut(|(sums, squares)| {
+    assert_eq!(out.len(), h * w, "an output of {h}×{w}");
+    assert!(
+        (h * w) as u64 * 255 * 255 <= u32::MAX as u64,
+        "a frame of {h}×{w} is too large for 32-bit window sums"
+    );
+    AREA_SUMS.with_borrow_mut(|scratch| {
         let stride = w + 1;
+        let LocalScratch {
+            sums,
+            squares,
+            column_sums,
+            column_squares,
+        } = scratch;
         sums.clear();
-        sums.resize(stride * (h + 1), 0.0);
+        sums.resize(stride * (h + 1), 0);
         squares.clear();
-        squares.resize(stride * (h + 1), 0.0);
-        for y in 0..h {
-            let (mut row_sum, mut row_square) = (0.0f64, 0.0f64);
-            for x in 0..w {
-                let v = frame[y * w + x] as f64;
-                row_sum += v;
-                row_square += v * v;
+        squares.resize(stride * (h + 1), 0);
+        column_sums.resize(stride, 0);
+        column_squares.resize(stride, 0);
+        for (y, row) in frame.chunks_exact(w).enumerate() {
+            let (mut row_sum, mut row_square) = (0u32, 0u32);
+            for (x, &p) in row.iter().enumerate() {
+                let p = p as u32;
+                row_sum += p;
+                row_square += p * p;
                 let at = (y + 1) * stride + x + 1;
                 sums[at] = sums[at - stride] + row_sum;
                 squares[at] = squares[at - stride] + row_square;
             }
         }
         let half = LOCAL_WINDOW / 2;
-        let box_sum = |table: &[f64], [y0, y1, x0, x1]: [usize; 4]| {
-            table[y1 * stride + x1] - table[y0 * stride + x1] - table[y1 * stride + x0]
-                + table[y0 * stride + x0]
-        };
-        for y in 0..h {
+        let floor = FRAME_VARIANCE_FLOOR as f32 * 255.0 * 255.0;
+        let inner = half..w.saturating_sub(half).max(half);
+        for (y, (row, out_row)) in frame
+            .chunks_exact(w)
+            .zip(out.chunks_exact_mut(w))
+            .enumerate()
+        {
             let (y0, y1) = (y.saturating_sub(half), (y + half + 1).min(h));
-            for x in 0..w {
+            let rows = (y1 - y0) as u32;
+            // Column prefix sums over the window's rows: the window at x is the difference
+            // of two of them. Wrapping: the table's values may not, the differences fit.
+            for (table, column) in [
+                (&*sums, &mut *column_sums),
+                (&*squares, &mut *column_squares),
+            ] {
+                let (top, bottom) = (
+                    &table[y0 * stride..][..stride],
+                    &table[y1 * stride..][..stride],
+                );
+                for ((c, &b), &t) in column.iter_mut().zip(bottom).zip(top) {
+                    *c = b.wrapping_sub(t);
+                }
+            }
+            let standardise = |p: u8, sum: u32, square: u32, n: u32| {
+                // n·Σp² - Σ² ≥ 0 (Cauchy-Schwarz) and under 2³² for a window of 81.
+                let spread = (n * square).wrapping_sub(sum * sum) as f32;
+                let centred = (n * p as u32) as f32 - sum as f32;
+                let n = n as f32;
+                centred / (spread + floor * n * n).sqrt()
+            };
+            // The interior columns, whose windows are all LOCAL_WINDOW wide.
+            if inner.end - inner.start > 0 && w >= LOCAL_WINDOW {
+                let n = rows * LOCAL_WINDOW as u32;
+                let span = inner.end - inner.start;
+                let sums_right = &column_sums[inner.start + half + 1..][..span];
+                let sums_left = &column_sums[inner.start - half..][..span];
+                let squares_right = &column_squares[inner.start + half + 1..][..span];
+                let squares_left = &column_squares[inner.start - half..][..span];
+                for ((((o, &p), (&sr, &sl)), &qr), &ql) in out_row[inner.clone()]
+                    .iter_mut()
+                    .zip(&row[inner.clone()])
+                    .zip(sums_right.iter().zip(sums_left))
+                    .zip(squares_right)
+                    .zip(squares_left)
+                {
+                    *o = standardise(p, sr.wrapping_sub(sl), qr.wrapping_sub(ql), n);
+                }
+            }
+            // The columns at the border, whose windows it clips.
+            for x in (0..w).filter(|x| !(w >= LOCAL_WINDOW && inner.contains(x))) {
                 let (x0, x1) = (x.saturating_sub(half), (x + half + 1).min(w));
-                let n = ((y1 - y0) * (x1 - x0)) as f64;
-                let window = [y0, y1, x0, x1];
-                let mean = box_sum(sums, window) / n;
-                let var = (box_sum(squares, window) / n - mean * mean).max(0.0);
-                let v = &mut frame[y * w + x];
-                *v = ((*v as f64 - mean) / (var + FRAME_VARIANCE_FLOOR).sqrt()) as f32;
+                let sum = column_sums[x1].wrapping_sub(column_sums[x0]);
+                let square = column_squares[x1].wrapping_sub(column_squares[x0]);
+                out_row[x] = standardise(row[x], sum, square, rows * (x1 - x0) as u32);
             }
         }
     });

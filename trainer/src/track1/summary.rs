@@ -47,13 +47,8 @@ impl Track1Report {
     /// The checkpoint `protocol` chooses by the current rule, with its harsh-look evaluation
     /// where the run made one of it (it made one for each checkpoint it chose).
     fn rechosen(&self, protocol: Protocol) -> (usize, Option<&EvalReport>) {
-        let row = choose(&self.checkpoints, protocol, self.recipe.pair_tolerance)
+        let index = choose(&self.checkpoints, protocol, self.recipe.pair_tolerance)
             .expect("load refuses a report without checkpoints");
-        let index = self
-            .checkpoints
-            .iter()
-            .position(|r| std::ptr::eq(r, row))
-            .expect("chosen among the checkpoints");
         let harsh = [&self.chosen_training_pair, &self.chosen_leaderboard]
             .into_iter()
             .find(|(i, _)| *i == index)

@@ -455,16 +455,14 @@ fn run_record(args: &RecordArgs, render: RenderConfig) -> Result<()> {
     let mut renderer = Renderer::new(render, &batch)?;
     let mut out = StepBuffers::new(1);
     let mut walker = Wanderer::new(1, args.seed);
-    let mut frames = Vec::with_capacity(steps);
-    for _ in 0..steps {
-        let mut frame = vec![0u8; renderer.frame_bytes()];
-        renderer.render(&batch, &mut frame)?;
-        frames.push(frame);
+    let mut frames = vec![0u8; steps * renderer.frame_bytes()];
+    for frame in frames.chunks_exact_mut(renderer.frame_bytes()) {
+        renderer.render(&batch, frame)?;
         batch.step(walker.actions(), &mut out.as_outputs())?;
     }
     let camera = &batch.config().task.camera;
     write_gif(&args.out, &frames, camera.width, camera.height, 3, 100)
         .with_context(|| format!("writing {}", args.out.display()))?;
-    eprintln!("wrote {} ({} frames)", args.out.display(), frames.len());
+    eprintln!("wrote {} ({steps} frames)", args.out.display());
     Ok(())
 }

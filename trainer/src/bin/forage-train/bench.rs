@@ -1,7 +1,7 @@
 //! `forage-train bench`: forward of a batch of 64 and a train step of a batch of 128 per
 //! model (`Trainer::minibatch_step`, the step training takes: gather, advantage
 //! normalisation, PPO loss, backward, global-norm clipping, Adam), and the split of one PPO
-//! iteration.
+//! iteration; and the observation normalisation's conversion of 64 frames per scope.
 
 use std::time::Instant;
 
@@ -11,7 +11,7 @@ use burn::tensor::backend::AutodiffBackend;
 use forage_sim::render::RenderConfig;
 use forage_sim::BatchConfig;
 use forage_train::env::InProcessEnv;
-use forage_train::model::{ModelKind, ObsNorm, PolicyConfig};
+use forage_train::model::{ModelKind, NormScope, ObsNorm, PolicyConfig};
 use forage_train::ppo::PpoConfig;
 use forage_train::train::Trainer;
 
@@ -97,6 +97,30 @@ pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
             );
         } else {
             println!("{:<16} {:>14.1} {:>16.1}", kind.name(), fwd, train);
+        }
+    }
+    // The u8 → f32 conversion of 64 frames under each normalisation scope: training does it
+    // once a decision and once a sample in every epoch.
+    let f64s = frames(64);
+    let mut out = vec![0.0f32; f64s.len()];
+    for scope in [NormScope::Running, NormScope::Frame, NormScope::Local] {
+        let norm = ObsNorm::new(true).with_scope(scope);
+        let mut convert = Vec::new();
+        for rep in 0..=args.reps {
+            let t = Instant::now();
+            norm.convert(&f64s, [h, w], &mut out);
+            if rep > 0 {
+                convert.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        let ms = median(convert);
+        if args.json {
+            println!(
+                "{}",
+                serde_json::json!({"bench": "obs-norm", "scope": scope.name(), "batch": 64, "ms": ms, "sps": 64e3 / ms})
+            );
+        } else {
+            println!("obs-norm {:<8} convert 64 frames: {ms:.2} ms", scope.name());
         }
     }
     if args.e2e {
