@@ -1,8 +1,8 @@
 //! `forage-train track1` as a real process: a small recipe in a two-minute budget runs both
 //! phases, evaluates every checkpoint, starts phase 2 from a phase-1 checkpoint, lets each
 //! phase's learning rate fall to near 0 at its deadline, passes the recipe's normalisation
-//! and GLU start to the phases and writes the report, which `track1-summary` reads back; bad
-//! recipes and budgets are refused by name.
+//! and GLU start to the phases and writes the report, which `track1-summary` reads back and
+//! whose checkpoints `average` averages; bad recipes and budgets are refused by name.
 
 mod common;
 
@@ -170,6 +170,62 @@ fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
     );
     assert!(text.contains("Score over 1 runs"), "{text}");
     assert!(!text.contains("under an older rule"), "{text}");
+
+    // `average` of phase 1's checkpoints writes one that `eval` takes; phase 1's and
+    // phase 2's models do not average, and the refusal names the file.
+    let checkpoints = |phase: &str| -> Vec<PathBuf> {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(out.join(phase).join("checkpoints"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "ckpt"))
+            .collect();
+        files.sort();
+        files
+    };
+    let average = |files: &[PathBuf]| {
+        Command::new(binary("forage-train"))
+            .arg("average")
+            .args(files)
+            .arg("--out")
+            .arg(dir.join("mean.ckpt"))
+            .output()
+            .expect("forage-train runs")
+    };
+    let averaged = average(&checkpoints("phase1"));
+    assert!(
+        averaged.status.success(),
+        "{}",
+        String::from_utf8_lossy(&averaged.stderr)
+    );
+    let eval = Command::new(binary("forage-train"))
+        .args([
+            "eval",
+            "--episodes",
+            "1",
+            "--arenas-per-condition",
+            "1",
+            "--json",
+        ])
+        .arg("--checkpoint")
+        .arg(dir.join("mean.ckpt"))
+        .output()
+        .expect("forage-train runs");
+    assert!(
+        eval.status.success(),
+        "{}",
+        String::from_utf8_lossy(&eval.stderr)
+    );
+    let mixed = [
+        checkpoints("phase1")[0].clone(),
+        checkpoints("phase2")[0].clone(),
+    ];
+    let refused = average(&mixed);
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(
+        stderr.contains(&*mixed[1].to_string_lossy()) && stderr.contains("simple-glu-norm"),
+        "{stderr}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

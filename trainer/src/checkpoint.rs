@@ -8,8 +8,9 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use burn::module::{AutodiffModule, Module};
+use burn::module::{AutodiffModule, Module, ModuleMapper, ModuleVisitor, Param};
 use burn::optim::Optimizer;
+use burn::prelude::{Backend, Tensor, TensorData};
 use burn::record::{FullPrecisionSettings, NamedMpkBytesRecorder, Recorder};
 use burn::tensor::backend::AutodiffBackend;
 use rand_pcg::Pcg64Mcg;
@@ -78,6 +79,19 @@ pub enum CheckpointError {
     /// No checkpoint in a run folder.
     #[error("no checkpoint in {0} (expected files checkpoints/step-*.ckpt)")]
     Empty(PathBuf),
+    /// Checkpoints to average that standardise frames differently.
+    #[error("{path} standardises frames by {found} statistics, the first checkpoint by {expected}: only checkpoints of one network and normalisation average")]
+    Scope {
+        /// The file.
+        path: PathBuf,
+        /// Its scope.
+        found: &'static str,
+        /// The first file's.
+        expected: &'static str,
+    },
+    /// Nothing to average.
+    #[error("no checkpoints to average (expected at least one file)")]
+    NothingToAverage,
 }
 
 /// Everything of a run that is not a tensor.
@@ -286,6 +300,84 @@ pub fn load<B: AutodiffBackend>(
     })
 }
 
+/// The uniform average of the weights of `paths` (checkpoints of one network, typically the
+/// last few of one run: the mean of its iterates, as stochastic weight averaging takes it),
+/// with the last file's metadata, normalisation statistics and optimiser state. Refused by
+/// name: no files, a file of another model or normalisation scope than the first's, and
+/// anything [`load`] refuses.
+pub fn average<B: AutodiffBackend>(
+    paths: &[PathBuf],
+    device: &B::Device,
+) -> Result<Loaded<B>, CheckpointError> {
+    let (first, rest) = paths
+        .split_first()
+        .ok_or(CheckpointError::NothingToAverage)?;
+    let mut last = load::<B>(first, None, true, device)?;
+    let mut sums = ParamValues::of(&last.model);
+    for path in rest {
+        let next = load::<B>(path, Some(&last.meta.model), true, device)?;
+        if next.meta.norm.scope != last.meta.norm.scope {
+            return Err(CheckpointError::Scope {
+                path: path.clone(),
+                found: next.meta.norm.scope.name(),
+                expected: last.meta.norm.scope.name(),
+            });
+        }
+        for (sum, values) in sums.0.iter_mut().zip(ParamValues::of(&next.model).0) {
+            for (s, v) in sum.iter_mut().zip(values) {
+                *s += v;
+            }
+        }
+        last = next;
+    }
+    let n = paths.len() as f32;
+    for sum in &mut sums.0 {
+        for s in sum.iter_mut() {
+            *s /= n;
+        }
+    }
+    let mut replace = ReplaceParams(sums.0.into_iter());
+    last.model = last.model.map(&mut replace);
+    Ok(last)
+}
+
+/// Every float parameter of a module, in the order burn visits them.
+struct ParamValues(Vec<Vec<f32>>);
+
+impl ParamValues {
+    fn of<B: Backend, M: Module<B>>(module: &M) -> Self {
+        let mut values = ParamValues(Vec::new());
+        module.visit(&mut values);
+        values
+    }
+}
+
+impl<B: Backend> ModuleVisitor<B> for ParamValues {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<B, D>>) {
+        let data = param.val().into_data().convert::<f32>();
+        self.0.push(data.to_vec().expect("f32 parameters"));
+    }
+}
+
+/// Replaces each float parameter, in visiting order, by the next values.
+struct ReplaceParams(std::vec::IntoIter<Vec<f32>>);
+
+impl<B: Backend> ModuleMapper<B> for ReplaceParams {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<B, D>>) -> Param<Tensor<B, D>> {
+        let values = self.0.next().expect("as many parameters as were visited");
+        param.map(|tensor| {
+            let trained = tensor.is_require_grad();
+            let replaced =
+                Tensor::from_data(TensorData::new(values, tensor.shape()), &tensor.device());
+            if trained {
+                replaced.require_grad()
+            } else {
+                replaced
+            }
+        })
+    }
+}
+
 /// Where checkpoint `step` of run folder `run` goes.
 pub fn path_for(run: &Path, step: u64) -> PathBuf {
     run.join("checkpoints")
@@ -350,16 +442,100 @@ mod tests {
     type B = Autodiff<NdArray>;
 
     fn trainer() -> Trainer<B> {
+        seeded(ModelKind::SimpleNorm, 5)
+    }
+
+    fn seeded(kind: ModelKind, seed: u64) -> Trainer<B> {
         let ppo = PpoConfig::new().with_buffer_size(8).with_batch_size(4);
         Trainer::new(
-            PolicyConfig::new(ModelKind::SimpleNorm),
+            PolicyConfig::new(kind),
             ppo,
             2,
             [86, 155],
-            5,
+            seed,
             &Default::default(),
         )
         .unwrap()
+    }
+
+    #[test]
+    fn an_average_is_the_mean_of_the_weights_and_mixed_files_are_refused() {
+        let dir = std::env::temp_dir().join(format!("forage-average-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let at = |name: &str| dir.join(name);
+        let (mut a, b) = (
+            seeded(ModelKind::SimpleNorm, 1),
+            seeded(ModelKind::SimpleNorm, 2),
+        );
+        a.step = 10;
+        a.save(&at("a.ckpt"), None).unwrap();
+        b.save(&at("b.ckpt"), None).unwrap();
+        let device = Default::default();
+        let mean = average::<B>(&[at("a.ckpt"), at("b.ckpt")], &device).unwrap();
+        let (va, vb) = (ParamValues::of(&a.model).0, ParamValues::of(&b.model).0);
+        let vm = ParamValues::of(&mean.model).0;
+        assert_eq!(vm.len(), va.len());
+        let mut differ = 0;
+        for ((m, a), b) in vm.iter().zip(&va).zip(&vb) {
+            for ((m, a), b) in m.iter().zip(a).zip(b) {
+                assert!(
+                    (m - (a + b) / 2.0).abs() <= 1e-6,
+                    "{m} against ({a} + {b}) / 2"
+                );
+                differ += usize::from(a != b);
+            }
+        }
+        assert!(differ > 1000, "the two seeds' weights differ ({differ})");
+        // The last file's counters and optimiser come with it; the average saves and
+        // loads as any checkpoint, its weights still trainable.
+        assert_eq!(mean.meta.step, b.step);
+        assert!(mean.optimizer.is_some());
+        save(
+            &at("mean.ckpt"),
+            &mean.meta,
+            &mean.model,
+            mean.optimizer.as_ref().unwrap(),
+        )
+        .unwrap();
+        let back = load::<B>(&at("mean.ckpt"), None, false, &device).unwrap();
+        assert_eq!(ParamValues::of(&back.model).0, vm);
+        let mut trainable = 0;
+        mean.model.visit(&mut CountTrainable(&mut trainable));
+        assert_eq!(trainable, vm.len());
+        // One file is its own average.
+        let one = average::<B>(&[at("a.ckpt")], &device).unwrap();
+        assert_eq!(ParamValues::of(&one.model).0, va);
+
+        seeded(ModelKind::SimpleGluNorm, 3)
+            .save(&at("glu.ckpt"), None)
+            .unwrap();
+        let err = average::<B>(&[at("a.ckpt"), at("glu.ckpt")], &device)
+            .err()
+            .unwrap();
+        assert!(matches!(err, CheckpointError::Model { .. }), "{err}");
+        seeded(ModelKind::SimpleNorm, 4)
+            .with_norm_scope(crate::model::NormScope::Local)
+            .unwrap()
+            .save(&at("local.ckpt"), None)
+            .unwrap();
+        let err = average::<B>(&[at("a.ckpt"), at("local.ckpt")], &device)
+            .err()
+            .unwrap();
+        assert!(err.to_string().contains("local"), "{err}");
+        assert!(matches!(
+            average::<B>(&[], &device),
+            Err(CheckpointError::NothingToAverage)
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Counts the float parameters that take gradients.
+    struct CountTrainable<'a>(&'a mut usize);
+
+    impl<Bk: Backend> ModuleVisitor<Bk> for CountTrainable<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<Bk, D>>) {
+            *self.0 += usize::from(param.val().is_require_grad());
+        }
     }
 
     fn weights(model: &Policy<B>) -> Vec<f32> {

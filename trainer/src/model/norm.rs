@@ -252,7 +252,7 @@ struct LocalScratch {
 /// mean and variance of the [`LOCAL_WINDOW`]² square around it, clipped at the border (the
 /// pixels inside the frame count): `(v - mean) / sqrt(var + FRAME_VARIANCE_FLOOR)` in [0, 1]
 /// units. The window sums come from summed-area tables of integers (exact: a frame's
-/// squares sum to under 2³² up to 255² · 66,000 pixels): for each output row the table's
+/// squares sum to under 2³² up to 66,000 pixels): for each output row the table's
 /// rows at the window's top and bottom are differenced once, then each window is two
 /// lookups; across the frame's interior columns that is a vectorised pass of shifted slices.
 pub fn standardise_locally(frame: &[u8], [h, w]: [usize; 2], out: &mut [f32]) {
@@ -289,7 +289,12 @@ pub fn standardise_locally(frame: &[u8], [h, w]: [usize; 2], out: &mut [f32]) {
         }
         let half = LOCAL_WINDOW / 2;
         let floor = FRAME_VARIANCE_FLOOR as f32 * 255.0 * 255.0;
-        let inner = half..w.saturating_sub(half).max(half);
+        // The columns whose windows the border does not clip.
+        let inner = if w >= LOCAL_WINDOW {
+            half..w - half
+        } else {
+            0..0
+        };
         for (y, (row, out_row)) in frame
             .chunks_exact(w)
             .zip(out.chunks_exact_mut(w))
@@ -297,8 +302,8 @@ pub fn standardise_locally(frame: &[u8], [h, w]: [usize; 2], out: &mut [f32]) {
         {
             let (y0, y1) = (y.saturating_sub(half), (y + half + 1).min(h));
             let rows = (y1 - y0) as u32;
-            // Column prefix sums over the window's rows: the window at x is the difference
-            // of two of them. Wrapping: the table's values may not, the differences fit.
+            // The table's rows at the window's bottom and top differenced: prefix sums along
+            // the row of the window's rows, so that a window is the difference of two.
             for (table, column) in [
                 (&*sums, &mut *column_sums),
                 (&*squares, &mut *column_squares),
@@ -308,20 +313,20 @@ pub fn standardise_locally(frame: &[u8], [h, w]: [usize; 2], out: &mut [f32]) {
                     &table[y1 * stride..][..stride],
                 );
                 for ((c, &b), &t) in column.iter_mut().zip(bottom).zip(top) {
-                    *c = b.wrapping_sub(t);
+                    *c = b - t;
                 }
             }
             let standardise = |p: u8, sum: u32, square: u32, n: u32| {
                 // n·Σp² - Σ² ≥ 0 (Cauchy-Schwarz) and under 2³² for a window of 81.
-                let spread = (n * square).wrapping_sub(sum * sum) as f32;
+                let spread = (n * square - sum * sum) as f32;
                 let centred = (n * p as u32) as f32 - sum as f32;
                 let n = n as f32;
                 centred / (spread + floor * n * n).sqrt()
             };
             // The interior columns, whose windows are all LOCAL_WINDOW wide.
-            if inner.end - inner.start > 0 && w >= LOCAL_WINDOW {
+            if !inner.is_empty() {
                 let n = rows * LOCAL_WINDOW as u32;
-                let span = inner.end - inner.start;
+                let span = inner.len();
                 let sums_right = &column_sums[inner.start + half + 1..][..span];
                 let sums_left = &column_sums[inner.start - half..][..span];
                 let squares_right = &column_squares[inner.start + half + 1..][..span];
@@ -333,14 +338,14 @@ pub fn standardise_locally(frame: &[u8], [h, w]: [usize; 2], out: &mut [f32]) {
                     .zip(squares_right)
                     .zip(squares_left)
                 {
-                    *o = standardise(p, sr.wrapping_sub(sl), qr.wrapping_sub(ql), n);
+                    *o = standardise(p, sr - sl, qr - ql, n);
                 }
             }
             // The columns at the border, whose windows it clips.
-            for x in (0..w).filter(|x| !(w >= LOCAL_WINDOW && inner.contains(x))) {
+            for x in (0..w).filter(|x| !inner.contains(x)) {
                 let (x0, x1) = (x.saturating_sub(half), (x + half + 1).min(w));
-                let sum = column_sums[x1].wrapping_sub(column_sums[x0]);
-                let square = column_squares[x1].wrapping_sub(column_squares[x0]);
+                let sum = column_sums[x1] - column_sums[x0];
+                let square = column_squares[x1] - column_squares[x0];
                 out_row[x] = standardise(row[x], sum, square, rows * (x1 - x0) as u32);
             }
         }
@@ -491,31 +496,36 @@ mod tests {
 
     #[test]
     fn a_local_window_is_the_mean_and_deviation_of_its_pixels() {
-        let [h, w] = [12, 14];
-        let frame: Vec<u8> = (0..h * w).map(|i| (i * 37 % 256) as u8).collect();
-        let mut out = vec![0.0f32; h * w];
-        ObsNorm::new(true)
-            .with_scope(NormScope::Local)
-            .convert(&frame, [h, w], &mut out);
-        // Each pixel against its window summed directly, the border clipping it.
-        let r = (LOCAL_WINDOW / 2) as i64;
-        for y in 0..h as i64 {
-            for x in 0..w as i64 {
-                let window: Vec<f64> = (y - r..=y + r)
-                    .flat_map(|wy| (x - r..=x + r).map(move |wx| (wy, wx)))
-                    .filter(|&(wy, wx)| (0..h as i64).contains(&wy) && (0..w as i64).contains(&wx))
-                    .map(|(wy, wx)| frame[wy as usize * w + wx as usize] as f64 / 255.0)
-                    .collect();
-                let n = window.len() as f64;
-                let mean = window.iter().sum::<f64>() / n;
-                let var = window.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
-                let v = frame[y as usize * w + x as usize] as f64 / 255.0;
-                let expected = (v - mean) / (var + FRAME_VARIANCE_FLOOR).sqrt();
-                let got = out[y as usize * w + x as usize] as f64;
-                assert!(
-                    (got - expected).abs() < 1e-5,
-                    "({y}, {x}): {got} against {expected}"
-                );
+        // Frames wider and taller than the window, one narrower than it, one row, and the
+        // frame the arenas render.
+        for [h, w] in [[12, 14], [12, 6], [1, 20], [86, 155]] {
+            let frame: Vec<u8> = (0..h * w).map(|i| (i * 37 % 256) as u8).collect();
+            let mut out = vec![0.0f32; h * w];
+            ObsNorm::new(true)
+                .with_scope(NormScope::Local)
+                .convert(&frame, [h, w], &mut out);
+            // Each pixel against its window summed directly, the border clipping it.
+            let r = (LOCAL_WINDOW / 2) as i64;
+            for y in 0..h as i64 {
+                for x in 0..w as i64 {
+                    let window: Vec<f64> = (y - r..=y + r)
+                        .flat_map(|wy| (x - r..=x + r).map(move |wx| (wy, wx)))
+                        .filter(|&(wy, wx)| {
+                            (0..h as i64).contains(&wy) && (0..w as i64).contains(&wx)
+                        })
+                        .map(|(wy, wx)| frame[wy as usize * w + wx as usize] as f64 / 255.0)
+                        .collect();
+                    let n = window.len() as f64;
+                    let mean = window.iter().sum::<f64>() / n;
+                    let var = window.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+                    let v = frame[y as usize * w + x as usize] as f64 / 255.0;
+                    let expected = (v - mean) / (var + FRAME_VARIANCE_FLOOR).sqrt();
+                    let got = out[y as usize * w + x as usize] as f64;
+                    assert!(
+                        (got - expected).abs() < 1e-5,
+                        "{h}×{w} at ({y}, {x}): {got} against {expected}"
+                    );
+                }
             }
         }
     }

@@ -67,6 +67,42 @@ enum Command {
     Track1Summary(Track1SummaryArgs),
     /// Learning curves of a run (success, return, curriculum distance, decisions/s) as a PNG.
     Plot(PlotArgs),
+    /// The uniform average of the weights of checkpoints of one network (e.g. a run's last
+    /// few) as a checkpoint, with the last file's counters and statistics: evaluate or export
+    /// it as any other.
+    Average(AverageArgs),
+}
+
+#[derive(clap::Args)]
+struct AverageArgs {
+    /// Checkpoint files, of one model and normalisation scope.
+    #[arg(required = true)]
+    checkpoints: Vec<PathBuf>,
+    /// The averaged checkpoint to write.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn average(args: &AverageArgs) -> Result<()> {
+    let device = Default::default();
+    let mean = forage_train::checkpoint::average::<Backend>(&args.checkpoints, &device)?;
+    let optimizer = mean
+        .optimizer
+        .as_ref()
+        .expect("average loads the optimiser");
+    forage_train::checkpoint::save(&args.out, &mean.meta, &mean.model, optimizer)?;
+    println!(
+        "{}: the mean of {} {} checkpoints (counters and statistics of {}, step {})",
+        args.out.display(),
+        args.checkpoints.len(),
+        mean.meta.model.kind.name(),
+        args.checkpoints
+            .last()
+            .expect("clap requires one")
+            .display(),
+        mean.meta.step
+    );
+    Ok(())
 }
 
 #[derive(clap::Args)]
@@ -363,6 +399,7 @@ fn main() -> Result<()> {
         Some(Command::Plot(args)) => plot(&args),
         Some(Command::Track1(args)) => track1(&args),
         Some(Command::Track1Summary(args)) => track1_summary(&args),
+        Some(Command::Average(args)) => average(&args),
         None => train(cli.train, &given),
     }
 }
