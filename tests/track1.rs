@@ -173,15 +173,7 @@ fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
 
     // `average` of phase 1's checkpoints writes one that `eval` takes; phase 1's and
     // phase 2's models do not average, and the refusal names the file.
-    let checkpoints = |phase: &str| -> Vec<PathBuf> {
-        let mut files: Vec<PathBuf> = std::fs::read_dir(out.join(phase).join("checkpoints"))
-            .unwrap()
-            .map(|e| e.unwrap().path())
-            .filter(|p| p.extension().is_some_and(|x| x == "ckpt"))
-            .collect();
-        files.sort();
-        files
-    };
+    let checkpoints = |phase: &str| forage_train::checkpoint::list(&out.join(phase));
     let average = |files: &[PathBuf]| {
         Command::new(binary("forage-train"))
             .arg("average")

@@ -312,10 +312,12 @@ pub fn average<B: AutodiffBackend>(
     let (first, rest) = paths
         .split_first()
         .ok_or(CheckpointError::NothingToAverage)?;
-    let mut last = load::<B>(first, None, true, device)?;
+    // Only the last file's optimiser state is kept, so only its is read.
+    let mut last = load::<B>(first, None, rest.is_empty(), device)?;
     let mut sums = ParamValues::of(&last.model);
-    for path in rest {
-        let next = load::<B>(path, Some(&last.meta.model), true, device)?;
+    for (i, path) in rest.iter().enumerate() {
+        let is_last = i + 1 == rest.len();
+        let next = load::<B>(path, Some(&last.meta.model), is_last, device)?;
         if next.meta.norm.scope != last.meta.norm.scope {
             return Err(CheckpointError::Scope {
                 path: path.clone(),

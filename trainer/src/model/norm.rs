@@ -233,8 +233,8 @@ pub fn pixel_stats(frame: &[u8]) -> (f64, f64) {
 
 thread_local! {
     /// Summed-area tables of the pixels and their squares, `(h + 1)·(w + 1)` each, and one
-    /// row of window-height column sums of each, kept between frames so that the conversion
-    /// allocates once per thread and frame size.
+    /// output row's prefix sums of its windows' columns for each, kept between frames so that
+    /// the conversion allocates once per thread and frame size.
     static AREA_SUMS: RefCell<LocalScratch> = RefCell::new(LocalScratch::default());
     /// A frame in [0, 1] units brought back to its 8 bits, for [`ObsNorm::convert_unit`].
     static UNIT_BYTES: RefCell<Vec<u8>> = const { RefCell::new(Vec::new()) };
