@@ -152,6 +152,9 @@ fn forage_sim() -> Command {
 
 #[test]
 fn the_command_line_refuses_bad_values_with_a_message_and_a_non_zero_exit() {
+    let look = std::env::temp_dir().join(format!("forage-look-{}.yaml", std::process::id()));
+    std::fs::write(&look, "perturbations: {contrast: {mod_high: 2}}\n").unwrap();
+    let look = look.to_str().unwrap().to_string();
     for (args, needle) in [
         (vec!["bench", "--envs", "0"], "arena count 0"),
         (vec!["bench", "--envs", "5000"], "arena count 5000"),
@@ -175,6 +178,20 @@ fn the_command_line_refuses_bad_values_with_a_message_and_a_non_zero_exit() {
             vec!["snapshot", "--renderer", "gpu", "--out", "x.png"],
             "invalid value 'gpu' for '--renderer",
         ),
+        (
+            vec!["--look", look.as_str(), "snapshot", "--out", "x.png"],
+            "perturbations.contrast.mod_high: 2 is out of range: expected a value in [0, 1]",
+        ),
+        (
+            vec![
+                "--look",
+                "/nonexistent/look.yaml",
+                "snapshot",
+                "--out",
+                "x.png",
+            ],
+            "reading /nonexistent/look.yaml",
+        ),
     ] {
         let output = forage_sim().args(&args).output().expect("forage-sim runs");
         assert!(!output.status.success(), "{args:?} succeeded");
@@ -187,6 +204,7 @@ fn the_command_line_refuses_bad_values_with_a_message_and_a_non_zero_exit() {
             String::from_utf8_lossy(&output.stdout)
         );
     }
+    let _ = std::fs::remove_file(&look);
 }
 
 #[test]

@@ -149,5 +149,34 @@ fn scores_every_condition_reproducibly_and_ranks_a_runs_checkpoints() {
     let file = run.join("checkpoints/step-0000000064.ckpt");
     let output = eval(&["--all-checkpoints", "--episodes", "1"], &file);
     assert!(String::from_utf8_lossy(&output.stderr).contains("needs a run folder"));
+
+    // --look: the contrast arenas drawn without their modulation are other frames, so the
+    // same seed's episodes go otherwise (the same look twice goes the same way); the JSON
+    // names the file; a key the settings lack is refused by its dotted name.
+    let flat = run.join("flat-contrast.yaml");
+    std::fs::write(&flat, "strength: {contrast: 0}\n").unwrap();
+    let flat = flat.to_str().unwrap();
+    let contrast = ["--json", "--episodes", "3", "--conditions", "contrast"];
+    let row = |look: Option<&str>| {
+        let args = [&contrast[..], &look.map_or(vec![], |f| vec!["--look", f])].concat();
+        json_lines(&eval(&args, &run)).remove(0)
+    };
+    let (default, changed) = (row(None), row(Some(flat)));
+    assert_ne!(
+        default["conditions"], changed["conditions"],
+        "--look left the frames as they were"
+    );
+    assert_eq!(changed, row(Some(flat)), "one look, one seed, two reports");
+    assert_eq!(changed["look_file"], flat);
+    assert!(default.get("look_file").is_none());
+    let typo = run.join("typo.yaml");
+    std::fs::write(&typo, "perturbations: {contrast: {mod_lo: 0.7}}\n").unwrap();
+    let output = eval(&["--look", typo.to_str().unwrap()], &run);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        !output.status.success()
+            && stderr.contains("perturbations.contrast.mod_lo is not a render setting"),
+        "{stderr}"
+    );
     let _ = std::fs::remove_dir_all(&run);
 }

@@ -21,6 +21,7 @@ mod cpu;
 mod error;
 mod gpu;
 mod grass;
+mod look_file;
 mod math;
 mod prepare;
 mod terrain;
@@ -35,6 +36,7 @@ pub use config::{
 };
 pub use error::RenderError;
 pub use gpu::{list_adapters, quiet_headless_mesa, AdapterSummary, BackendChoice, GpuContext};
+pub use look_file::LookFileError;
 
 /// The renderer `auto` resolves to, and why.
 #[derive(Clone, Debug, Serialize)]

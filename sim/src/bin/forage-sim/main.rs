@@ -36,6 +36,11 @@ struct Cli {
     /// first look: white fog, contrast that inverts and all but erases the image).
     #[arg(long, global = true, value_enum, default_value_t = PerturbationProfile::Calibrated)]
     perturbation_profile: PerturbationProfile,
+    /// A YAML (or JSON) file of render settings that replace the profile's, only the keys it
+    /// names: e.g. `perturbations: {contrast: {mod_low: 0.75}}` or `strength: {contrast:
+    /// 0.5}` (see `forage-train eval --look`).
+    #[arg(long, global = true)]
+    look: Option<std::path::PathBuf>,
     #[command(subcommand)]
     command: Option<Command>,
     #[command(flatten)]
@@ -178,11 +183,16 @@ fn main() -> Result<()> {
         }
         None => RenderConfig::default().threads,
     };
-    let base = RenderConfig {
+    let mut base = RenderConfig {
         threads,
         perturbations: PerturbationLook::of(cli.perturbation_profile),
         ..RenderConfig::default()
     };
+    if let Some(look) = &cli.look {
+        base = base
+            .with_overrides_from(look)
+            .with_context(|| format!("--look {}", look.display()))?;
+    }
     let render = |renderer: RendererChoice, backend: BackendChoice| RenderConfig {
         renderer,
         backend,

@@ -65,6 +65,11 @@ pub struct EvalArgs {
     /// first look, for reproducing earlier tables).
     #[arg(long, value_enum, default_value_t = PerturbationProfile::Calibrated)]
     perturbation_profile: PerturbationProfile,
+    /// A YAML (or JSON) file of render settings that replace the profile's, only the keys it
+    /// names: e.g. `perturbations: {contrast: {mod_low: 0.75}}` or `strength: {contrast:
+    /// 0.5}`, to sweep one perturbation's parameter (a robustness curve) without a rebuild.
+    #[arg(long)]
+    look: Option<PathBuf>,
     /// Keep this many failed episodes per condition as pictures in --record-dir: a GIF, a
     /// PNG sheet of every frame and a CSV of the actions each (the first to end).
     #[arg(
@@ -103,16 +108,14 @@ fn one<B: AutodiffBackend>(path: &Path, config: &EvalConfig) -> Result<(u64, Eva
     Ok((meta.step, report))
 }
 
-fn json_line(
-    path: &Path,
-    step: u64,
-    report: &EvalReport,
-    profile: PerturbationProfile,
-) -> Result<String> {
+fn json_line(path: &Path, step: u64, report: &EvalReport, args: &EvalArgs) -> Result<String> {
     let mut value = serde_json::to_value(report)?;
     value["checkpoint"] = path.display().to_string().into();
     value["step"] = step.into();
-    value["perturbation_profile"] = profile.name().into();
+    value["perturbation_profile"] = args.perturbation_profile.name().into();
+    if let Some(look) = &args.look {
+        value["look_file"] = look.display().to_string().into();
+    }
     Ok(serde_json::to_string(&value)?)
 }
 
@@ -127,6 +130,17 @@ fn rank_score(report: &EvalReport, by: RankBy) -> Result<f64> {
 }
 
 pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
+    let mut render = RenderConfig {
+        renderer: args.renderer,
+        backend: args.backend,
+        perturbations: PerturbationLook::of(args.perturbation_profile),
+        ..RenderConfig::default()
+    };
+    if let Some(look) = &args.look {
+        render = render
+            .with_overrides_from(look)
+            .with_context(|| format!("--look {}", look.display()))?;
+    }
     let config = EvalConfig {
         episodes: args.episodes,
         conditions: conditions(&args.conditions)?,
@@ -134,12 +148,7 @@ pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
         distance: args.distance,
         seed: args.seed,
         actions: args.actions,
-        render: RenderConfig {
-            renderer: args.renderer,
-            backend: args.backend,
-            perturbations: PerturbationLook::of(args.perturbation_profile),
-            ..RenderConfig::default()
-        },
+        render,
         record_failures: args.record_failures,
     };
     if args.rank_by == RankBy::Training && config.conditions.iter().all(|c| c.is_held_out()) {
@@ -169,10 +178,7 @@ pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
         let (step, report) = one::<B>(path, &config)?;
         let score = rank_score(&report, args.rank_by)?;
         if args.json {
-            println!(
-                "{}",
-                json_line(path, step, &report, args.perturbation_profile)?
-            );
+            println!("{}", json_line(path, step, &report, args)?);
         } else if args.all_checkpoints {
             println!(
                 "step {step:>9}  {}  ({:.0} s)",
@@ -182,13 +188,16 @@ pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
         } else {
             println!(
                 "{} (step {step}), d = {}, {} episodes per condition, {} actions, seed {}, {} \
-                 perturbations:",
+                 perturbations{}:",
                 path.display(),
                 config.distance,
                 report.conditions.first().map_or(0, |c| c.episodes),
                 config.actions.name(),
                 config.seed,
-                args.perturbation_profile.name()
+                args.perturbation_profile.name(),
+                args.look
+                    .as_ref()
+                    .map_or(String::new(), |f| format!(" as changed by {}", f.display()))
             );
             print!("{}", report.table());
         }

@@ -1,0 +1,311 @@
+//! Render settings changed from a file (`--look FILE` of `forage-sim` and `forage-train
+//! eval`): a YAML (or JSON) document naming only the [`RenderConfig`] keys to change, so that
+//! a perturbation's parameter can be swept, and a robustness curve drawn, without a rebuild:
+//!
+//! ```yaml
+//! perturbations:
+//!   contrast: {mod_low: 0.75, keep_ground: true}
+//! strength: {contrast: 0.5}
+//! ```
+//!
+//! Keys the settings do not have, values of the wrong type and values out of range are
+//! refused by their dotted name, so a typo never leaves a sweep measuring the default.
+
+use std::path::{Path, PathBuf};
+
+use serde_yaml_ng::{Mapping, Value};
+
+use super::config::RenderConfig;
+
+/// Why a look file was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum LookFileError {
+    /// The file could not be read.
+    #[error("reading {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the system said.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Not YAML, or not a mapping of settings.
+    #[error("{0}")]
+    Document(String),
+    /// A key the render settings do not have.
+    #[error("{key} is not a render setting: expected one of {expected}")]
+    UnknownKey {
+        /// Its dotted path.
+        key: String,
+        /// The keys its mapping has.
+        expected: String,
+    },
+    /// A value of the wrong type, or out of range.
+    #[error("{key}: {why}")]
+    Value {
+        /// Its dotted path.
+        key: String,
+        /// What it holds and what it may hold.
+        why: String,
+    },
+}
+
+impl RenderConfig {
+    /// These settings with the keys `document` gives replaced and every other kept; an
+    /// empty document changes nothing. The renderer and adapter choices are not settings a
+    /// file can give (they stay as they are).
+    pub fn with_overrides(&self, document: &str) -> Result<RenderConfig, LookFileError> {
+        let overrides: Value = serde_yaml_ng::from_str(document)
+            .map_err(|e| LookFileError::Document(format!("not YAML: {e}")))?;
+        let overrides = match overrides {
+            Value::Null => return Ok(self.clone()),
+            Value::Mapping(m) => m,
+            other => {
+                return Err(LookFileError::Document(format!(
+                    "expected a mapping of render settings (e.g. `strength: {{contrast: 0.5}}`), \
+                     got {}",
+                    kind(&other)
+                )))
+            }
+        };
+        let mut merged = serde_yaml_ng::to_value(self)
+            .map_err(|e| LookFileError::Document(format!("the settings themselves: {e}")))?;
+        let Value::Mapping(base) = &mut merged else {
+            unreachable!("RenderConfig serialises as a mapping");
+        };
+        merge(base, overrides, "")?;
+        let mut config: RenderConfig =
+            serde_path_to_error::deserialize(merged).map_err(|e| LookFileError::Value {
+                key: e.path().to_string(),
+                why: e.inner().to_string(),
+            })?;
+        config.renderer = self.renderer;
+        config.backend = self.backend;
+        config.check_ranges()?;
+        Ok(config)
+    }
+
+    /// [`Self::with_overrides`] of the file at `path`.
+    pub fn with_overrides_from(&self, path: &Path) -> Result<RenderConfig, LookFileError> {
+        let text = std::fs::read_to_string(path).map_err(|source| LookFileError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        self.with_overrides(&text)
+    }
+
+    /// Every value a file can give is finite and within what the renderer draws sensibly.
+    fn check_ranges(&self) -> Result<(), LookFileError> {
+        let (p, s) = (&self.perturbations, &self.strength);
+        let unit = [
+            ("strength.fog", s.fog),
+            ("strength.clutter", s.clutter),
+            ("strength.contrast", s.contrast),
+            ("strength.rdk", s.rdk),
+            ("perturbations.fog.grey", p.fog.grey),
+            ("perturbations.contrast.mod_low", p.contrast.mod_low),
+            ("perturbations.contrast.mod_high", p.contrast.mod_high),
+            ("perturbations.rdk.coherence", p.rdk.coherence),
+            ("perturbations.rdk.density", p.rdk.density),
+        ];
+        for (key, v) in unit {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(out_of_range(key, v, "a value in [0, 1]"));
+            }
+        }
+        let non_negative = [
+            ("perturbations.fog.density", p.fog.density),
+            ("perturbations.fog.puff_frequency", p.fog.puff_frequency),
+            (
+                "perturbations.contrast.frames_per_second",
+                p.contrast.frames_per_second,
+            ),
+            ("sun_intensity", self.sun_intensity),
+            ("ambient", self.ambient),
+            ("tree_view_distance", self.tree_view_distance),
+        ];
+        for (key, v) in non_negative {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(out_of_range(key, v, "a finite value ≥ 0"));
+            }
+        }
+        for (i, v) in p.contrast.cell_px.iter().enumerate() {
+            if !(*v > 0.0 && v.is_finite()) {
+                let key = format!("perturbations.contrast.cell_px[{i}]");
+                return Err(out_of_range(&key, *v, "a finite width > 0 pixels"));
+            }
+        }
+        let vectors = [
+            ("perturbations.fog.centre", p.fog.centre),
+            ("perturbations.fog.half_extents", p.fog.half_extents),
+            ("sun_direction", self.sun_direction),
+        ];
+        for (key, v) in vectors {
+            if !v.is_finite() {
+                return Err(out_of_range(key, f32::NAN, "finite components"));
+            }
+        }
+        if p.contrast.mod_low > p.contrast.mod_high {
+            return Err(LookFileError::Value {
+                key: "perturbations.contrast.mod_low".into(),
+                why: format!(
+                    "{} is above mod_high {}: expected mod_low ≤ mod_high",
+                    p.contrast.mod_low, p.contrast.mod_high
+                ),
+            });
+        }
+        Ok(())
+    }
+}
+
+fn out_of_range(key: &str, value: f32, expected: &str) -> LookFileError {
+    LookFileError::Value {
+        key: key.into(),
+        why: format!("{value} is out of range: expected {expected}"),
+    }
+}
+
+/// `overrides` written over `base`, mapping by mapping; a key `base` lacks is refused.
+fn merge(base: &mut Mapping, overrides: Mapping, prefix: &str) -> Result<(), LookFileError> {
+    for (key, value) in overrides {
+        let name = match &key {
+            Value::String(s) => s.clone(),
+            other => {
+                return Err(LookFileError::Document(format!(
+                    "{}: keys are names, got {}",
+                    if prefix.is_empty() { "(top)" } else { prefix },
+                    kind(other)
+                )))
+            }
+        };
+        let path = if prefix.is_empty() {
+            name.clone()
+        } else {
+            format!("{prefix}.{name}")
+        };
+        let Some(slot) = base.get_mut(&key) else {
+            let expected = base
+                .keys()
+                .filter_map(Value::as_str)
+                .collect::<Vec<_>>()
+                .join(", ");
+            return Err(LookFileError::UnknownKey {
+                key: path,
+                expected,
+            });
+        };
+        match (slot, value) {
+            (Value::Mapping(inner), Value::Mapping(value)) => merge(inner, value, &path)?,
+            (slot @ Value::Mapping(_), value) => {
+                return Err(LookFileError::Value {
+                    key: path,
+                    why: format!(
+                        "expected a mapping of its keys ({}), got {}",
+                        slot.as_mapping()
+                            .into_iter()
+                            .flat_map(|m| m.keys().filter_map(Value::as_str))
+                            .collect::<Vec<_>>()
+                            .join(", "),
+                        kind(&value)
+                    ),
+                })
+            }
+            (slot, value) => *slot = value,
+        }
+    }
+    Ok(())
+}
+
+fn kind(value: &Value) -> &'static str {
+    match value {
+        Value::Null => "nothing",
+        Value::Bool(_) => "a boolean",
+        Value::Number(_) => "a number",
+        Value::String(_) => "a string",
+        Value::Sequence(_) => "a list",
+        Value::Mapping(_) => "a mapping",
+        Value::Tagged(_) => "a tagged value",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::{PerturbationLook, PerturbationProfile, RendererChoice};
+
+    #[test]
+    fn a_document_changes_only_the_keys_it_names() {
+        let base = RenderConfig {
+            renderer: RendererChoice::Cpu,
+            perturbations: PerturbationLook::of(PerturbationProfile::Harsh),
+            ..RenderConfig::default()
+        };
+        let changed = base
+            .with_overrides(
+                "perturbations:\n  contrast: {mod_low: 0.75, keep_ground: false}\n\
+                 strength: {contrast: 0.5}\n",
+            )
+            .unwrap();
+        let mut expected = base.clone();
+        expected.perturbations.contrast.mod_low = 0.75;
+        expected.perturbations.contrast.keep_ground = false;
+        expected.strength.contrast = 0.5;
+        assert_eq!(changed, expected);
+        // The harsh profile's other contrast values stay (the base, not the defaults).
+        assert_eq!(changed.perturbations.contrast.cell_px, [6.0, 6.0]);
+        assert_eq!(changed.renderer, RendererChoice::Cpu);
+        // JSON is YAML; vectors are lists.
+        let json = base
+            .with_overrides(r#"{"perturbations": {"fog": {"centre": [1, 2, 3]}}}"#)
+            .unwrap();
+        assert_eq!(json.perturbations.fog.centre.to_array(), [1.0, 2.0, 3.0]);
+        assert_eq!(base.with_overrides("").unwrap(), base);
+        assert_eq!(base.with_overrides("# nothing\n").unwrap(), base);
+    }
+
+    #[test]
+    fn bad_documents_are_refused_by_name() {
+        let base = RenderConfig::default();
+        let err = |doc: &str| base.with_overrides(doc).unwrap_err().to_string();
+        let typo = err("perturbations:\n  contrast: {mod_lo: 0.7}\n");
+        assert!(
+            typo.starts_with("perturbations.contrast.mod_lo is not a render setting")
+                && typo.contains("mod_low"),
+            "{typo}"
+        );
+        let top = err("strenght: {contrast: 0.5}");
+        assert!(
+            top.contains("strenght is not") && top.contains("strength"),
+            "{top}"
+        );
+        let wrong_type = err("strength: {contrast: half}");
+        assert!(wrong_type.starts_with("strength.contrast:"), "{wrong_type}");
+        let flat = err("perturbations: 3");
+        assert!(
+            flat.starts_with("perturbations: expected a mapping"),
+            "{flat}"
+        );
+        let range = err("perturbations: {contrast: {mod_high: 1.5}}");
+        assert!(
+            range.starts_with("perturbations.contrast.mod_high: 1.5 is out of range"),
+            "{range}"
+        );
+        let order = err("perturbations: {contrast: {mod_low: 0.9, mod_high: 0.8}}");
+        assert!(order.contains("expected mod_low ≤ mod_high"), "{order}");
+        let cell = err("perturbations: {contrast: {cell_px: [0, 4]}}");
+        assert!(
+            cell.starts_with("perturbations.contrast.cell_px[0]"),
+            "{cell}"
+        );
+        assert!(err("[1, 2]").starts_with("expected a mapping"));
+        assert!(err("a: [").starts_with("not YAML"));
+        let missing = base
+            .with_overrides_from(Path::new("/nonexistent/look.yaml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            missing.starts_with("reading /nonexistent/look.yaml"),
+            "{missing}"
+        );
+    }
+}
