@@ -168,6 +168,8 @@ fn scores_every_condition_reproducibly_and_ranks_a_runs_checkpoints() {
     );
     assert_eq!(changed, row(Some(flat)), "one look, one seed, two reports");
     assert_eq!(changed["look_file"], flat);
+    assert_eq!(changed["look"]["strength"]["contrast"], 0.0);
+    assert_eq!(changed["look"]["perturbations"]["contrast"]["mod_low"], 0.5);
     assert!(default.get("look_file").is_none());
     let typo = run.join("typo.yaml");
     std::fs::write(&typo, "perturbations: {contrast: {mod_lo: 0.7}}\n").unwrap();

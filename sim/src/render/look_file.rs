@@ -68,6 +68,17 @@ impl RenderConfig {
                 )))
             }
         };
+        for key in ["threads", "prepare_threads"] {
+            if overrides.contains_key(key) {
+                return Err(LookFileError::Value {
+                    key: key.into(),
+                    why: "the renderer's thread budget is the command line's (--render-threads), \
+                          not a look's"
+                        .into(),
+                });
+            }
+        }
+        let sets_sun = overrides.contains_key("sun_direction");
         let mut merged = serde_yaml_ng::to_value(self)
             .map_err(|e| LookFileError::Document(format!("the settings themselves: {e}")))?;
         let Value::Mapping(base) = &mut merged else {
@@ -82,6 +93,11 @@ impl RenderConfig {
         config.renderer = self.renderer;
         config.backend = self.backend;
         config.check_ranges()?;
+        // The renderers take the sun's direction as a unit vector (one the file does not
+        // set stays as it is, bit for bit).
+        if sets_sun {
+            config.sun_direction = config.sun_direction.normalize();
+        }
         Ok(config)
     }
 
@@ -129,6 +145,10 @@ impl RenderConfig {
                 return Err(out_of_range(key, v, "a finite value ≥ 0"));
             }
         }
+        if !p.fog.drift.is_finite() {
+            let why = "a finite speed (either sign)";
+            return Err(out_of_range("perturbations.fog.drift", p.fog.drift, why));
+        }
         for (i, v) in p.contrast.cell_px.iter().enumerate() {
             if !(*v > 0.0 && v.is_finite()) {
                 let key = format!("perturbations.contrast.cell_px[{i}]");
@@ -142,14 +162,27 @@ impl RenderConfig {
         ];
         for (key, v) in vectors {
             if !v.is_finite() {
-                return Err(out_of_range(key, f32::NAN, "finite components"));
+                return Err(LookFileError::Value {
+                    key: key.into(),
+                    why: format!(
+                        "{:?} is out of range: expected finite components",
+                        v.to_array()
+                    ),
+                });
             }
+        }
+        if self.sun_direction.length() < 1e-6 {
+            return Err(LookFileError::Value {
+                key: "sun_direction".into(),
+                why: "[0, 0, 0] has no direction: expected a non-zero vector (it is normalised)"
+                    .into(),
+            });
         }
         if p.contrast.mod_low > p.contrast.mod_high {
             return Err(LookFileError::Value {
-                key: "perturbations.contrast.mod_low".into(),
+                key: "perturbations.contrast".into(),
                 why: format!(
-                    "{} is above mod_high {}: expected mod_low ≤ mod_high",
+                    "mod_low {} is above mod_high {}: expected mod_low ≤ mod_high",
                     p.contrast.mod_low, p.contrast.mod_high
                 ),
             });
@@ -259,6 +292,9 @@ mod tests {
             .with_overrides(r#"{"perturbations": {"fog": {"centre": [1, 2, 3]}}}"#)
             .unwrap();
         assert_eq!(json.perturbations.fog.centre.to_array(), [1.0, 2.0, 3.0]);
+        // A sun's direction is made a unit vector, as the renderers take it.
+        let sun = base.with_overrides("sun_direction: [0, 2, 0]").unwrap();
+        assert_eq!(sun.sun_direction.to_array(), [0.0, 1.0, 0.0]);
         assert_eq!(base.with_overrides("").unwrap(), base);
         assert_eq!(base.with_overrides("# nothing\n").unwrap(), base);
     }
@@ -290,8 +326,27 @@ mod tests {
             range.starts_with("perturbations.contrast.mod_high: 1.5 is out of range"),
             "{range}"
         );
-        let order = err("perturbations: {contrast: {mod_low: 0.9, mod_high: 0.8}}");
-        assert!(order.contains("expected mod_low ≤ mod_high"), "{order}");
+        let order = err("perturbations: {contrast: {mod_high: 0.4}}");
+        assert!(
+            order.starts_with("perturbations.contrast: mod_low 0.5 is above mod_high 0.4"),
+            "{order}"
+        );
+        let drift = err("perturbations: {fog: {drift: .nan}}");
+        assert!(drift.starts_with("perturbations.fog.drift: NaN"), "{drift}");
+        let sun = err("sun_direction: [0, 0, 0]");
+        assert!(
+            sun.starts_with("sun_direction: [0, 0, 0] has no direction"),
+            "{sun}"
+        );
+        let far = err("perturbations: {fog: {centre: [1, .inf, 0]}}");
+        assert!(
+            far.starts_with("perturbations.fog.centre: [1.0, inf, 0.0]"),
+            "{far}"
+        );
+        for key in ["threads", "prepare_threads"] {
+            let threads = err(&format!("{key}: 3"));
+            assert!(threads.contains("--render-threads"), "{threads}");
+        }
         let cell = err("perturbations: {contrast: {cell_px: [0, 4]}}");
         assert!(
             cell.starts_with("perturbations.contrast.cell_px[0]"),

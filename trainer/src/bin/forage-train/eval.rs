@@ -108,13 +108,24 @@ fn one<B: AutodiffBackend>(path: &Path, config: &EvalConfig) -> Result<(u64, Eva
     Ok((meta.step, report))
 }
 
-fn json_line(path: &Path, step: u64, report: &EvalReport, args: &EvalArgs) -> Result<String> {
+fn json_line(
+    path: &Path,
+    step: u64,
+    report: &EvalReport,
+    args: &EvalArgs,
+    render: &RenderConfig,
+) -> Result<String> {
     let mut value = serde_json::to_value(report)?;
     value["checkpoint"] = path.display().to_string().into();
     value["step"] = step.into();
     value["perturbation_profile"] = args.perturbation_profile.name().into();
     if let Some(look) = &args.look {
+        // The settings themselves, so that rows of a sweep that rewrote one file differ.
         value["look_file"] = look.display().to_string().into();
+        value["look"] = serde_json::json!({
+            "perturbations": render.perturbations,
+            "strength": render.strength,
+        });
     }
     Ok(serde_json::to_string(&value)?)
 }
@@ -178,7 +189,7 @@ pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
         let (step, report) = one::<B>(path, &config)?;
         let score = rank_score(&report, args.rank_by)?;
         if args.json {
-            println!("{}", json_line(path, step, &report, args)?);
+            println!("{}", json_line(path, step, &report, args, &config.render)?);
         } else if args.all_checkpoints {
             println!(
                 "step {step:>9}  {}  ({:.0} s)",
