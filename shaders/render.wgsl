@@ -50,9 +50,11 @@ struct Globals {
     // contrast's noise cell width and height in pixels
     contrast_cell: vec2<f32>,
     contrast_frames_per_second: f32,
-    _pad3: f32,
-    _pad4: f32,
-    _pad5: f32,
+    distance_fog_start: f32,
+    distance_fog_end: f32,
+    distance_fog_grey: f32,
+    // the target's colour, smoothness, reflected grey, unused
+    target_material: vec4<f32>,
 };
 
 struct Arena {
@@ -161,6 +163,46 @@ struct Hit {
     t: f32,
     grey: f32,
 };
+
+// The scene's linear distance fog at view depth t (the forward component of `dir` is 1, so
+// t is the depth); the sky (t at the far plane) is not fogged.
+fn distance_fog(grey: f32, t: f32) -> f32 {
+    if t >= globals.far {
+        return grey;
+    }
+    let keep = clamp((globals.distance_fog_end - t) / (globals.distance_fog_end - globals.distance_fog_start), 0.0, 1.0);
+    return mix(globals.distance_fog_grey, grey, keep);
+}
+
+fn pow5(x: f32) -> f32 {
+    let x2 = x * x;
+    return x2 * x2 * x;
+}
+
+// The target's metal (Unity's Standard BRDF, metallic 1, gamma space, glossy reflections
+// off): the reflected environment through Schlick's Fresnel, plus the sun's GGX highlight.
+// `n` the unit normal, `v` the unit direction towards the eye.
+fn metal(n: vec3<f32>, v: vec3<f32>) -> f32 {
+    let f0 = globals.target_material.x;
+    let smoothness = globals.target_material.y;
+    let perceptual = 1.0 - smoothness;
+    let r = perceptual * perceptual;
+    let nv = clamp(dot(n, v), 0.0, 1.0);
+    let nl = clamp(dot(n, globals.sun), 0.0, 1.0);
+    let h = normalize(globals.sun + v);
+    let nh = clamp(dot(n, h), 0.0, 1.0);
+    let lh = clamp(dot(globals.sun, h), 0.0, 1.0);
+    let visibility = 0.5 / (nl * (nv * (1.0 - r) + r) + nv * (nl * (1.0 - r) + r) + 1e-5);
+    let r2 = r * r;
+    let d = nh * nh * (r2 - 1.0) + 1.0;
+    let ggx = 0.31830988 * r2 / (d * d + 1e-7);
+    let specular = sqrt(max(visibility * ggx * 3.14159265, 1e-4)) * nl;
+    let fresnel = f0 + (1.0 - f0) * pow5(1.0 - lh);
+    let grazing = clamp(smoothness + 1.0, 0.0, 1.0);
+    let reduction = 1.0 - 0.28 * r * perceptual;
+    let reflected = reduction * globals.target_material.z * mix(f0, grazing, pow5(1.0 - nv));
+    return globals.sun_intensity * specular * fresnel + reflected;
+}
 
 fn sky(dir: vec3<f32>) -> f32 {
     let up = dir.y / length(dir);
@@ -320,13 +362,13 @@ fn pixel(a: u32, within: u32) -> f32 {
     let tt = sphere_t(eye, dir, arena.target_centre, arena.target_radius);
     if tt < hit.t {
         let n = normalize(eye + dir * tt - arena.target_centre);
-        hit = Hit(tt, 0.8 * lambert(n));
+        hit = Hit(tt, metal(n, -normalize(dir)));
     }
     if condition == CLUTTER {
         hit = clutter_hit(eye, dir, a, hit);
     }
 
-    var grey = hit.grey;
+    var grey = distance_fog(hit.grey, hit.t);
     if condition == FOG {
         grey = fog(eye, dir, hit.t, grey, seconds);
     } else if condition == CONTRAST {

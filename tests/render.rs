@@ -5,8 +5,8 @@ mod common;
 
 use common::batch;
 use forage_sim::render::{
-    PerturbationLook, PerturbationProfile, PerturbationStrength, RenderConfig, RenderError,
-    Renderer, RendererChoice,
+    DistanceFog, PerturbationLook, PerturbationProfile, PerturbationStrength, RenderConfig,
+    RenderError, Renderer, RendererChoice, TargetMaterial,
 };
 use forage_sim::{
     ArenaBatch, BatchConfig, Condition, ConditionSchedule, CurriculumMode, StepBuffers,
@@ -403,10 +403,11 @@ fn clutter_blobs_float_between_start_and_target_and_scale_with_strength(r: Rende
     );
 }
 
-/// The harsh profile is forage's first look, byte for byte: the CPU renderer's frames of a
-/// mixed batch hash (FNV-1a) to what the renderer gave before the perturbations were
-/// calibrated (commit 79b91b4; `render_frames CONDITION 5 1 harsh` gives that commit's
-/// hashes for all five conditions too).
+/// The harsh profile is forage's first look's perturbations, byte for byte: the CPU
+/// renderer's frames of a mixed batch hash (FNV-1a) to what the renderer gave when the
+/// scene took the build's distance fog, walls and metal target (2026-12-17; before that,
+/// over the first scene, the hash was d3f883f27f71ad67, the frames of commit 79b91b4, from
+/// before the perturbations were calibrated).
 #[test]
 fn the_harsh_profile_draws_the_first_look_byte_for_byte() {
     let mut b = batch(BatchConfig {
@@ -430,7 +431,7 @@ fn the_harsh_profile_draws_the_first_look_byte_for_byte() {
         with_profile(RendererChoice::Cpu, PerturbationProfile::Harsh),
     );
     let calibrated = render(&b, on(RendererChoice::Cpu));
-    assert_eq!(format!("{:016x}", fnv(&harsh)), "d3f883f27f71ad67");
+    assert_eq!(format!("{:016x}", fnv(&harsh)), "f927789734c5360a");
     assert_ne!(fnv(&harsh), fnv(&calibrated), "the profiles draw alike");
 }
 
@@ -799,6 +800,94 @@ fn the_cpu_renderer_gives_the_same_bytes_on_1_2_and_3_threads() {
     assert!(frames[0] == frames[2], "1 and 3 threads differ");
 }
 
+fn the_far_landscape_fades_into_the_fog_grey_and_the_walls_hide_the_sky(r: RendererChoice) {
+    // No trees: ground, hills and walls, looking out from the start in four directions away
+    // from the target (which lies within 27 degrees of +x).
+    let looking_out = |config: RenderConfig| {
+        let mut batch_config = BatchConfig {
+            num_arenas: 4,
+            seed: 5,
+            ..BatchConfig::default()
+        };
+        batch_config.scene.tree_count = 0;
+        let mut b = batch(batch_config);
+        for (i, yaw) in [1.6f32, 3.1, -1.6, 2.4].into_iter().enumerate() {
+            b.place_agent(i, 0.0, 0.0, yaw);
+        }
+        render(&b, config)
+    };
+    let fogged = looking_out(on(r));
+    let clear = looking_out(RenderConfig {
+        distance_fog: DistanceFog {
+            start: 5000.0,
+            end: 5001.0,
+            ..DistanceFog::default()
+        },
+        ..on(r)
+    });
+    let early = looking_out(RenderConfig {
+        distance_fog: DistanceFog {
+            start: 5.0,
+            ..DistanceFog::default()
+        },
+        ..on(r)
+    });
+    let fog_grey = (DistanceFog::default().grey * 255.0).round() as i32;
+    for i in 0..4 {
+        let (f, c, e) = (frame(&fogged, i), frame(&clear, i), frame(&early, i));
+        // Above the horizon: the walls, 1,460 units out and 700 high, beyond the fog's end.
+        for row in [0, 20, 38] {
+            for col in [0, 77, 154] {
+                assert_eq!(px(f, col, row), fog_grey, "arena {i}, row {row}, col {col}");
+            }
+        }
+        // Without the fog the walls' own shading shows, and they still hide the sky.
+        assert_ne!(px(c, 77, 0), fog_grey, "arena {i}: the fog is off, yet");
+        assert_eq!(px(c, 77, 0), px(c, 77, 38), "arena {i}: sky above the wall");
+        // The clearing's ground, 2 to 3 units away, is untouched by the fog.
+        assert_eq!(&f[75 * W..], &c[75 * W..], "arena {i}: near ground fogged");
+        // The ground just below the horizon (hills tens of units out) lies before the fog
+        // starts; with the fog starting at 5 units it moves towards the fog's grey.
+        let (g, unfogged) = (px(e, 77, 43), px(c, 77, 43));
+        assert_eq!(
+            px(f, 77, 43),
+            unfogged,
+            "arena {i}: ground before the fog fogged"
+        );
+        assert!(
+            (g - fog_grey).abs() < (unfogged - fog_grey).abs(),
+            "arena {i}: far ground {g} with the fog from 5 units, {unfogged} without"
+        );
+    }
+}
+
+fn the_target_is_a_dark_metal_against_the_light_distance(r: RendererChoice) {
+    // Facing the target 5 units out (the evaluation's distance): its pixels are darker than the
+    // fog grey behind it on average (a metal reflecting a grey sky at half strength), and a
+    // smoother, brighter material changes them.
+    let (_, frames, a, other) = posed_pair(on(r), Condition::Normal, 5.0);
+    let (mask, _) = target_pixels(&frames, a, other);
+    assert!(mask.len() > 100, "target of {} pixels", mask.len());
+    let fa = frame(&frames, a);
+    let mean = mask.iter().map(|&(c, r)| px(fa, c, r)).sum::<i32>() / mask.len() as i32;
+    let fog_grey = (DistanceFog::default().grey * 255.0).round() as i32;
+    assert!(mean < fog_grey - 60, "the target's mean grey {mean}");
+    let shiny = RenderConfig {
+        target: TargetMaterial {
+            grey: 0.9,
+            ..TargetMaterial::default()
+        },
+        ..on(r)
+    };
+    let (_, brighter, _, _) = posed_pair(shiny, Condition::Normal, 5.0);
+    let fb = frame(&brighter, a);
+    let brighter_mean = mask.iter().map(|&(c, r)| px(fb, c, r)).sum::<i32>() / mask.len() as i32;
+    assert!(
+        brighter_mean > mean + 20,
+        "material grey 0.9: {brighter_mean} against {mean}"
+    );
+}
+
 /// Each test above, once on each backend.
 macro_rules! on_both_backends {
     ($($name:ident),* $(,)?) => {
@@ -826,4 +915,6 @@ on_both_backends!(
     conditions_never_leak_into_neighbouring_tiles,
     a_wrong_frame_buffer_or_batch_is_refused,
     hills_rise_above_the_horizon_and_the_clearing_stays_flat,
+    the_far_landscape_fades_into_the_fog_grey_and_the_walls_hide_the_sky,
+    the_target_is_a_dark_metal_against_the_light_distance,
 );

@@ -31,13 +31,15 @@ pub struct SceneConfig {
     pub relief_flat_radius: f32,
     /// The hills reach full height beyond this distance. Default 45.
     pub relief_full_radius: f32,
-    /// West and east walls (x). Default (-1300, 2800).
+    /// West and east walls (x). Default (-1465, 1459), the build's (`main.unity`: the
+    /// `walls` object's four cubes, 3200 x 2000 x 1, world x and z from their transforms).
     pub wall_x: Vec2,
-    /// South and north walls (z). Default (-2000, 2000).
+    /// South and north walls (z). Default (-1469, 1473), the build's.
     pub wall_z: Vec2,
     /// Thickness of each wall. Default 10.
     pub wall_thickness: f32,
-    /// Height of each wall. Default 60.
+    /// Height of each wall above the ground. Default 699.2, the build's (its walls span
+    /// y = -1300.8 to 699.2): at 1,460 units they reach above the top of the view.
     pub wall_height: f32,
 }
 
@@ -53,10 +55,10 @@ impl Default for SceneConfig {
             relief_amplitude: 1.5,
             relief_flat_radius: 15.0,
             relief_full_radius: 45.0,
-            wall_x: Vec2::new(-1300.0, 2800.0),
-            wall_z: Vec2::new(-2000.0, 2000.0),
+            wall_x: Vec2::new(-1465.0, 1459.0),
+            wall_z: Vec2::new(-1469.0, 1473.0),
             wall_thickness: 10.0,
-            wall_height: 60.0,
+            wall_height: 699.2,
         }
     }
 }

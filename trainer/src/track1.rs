@@ -42,8 +42,9 @@ pub struct Recipe {
     /// Share of the budget phase 1 trains for. Default 0.6.
     pub phase1_share: f64,
     /// Share of the budget phase 2 trains for at most (less when evaluations take longer
-    /// than planned). Default 0.33. The rest is evaluation (an evaluation of 100 episodes
-    /// per condition took 8–9 s on 2 cores: 14 of them, under 3% of an hour).
+    /// than planned); 0 runs phase 1 alone (the one-phase ablation). Default 0.33. The rest
+    /// is evaluation (an evaluation of 100 episodes per condition took 8–9 s on 2 cores: 14
+    /// of them, under 3% of an hour).
     pub phase2_share: f64,
     /// Arenas trained on, in this process. Default 16 (the seed's 8-16 Unity instances: each
     /// arena keeps its own curriculum, which needs 80 × 15 trials of its own to reach d = 5,
@@ -185,17 +186,21 @@ impl Recipe {
 
     /// What is wrong with the values, if anything.
     pub fn check(&self) -> Result<(), String> {
-        let share = |name: &str, v: f64| {
-            if v.is_finite() && v > 0.0 && v < 1.0 {
+        let share = |name: &str, v: f64, zero_allowed: bool| {
+            if v.is_finite() && (v > 0.0 || (zero_allowed && v == 0.0)) && v < 1.0 {
                 Ok(())
+            } else if zero_allowed {
+                Err(format!(
+                    "{name}: {v} is invalid: expected a share from 0 (no phase 2) to below 1"
+                ))
             } else {
                 Err(format!(
                     "{name}: {v} is invalid: expected a share between 0 and 1"
                 ))
             }
         };
-        share("phase1_share", self.phase1_share)?;
-        share("phase2_share", self.phase2_share)?;
+        share("phase1_share", self.phase1_share, false)?;
+        share("phase2_share", self.phase2_share, true)?;
         if !(self.pair_tolerance.is_finite() && (0.0..=1.0).contains(&self.pair_tolerance)) {
             return Err(format!(
                 "pair_tolerance: {} is invalid: expected a success rate between 0 and 1",
@@ -340,20 +345,31 @@ pub fn choose(rows: &[Evaluated], protocol: Protocol, pair_tolerance: f64) -> Op
 }
 
 /// Phase 2's training time: its share of the budget, or less if the time to the deadline,
-/// less the evaluations still to come at `eval_seconds` each, is shorter. `None` when
-/// under a quarter of its share is left (or the evaluations' cost is unknown).
+/// less the evaluations still to come at `eval_seconds` each, is shorter. Otherwise why
+/// phase 2 does not run: a share of zero (the one-phase recipe), under a quarter of its
+/// share left, or the evaluations' cost unknown.
 pub fn phase2_time(
     share: Duration,
     left: Duration,
     evaluations_after: u32,
     eval_seconds: f64,
-) -> Option<Duration> {
+) -> Result<Duration, String> {
+    if share.is_zero() {
+        return Err("the recipe's phase2_share is 0 (phase 1 alone)".into());
+    }
     if !(eval_seconds.is_finite() && eval_seconds >= 0.0) {
-        return None;
+        return Err("phase 1's evaluations left no measure of their cost".into());
     }
     let evals = Duration::from_secs_f64(eval_seconds * f64::from(evaluations_after));
     let time = share.min(left.saturating_sub(evals));
-    (time >= share / 4).then_some(time)
+    if time >= share / 4 {
+        Ok(time)
+    } else {
+        Err(format!(
+            "under a quarter of its share was left after phase 1's evaluations ({eval_seconds:.0} s \
+             each)"
+        ))
+    }
 }
 
 /// What the command was asked.
@@ -558,13 +574,9 @@ pub fn run<B: AutodiffBackend>(
                 recipe.checkpoints_per_phase + 2,
                 per_eval,
             ) {
-                Some(time) => time,
-                None => {
-                    phase2_skipped = Some(format!(
-                        "under a quarter of its share was left after phase 1's evaluations \
-                         ({:.0} s each)",
-                        per_eval
-                    ));
+                Ok(time) => time,
+                Err(why) => {
+                    phase2_skipped = Some(why);
                     break;
                 }
             }
@@ -961,15 +973,15 @@ mod tests {
     #[test]
     fn phase_2_gets_its_share_or_what_the_evaluations_leave() {
         let min = |m: u64| Duration::from_secs(60 * m);
-        assert_eq!(phase2_time(min(12), min(30), 7, 60.0), Some(min(12)));
-        assert_eq!(phase2_time(min(12), min(15), 7, 60.0), Some(min(8)));
-        assert_eq!(phase2_time(min(12), min(10), 7, 60.0), Some(min(3)));
-        assert_eq!(
-            phase2_time(min(12), min(30), 7, f64::NAN),
-            None,
-            "no measure, no phase"
-        );
-        assert_eq!(phase2_time(min(12), min(9), 7, 60.0), None);
+        assert_eq!(phase2_time(min(12), min(30), 7, 60.0), Ok(min(12)));
+        assert_eq!(phase2_time(min(12), min(15), 7, 60.0), Ok(min(8)));
+        assert_eq!(phase2_time(min(12), min(10), 7, 60.0), Ok(min(3)));
+        let no_measure = phase2_time(min(12), min(30), 7, f64::NAN).unwrap_err();
+        assert!(no_measure.contains("no measure"), "{no_measure}");
+        let short = phase2_time(min(12), min(9), 7, 60.0).unwrap_err();
+        assert!(short.contains("under a quarter"), "{short}");
+        let one_phase = phase2_time(Duration::ZERO, min(30), 7, 60.0).unwrap_err();
+        assert!(one_phase.contains("phase2_share is 0"), "{one_phase}");
     }
 
     #[test]
@@ -985,6 +997,13 @@ mod tests {
         recipe.conditions = "normal".into();
         recipe.phase2_share = 0.5;
         assert!(recipe.check().unwrap_err().contains("no time to evaluate"));
+        recipe.phase2_share = 0.0;
+        assert_eq!(recipe.check(), Ok(()), "0: phase 1 alone");
+        recipe.phase2_share = -0.1;
+        assert!(recipe.check().unwrap_err().contains("phase2_share: -0.1"));
+        recipe.phase1_share = 0.0;
+        assert!(recipe.check().unwrap_err().contains("phase1_share: 0"));
+        recipe.phase1_share = 0.6;
         recipe.phase2_share = 0.3;
         recipe.pair_tolerance = f64::NAN;
         assert!(recipe.check().unwrap_err().contains("pair_tolerance: NaN"));

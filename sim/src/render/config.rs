@@ -234,6 +234,59 @@ impl Default for PerturbationStrength {
     }
 }
 
+/// The scene's distance fog, in every condition: the build's `RenderSettings` (`main.unity`:
+/// `m_Fog: 1`, linear, `m_LinearFogStart: 200`, `m_LinearFogEnd: 800`, colour (0.59, 0.93, 1);
+/// no script changes it). A point at view depth z keeps `(end - z) / (end - start)` of its
+/// own grey (clamped to [0, 1]) and takes the rest from `grey`; the sky is not fogged. The
+/// far walls (1,460 units out, 700 high) are beyond `end`, so they are this grey, and they
+/// hide the sky: the build's frames are a landscape fading into a uniform light grey.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DistanceFog {
+    /// View depth where the fog begins. Default 200.
+    pub start: f32,
+    /// View depth where it hides everything. Default 800.
+    pub end: f32,
+    /// Its grey. Default 0.86: the fog colour's luminance (Rec. 709 weights), since the
+    /// camera's colour grading (`Camera Profile.asset`: saturation -100) turns the frame grey.
+    pub grey: f32,
+}
+
+impl Default for DistanceFog {
+    fn default() -> Self {
+        Self {
+            start: 200.0,
+            end: 800.0,
+            grey: 0.86,
+        }
+    }
+}
+
+/// The target's material: the build's `targetnew.mat`, Unity's Standard shader with
+/// `_Metallic: 1`, `_Color` grey 0.5, `_Glossiness: 0.388` and glossy reflections off. A
+/// metal has no diffuse light: the target is the sky's constant reflection
+/// (`unity_IndirectSpecColor`) through a Fresnel term, plus the sun's GGX highlight, both in
+/// gamma space as the project renders. It is darker than the light grey behind it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TargetMaterial {
+    /// Its colour, the reflectance facing the eye. Default 0.5.
+    pub grey: f32,
+    /// Its smoothness. Default 0.388.
+    pub smoothness: f32,
+    /// The grey of the reflected environment. Default 0.72: the luminance of the scene's
+    /// `m_IndirectSpecularColor` (0.80, 0.71, 0.62).
+    pub reflected: f32,
+}
+
+impl Default for TargetMaterial {
+    fn default() -> Self {
+        Self {
+            grey: 0.5,
+            smoothness: 0.388,
+            reflected: 0.72,
+        }
+    }
+}
+
 /// Renderer settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RenderConfig {
@@ -253,6 +306,10 @@ pub struct RenderConfig {
     pub sun_intensity: f32,
     /// Ambient light. Default 0.45.
     pub ambient: f32,
+    /// The scene's distance fog. Default [`DistanceFog::default`], the build's.
+    pub distance_fog: DistanceFog,
+    /// The target's material. Default [`TargetMaterial::default`], the build's.
+    pub target: TargetMaterial,
     /// The perturbations' look. Default [`PerturbationProfile::Calibrated`]'s.
     pub perturbations: PerturbationLook,
     /// Perturbation strengths. Default all 1.
@@ -275,6 +332,8 @@ impl Default for RenderConfig {
             sun_direction: Vec3::new(-0.4, 0.8, 0.3).normalize(),
             sun_intensity: 0.8,
             ambient: 0.45,
+            distance_fog: DistanceFog::default(),
+            target: TargetMaterial::default(),
             perturbations: PerturbationLook::default(),
             strength: PerturbationStrength::default(),
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),

@@ -123,6 +123,10 @@ impl RenderConfig {
             ("perturbations.contrast.mod_high", p.contrast.mod_high),
             ("perturbations.rdk.coherence", p.rdk.coherence),
             ("perturbations.rdk.density", p.rdk.density),
+            ("distance_fog.grey", self.distance_fog.grey),
+            ("target.grey", self.target.grey),
+            ("target.smoothness", self.target.smoothness),
+            ("target.reflected", self.target.reflected),
         ];
         for (key, v) in unit {
             if !(0.0..=1.0).contains(&v) {
@@ -139,6 +143,8 @@ impl RenderConfig {
             ("sun_intensity", self.sun_intensity),
             ("ambient", self.ambient),
             ("tree_view_distance", self.tree_view_distance),
+            ("distance_fog.start", self.distance_fog.start),
+            ("distance_fog.end", self.distance_fog.end),
         ];
         for (key, v) in non_negative {
             if !(v >= 0.0 && v.is_finite()) {
@@ -176,6 +182,17 @@ impl RenderConfig {
                 key: "sun_direction".into(),
                 why: "[0, 0, 0] has no direction: expected a non-zero vector (it is normalised)"
                     .into(),
+            });
+        }
+        let fog = &self.distance_fog;
+        if fog.start >= fog.end {
+            return Err(LookFileError::Value {
+                key: "distance_fog".into(),
+                why: format!(
+                    "start {} is not below end {}: expected start < end (a start beyond the \
+                     far plane, 3000, turns the fog off)",
+                    fog.start, fog.end
+                ),
             });
         }
         if p.contrast.mod_low > p.contrast.mod_high {
@@ -325,6 +342,16 @@ mod tests {
         assert!(
             range.starts_with("perturbations.contrast.mod_high: 1.5 is out of range"),
             "{range}"
+        );
+        let fog = err("distance_fog: {start: 900}");
+        assert!(
+            fog.starts_with("distance_fog: start 900 is not below end 800"),
+            "{fog}"
+        );
+        let metal = err("target: {smoothness: 1.5}");
+        assert!(
+            metal.starts_with("target.smoothness: 1.5 is out of range"),
+            "{metal}"
         );
         let order = err("perturbations: {contrast: {mod_high: 0.4}}");
         assert!(

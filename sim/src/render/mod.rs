@@ -31,8 +31,8 @@ use serde::Serialize;
 use crate::ArenaBatch;
 
 pub use config::{
-    ContrastConfig, FogConfig, PerturbationLook, PerturbationProfile, PerturbationStrength,
-    RdkConfig, RenderConfig, RendererChoice,
+    ContrastConfig, DistanceFog, FogConfig, PerturbationLook, PerturbationProfile,
+    PerturbationStrength, RdkConfig, RenderConfig, RendererChoice, TargetMaterial,
 };
 pub use error::RenderError;
 pub use gpu::{list_adapters, quiet_headless_mesa, AdapterSummary, BackendChoice, GpuContext};

@@ -74,8 +74,14 @@ pub struct SceneUniforms {
     pub contrast_cell: [f32; 2],
     /// Contrast's noise slices a second.
     pub contrast_frames_per_second: f32,
-    /// Unused (the shader's vec4 alignment).
-    pub pad: [f32; 3],
+    /// View depth where the distance fog begins.
+    pub distance_fog_start: f32,
+    /// View depth where it hides everything.
+    pub distance_fog_end: f32,
+    /// The distance fog's grey.
+    pub distance_fog_grey: f32,
+    /// The target's material: colour, smoothness, reflected grey, unused.
+    pub target_material: [f32; 4],
 }
 
 /// One arena's frame as the pixels see it (the shader's `Arena`).
@@ -213,7 +219,15 @@ impl Scene {
             contrast_mod: [contrast.mod_low, contrast.mod_high],
             contrast_cell: contrast.cell_px,
             contrast_frames_per_second: contrast.frames_per_second,
-            pad: [0.0; 3],
+            distance_fog_start: config.distance_fog.start,
+            distance_fog_end: config.distance_fog.end,
+            distance_fog_grey: config.distance_fog.grey,
+            target_material: [
+                config.target.grey,
+                config.target.smoothness,
+                config.target.reflected,
+                0.0,
+            ],
         };
         let width = camera.width as usize;
         Scene {

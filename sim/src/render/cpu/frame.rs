@@ -42,6 +42,48 @@ pub fn lambert(s: &SceneUniforms, n: [f32; 3]) -> f32 {
     s.ambient + s.sun_intensity * d.max(0.0)
 }
 
+#[inline(always)]
+fn pow5(x: f32) -> f32 {
+    let x2 = x * x;
+    x2 * x2 * x
+}
+
+/// The shader's `metal`: the target's grey where its unit normal is `n` and the unit
+/// direction towards the eye `v` (Unity's Standard BRDF at metallic 1, in gamma space).
+#[inline(always)]
+pub fn metal(s: &SceneUniforms, n: [f32; 3], v: [f32; 3]) -> f32 {
+    let dot = |a: [f32; 3], b: [f32; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let [f0, smoothness, reflected_grey, _] = s.target_material;
+    let perceptual = 1.0 - smoothness;
+    let r = perceptual * perceptual;
+    let nv = dot(n, v).clamp(0.0, 1.0);
+    let nl = dot(n, s.sun).clamp(0.0, 1.0);
+    let h = [s.sun[0] + v[0], s.sun[1] + v[1], s.sun[2] + v[2]];
+    let h_len = dot(h, h).sqrt();
+    let h = [h[0] / h_len, h[1] / h_len, h[2] / h_len];
+    let nh = dot(n, h).clamp(0.0, 1.0);
+    let lh = dot(s.sun, h).clamp(0.0, 1.0);
+    let visibility = 0.5 / (nl * (nv * (1.0 - r) + r) + nv * (nl * (1.0 - r) + r) + 1e-5);
+    let r2 = r * r;
+    let d = nh * nh * (r2 - 1.0) + 1.0;
+    let ggx = 0.318_309_88 * r2 / (d * d + 1e-7);
+    let specular = (visibility * ggx * std::f32::consts::PI).max(1e-4).sqrt() * nl;
+    let fresnel = f0 + (1.0 - f0) * pow5(1.0 - lh);
+    let grazing = (smoothness + 1.0).clamp(0.0, 1.0);
+    let reduction = 1.0 - 0.28 * r * perceptual;
+    let reflected = reduction * reflected_grey * mix(f0, grazing, pow5(1.0 - nv));
+    s.sun_intensity * specular * fresnel + reflected
+}
+
+/// How a sphere is shaded.
+#[derive(Clone, Copy)]
+pub enum Material {
+    /// Diffuse, this albedo times [`lambert`] (the clutter blobs).
+    Lambert(f32),
+    /// The target's [`metal`].
+    Metal,
+}
+
 /// Draws the prepared arena in `scratch` into `out` (one frame, row-major).
 pub fn draw(scene: &Scene, tables: &Tables, s: &mut Scratch, out: &mut [u8]) {
     let u = s.uniforms;
@@ -71,10 +113,12 @@ pub fn draw(scene: &Scene, tables: &Tables, s: &mut Scratch, out: &mut [u8]) {
         trees(scene, s);
     }
     let target = u.target;
-    sphere(scene, s, target, u.target_radius, 0.8);
+    sphere(scene, s, target, u.target_radius, Material::Metal);
     if condition == u32::from(Condition::Clutter.code()) {
         perturb::clutter(scene, s);
-    } else if condition == u32::from(Condition::Fog.code()) {
+    }
+    distance_fog(&scene.uniforms, s);
+    if condition == u32::from(Condition::Fog.code()) {
         perturb::fog(scene, tables, s);
     } else if condition == u32::from(Condition::Contrast.code()) {
         perturb::contrast(scene, tables, s);
@@ -82,6 +126,25 @@ pub fn draw(scene: &Scene, tables: &Tables, s: &mut Scratch, out: &mut [u8]) {
         perturb::rdk(scene, s);
     }
     to_bytes(&s.grey, out);
+}
+
+/// The shader's `distance_fog` over the frame: every pixel nearer than the far plane (the
+/// sky) is mixed towards the fog's grey by its depth.
+// A phase a frame calls once, out of line (profiles show its cost) and compiled for AVX2
+// too (picked at run time).
+#[multiversion(targets("x86_64+avx2+fma"))]
+fn distance_fog(su: &SceneUniforms, s: &mut Scratch) {
+    let (start, end, fog) = (
+        su.distance_fog_start,
+        su.distance_fog_end,
+        su.distance_fog_grey,
+    );
+    let span = end - start;
+    for (grey, &t) in s.grey.iter_mut().zip(&s.depth) {
+        let keep = ((end - t) / span).clamp(0.0, 1.0);
+        let fogged = mix(fog, *grey, keep);
+        *grey = if t >= su.far { *grey } else { fogged };
+    }
 }
 
 /// The shader's final `u32(clamp(grey, 0, 1) * 255 + 0.5)`, in a form that vectorises.
@@ -320,7 +383,7 @@ fn sphere_box(
 // A phase a frame calls once, out of line (profiles show its cost) and compiled for AVX2
 // too (picked at run time).
 #[multiversion(targets("x86_64+avx2+fma"))]
-pub fn sphere(scene: &Scene, s: &mut Scratch, centre: [f32; 3], radius: f32, albedo: f32) {
+pub fn sphere(scene: &Scene, s: &mut Scratch, centre: [f32; 3], radius: f32, material: Material) {
     let su = &scene.uniforms;
     let u = s.uniforms;
     let Some((cols, rows)) = sphere_box(scene, &u, centre, radius) else {
@@ -384,7 +447,13 @@ pub fn sphere(scene: &Scene, s: &mut Scratch, centre: [f32; 3], radius: f32, alb
                 (oc[1] + v * t) * inv,
                 (oc[2] + dz * t) * inv,
             ];
-            let shaded = albedo * lambert(su, n);
+            let shaded = match material {
+                Material::Lambert(albedo) => albedo * lambert(su, n),
+                Material::Metal => {
+                    let inv_len = 1.0 / a.sqrt();
+                    metal(su, n, [-dx * inv_len, -v * inv_len, -dz * inv_len])
+                }
+            };
             *depth = if hit { t } else { *depth };
             *grey = if hit { shaded } else { *grey };
         }

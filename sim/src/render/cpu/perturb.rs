@@ -1,7 +1,7 @@
 //! The four perturbations of Track 1, drawn over an arena's frame: each function is the CPU
 //! twin of the shader function of the same name in `shaders/render.wgsl`.
 
-use super::frame::{sphere, Tables};
+use super::frame::{sphere, Material, Tables};
 use super::texture::{hash, hash3, mix};
 use super::Scratch;
 use crate::render::math::exp_neg;
@@ -15,7 +15,13 @@ pub fn clutter(scene: &Scene, s: &mut Scratch) {
     for i in 0..s.blobs.len() {
         let [x, y, z, radius] = s.blobs[i];
         if radius > 0.0 {
-            sphere(scene, s, [x, y, z], radius, 0.15 + 0.05 * i as f32);
+            sphere(
+                scene,
+                s,
+                [x, y, z],
+                radius,
+                Material::Lambert(0.15 + 0.05 * i as f32),
+            );
         }
     }
 }
