@@ -1,4 +1,4 @@
-//! `forage-train track1` as a real process: a small recipe in a two-minute budget runs both
+//! `forage-train track1` as a real process: a small recipe in a one-minute budget runs both
 //! phases, evaluates every checkpoint, starts phase 2 from a phase-1 checkpoint, lets each
 //! phase's learning rate fall to near 0 at its deadline, passes the recipe's normalisation
 //! and GLU start to the phases and writes the report, which `track1-summary` reads back and
@@ -61,7 +61,7 @@ fn learning_rates(csv: &Path) -> Vec<f64> {
 #[test]
 fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
     let dir = recipe_folder("small", SMALL);
-    let output = track1(&dir, "2");
+    let output = track1(&dir, "1");
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "{stderr}");
     let out = dir.join("out");

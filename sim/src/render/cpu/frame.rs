@@ -459,3 +459,35 @@ pub fn sphere(scene: &Scene, s: &mut Scratch, centre: [f32; 3], radius: f32, mat
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bytemuck::Zeroable;
+
+    /// Unity's Standard BRDF worked by hand for `targetnew.mat` (metallic 1, grey 0.5,
+    /// smoothness 0.388; roughness 0.612² = 0.3745, the reflection reduced by
+    /// 1 − 0.28 · 0.3745 · 0.612 = 0.9358) under a sun of 0.8.
+    #[test]
+    fn the_metal_is_unitys_standard_brdf_at_metallic_one() {
+        let mut s = SceneUniforms::zeroed();
+        s.sun_intensity = 0.8;
+        s.target_material = [0.5, 0.388, 0.72, 0.0];
+        let close =
+            |got: f32, want: f32| assert!((got - want).abs() < 1e-4, "{got} against {want}");
+        // Facing the eye, the sun at 90 degrees: no highlight, the reflection at F0.
+        s.sun = [0.0, 1.0, 0.0];
+        close(
+            metal(&s, [1.0, 0.0, 0.0], [1.0, 0.0, 0.0]),
+            0.9358 * 0.72 * 0.5,
+        );
+        // At grazing the reflection rises to 1 (Schlick's term at nv = 0).
+        close(metal(&s, [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]), 0.9358 * 0.72);
+        // Sun, eye and normal aligned: V = 1/4, D = 1/(π r²), sqrt(V D π) = 1.335 in gamma
+        // space, times the sun and F0.
+        close(
+            metal(&s, [0.0, 1.0, 0.0], [0.0, 1.0, 0.0]),
+            0.8 * 1.33497 * 0.5 + 0.9358 * 0.72 * 0.5,
+        );
+    }
+}
