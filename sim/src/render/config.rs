@@ -156,9 +156,9 @@ impl Default for FogConfig {
 ///
 /// The build also disables its Terrain components one frame after the post-process is
 /// enabled (`task_control.cs`, case 4: the height map and the trees painted on it), so what
-/// remains is the target, the sky and the four far walls (3200 x 2000 boxes that reach
-/// 1,300 units below the ground): with `keep_ground` false the ground and trees are not
-/// drawn and the walls reach down past the horizon.
+/// remains is the target and the four far walls (3200 x 2000 boxes that reach 1,300 units
+/// below the ground and 700 above it, all in the distance fog's grey): with `keep_ground`
+/// false the ground and trees are not drawn, and the target stands before a uniform grey.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ContrastConfig {
     /// `mod` where the noise is 0. Default 0.5 (harsh: 0).

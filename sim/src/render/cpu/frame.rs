@@ -66,7 +66,7 @@ pub fn metal(s: &SceneUniforms, n: [f32; 3], v: [f32; 3]) -> f32 {
     let visibility = 0.5 / (nl * (nv * (1.0 - r) + r) + nv * (nl * (1.0 - r) + r) + 1e-5);
     let r2 = r * r;
     let d = nh * nh * (r2 - 1.0) + 1.0;
-    let ggx = 0.318_309_88 * r2 / (d * d + 1e-7);
+    let ggx = std::f32::consts::FRAC_1_PI * r2 / (d * d + 1e-7);
     let specular = (visibility * ggx * std::f32::consts::PI).max(1e-4).sqrt() * nl;
     let fresnel = f0 + (1.0 - f0) * pow5(1.0 - lh);
     let grazing = (smoothness + 1.0).clamp(0.0, 1.0);
