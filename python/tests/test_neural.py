@@ -55,12 +55,17 @@ def test_with_projection_the_pooled_score_is_the_references(train, model):
     features = onnx_layers(agent, frames)
     got = forage_scores(train, ckpt, session)
     (s,) = got["sessions"]
-    reference = {name: layer_r(f, spikes, project=True).mean() for name, f in features.items()}
-    best = max(reference, key=reference.get)
-    # The random projections differ (other generators): within 0.02 per layer and pooled.
+    # The random projections differ (other generators), so forage's projection is one more
+    # draw: each layer's r lies within 0.02 of the range of three of the reference's draws.
+    draws = {
+        name: [layer_r(f, spikes, project=True, seed=seed).mean() for seed in (0, 100, 200)]
+        for name, f in features.items()
+    }
     for layer in s["layers"]:
-        assert abs(layer["mean_r"] - reference[layer["layer"]]) < 0.02, (layer["layer"], layer["mean_r"], reference)
-    assert abs(got["score"] - reference[best]) < 0.02
+        lo, hi = min(draws[layer["layer"]]), max(draws[layer["layer"]])
+        assert lo - 0.02 < layer["mean_r"] < hi + 0.02, (layer["layer"], layer["mean_r"], draws)
+    best = max(draws, key=lambda name: np.mean(draws[name]))
+    assert min(draws[best]) - 0.02 < got["score"] < max(draws[best]) + 0.02, (got["score"], draws[best])
 
 
 @pytest.fixture(scope="module")
