@@ -192,11 +192,12 @@ fn metal(n: vec3<f32>, v: vec3<f32>) -> f32 {
     let h = normalize(globals.sun + v);
     let nh = clamp(dot(n, h), 0.0, 1.0);
     let lh = clamp(dot(globals.sun, h), 0.0, 1.0);
-    let visibility = 0.5 / (nl * (nv * (1.0 - r) + r) + nv * (nl * (1.0 - r) + r) + 1e-5);
+    // Smith-GGX visibility times the GGX distribution times pi, in one division.
+    let visibility = nl * (nv * (1.0 - r) + r) + nv * (nl * (1.0 - r) + r) + 1e-5;
     let r2 = r * r;
     let d = nh * nh * (r2 - 1.0) + 1.0;
-    let ggx = 0.31830988 * r2 / (d * d + 1e-7);
-    let specular = sqrt(max(visibility * ggx * 3.14159265, 1e-4)) * nl;
+    let vdp = 0.5 * r2 / (visibility * (d * d + 1e-7));
+    let specular = sqrt(max(vdp, 1e-4)) * nl;
     let fresnel = f0 + (1.0 - f0) * pow5(1.0 - lh);
     let grazing = clamp(smoothness + 1.0, 0.0, 1.0);
     let reduction = 1.0 - 0.28 * r * perceptual;

@@ -59,15 +59,16 @@ pub fn metal(s: &SceneUniforms, n: [f32; 3], v: [f32; 3]) -> f32 {
     let nv = dot(n, v).clamp(0.0, 1.0);
     let nl = dot(n, s.sun).clamp(0.0, 1.0);
     let h = [s.sun[0] + v[0], s.sun[1] + v[1], s.sun[2] + v[2]];
-    let h_len = dot(h, h).sqrt();
-    let h = [h[0] / h_len, h[1] / h_len, h[2] / h_len];
+    let inv_h = 1.0 / dot(h, h).sqrt();
+    let h = [h[0] * inv_h, h[1] * inv_h, h[2] * inv_h];
     let nh = dot(n, h).clamp(0.0, 1.0);
     let lh = dot(s.sun, h).clamp(0.0, 1.0);
-    let visibility = 0.5 / (nl * (nv * (1.0 - r) + r) + nv * (nl * (1.0 - r) + r) + 1e-5);
+    // Smith-GGX visibility times the GGX distribution times π, in one division.
+    let visibility = nl * (nv * (1.0 - r) + r) + nv * (nl * (1.0 - r) + r) + 1e-5;
     let r2 = r * r;
     let d = nh * nh * (r2 - 1.0) + 1.0;
-    let ggx = std::f32::consts::FRAC_1_PI * r2 / (d * d + 1e-7);
-    let specular = (visibility * ggx * std::f32::consts::PI).max(1e-4).sqrt() * nl;
+    let vdp = 0.5 * r2 / (visibility * (d * d + 1e-7));
+    let specular = vdp.max(1e-4).sqrt() * nl;
     let fresnel = f0 + (1.0 - f0) * pow5(1.0 - lh);
     let grazing = (smoothness + 1.0).clamp(0.0, 1.0);
     let reduction = 1.0 - 0.28 * r * perceptual;
@@ -271,9 +272,10 @@ fn row_of(su: &SceneUniforms, v: f32, height: usize) -> f32 {
     (1.0 - v / su.tan_v) * 0.5 * height as f32 - 0.5
 }
 
-/// The far walls, a column at a time: the rows whose ray meets the wall between its foot and
-/// its top, where nothing nearer was seen. `bottomless` walls reach below the ground (the
-/// shader's `walls_hit` with `wall_floor` below every ray).
+/// The far walls, a row at a time: each pixel between the rows where some column's ray can
+/// meet its wall, tested exactly (the wall between its foot and its top, nearer than what the
+/// pixel saw), so that a row's columns are drawn as vectors. `bottomless` walls reach below
+/// the ground (the shader's `walls_hit` with `wall_floor` below every ray).
 // A phase a frame calls once, out of line (profiles show its cost) and compiled for AVX2
 // too (picked at run time).
 #[multiversion(targets("x86_64+avx2+fma"))]
@@ -282,24 +284,31 @@ fn walls(scene: &Scene, s: &mut Scratch, bottomless: bool) {
     let ey = s.uniforms.eye[1];
     let (w, h) = (scene.width, scene.height);
     let floor = if bottomless { f32::MIN } else { 0.0 };
-    for col in 0..w {
-        let head = s.heads[col];
-        let t = head.wall_t;
-        // Rows from the wall's top to its foot, a row of margin each side; tested exactly.
-        let top = row_of(su, (su.wall_height - ey) / t, h);
-        let r0 = (floor_i32(top) - 1).clamp(0, h as i32) as usize;
-        let r1 = if bottomless {
+    let (mut first, mut end) = (h, 0);
+    for ((t, grey), head) in s.wall_t.iter_mut().zip(&mut s.wall_grey).zip(&s.heads) {
+        (*t, *grey) = (head.wall_t, head.wall_grey);
+        // Rows from the wall's top to its foot, a row of margin each side.
+        let top = row_of(su, (su.wall_height - ey) / head.wall_t, h);
+        first = first.min((floor_i32(top) - 1).clamp(0, h as i32) as usize);
+        end = end.max(if bottomless {
             h
         } else {
-            (floor_i32(row_of(su, -ey / t, h)) + 2).clamp(0, h as i32) as usize
-        };
-        for row in r0..r1 {
-            let i = row * w + col;
-            let y = ey + t * scene.row_v[row];
-            if t < s.depth[i] && y >= floor && y <= su.wall_height {
-                s.depth[i] = t;
-                s.grey[i] = head.wall_grey;
-            }
+            let foot = row_of(su, -ey / head.wall_t, h);
+            (floor_i32(foot) + 2).clamp(0, h as i32) as usize
+        });
+    }
+    for row in first..end {
+        let v = scene.row_v[row];
+        let base = row * w;
+        let pixels = s.depth[base..base + w]
+            .iter_mut()
+            .zip(&mut s.grey[base..base + w])
+            .zip(s.wall_t.iter().zip(&s.wall_grey));
+        for ((depth, grey), (&t, &wall_grey)) in pixels {
+            let y = ey + t * v;
+            let hit = t < *depth && y >= floor && y <= su.wall_height;
+            *depth = if hit { t } else { *depth };
+            *grey = if hit { wall_grey } else { *grey };
         }
     }
 }
@@ -425,21 +434,67 @@ pub fn sphere(scene: &Scene, s: &mut Scratch, centre: [f32; 3], radius: f32, mat
             row_cols = c0 as usize..c1 as usize;
         }
         // The shader's `sphere_t` and shading for every pixel of the interval, without a
-        // branch (a miss keeps the pixel), so that the interval is drawn as vectors.
+        // branch (a miss keeps the pixel), so that the interval is drawn as vectors; one loop
+        // per material, so that neither carries the other's branch.
         let (c0, c1) = (row_cols.start, row_cols.end);
         let base = row * w;
-        let pixels = s.depth[base + c0..base + c1]
+        let pixels = Interval {
+            depth: &mut s.depth[base + c0..base + c1],
+            grey: &mut s.grey[base + c0..base + c1],
+            dir_x: &s.dir_x[c0..c1],
+            dir_z: &s.dir_z[c0..c1],
+            v,
+            oc,
+            radius,
+            near: su.near,
+        };
+        match material {
+            Material::Lambert(albedo) => pixels.shade(|n, _, _| albedo * lambert(su, n)),
+            Material::Metal => pixels.shade(|n, dir, a| {
+                let inv_len = 1.0 / a.sqrt();
+                metal(
+                    su,
+                    n,
+                    [-dir[0] * inv_len, -dir[1] * inv_len, -dir[2] * inv_len],
+                )
+            }),
+        }
+    }
+}
+
+/// One row's interval of pixels a sphere may cover.
+struct Interval<'a> {
+    depth: &'a mut [f32],
+    grey: &'a mut [f32],
+    dir_x: &'a [f32],
+    dir_z: &'a [f32],
+    /// The row's vertical ray component.
+    v: f32,
+    /// Eye minus the sphere's centre.
+    oc: [f32; 3],
+    radius: f32,
+    near: f32,
+}
+
+impl Interval<'_> {
+    /// Draws the sphere where its ray hits are nearer than what the pixels saw, its grey
+    /// `shade(normal, ray direction, |direction|²)`.
+    #[inline(always)]
+    fn shade(self, shade: impl Fn([f32; 3], [f32; 3], f32) -> f32) {
+        let (oc, v) = (self.oc, self.v);
+        let (r2, inv) = (self.radius * self.radius, 1.0 / self.radius);
+        let pixels = self
+            .depth
             .iter_mut()
-            .zip(&mut s.grey[base + c0..base + c1])
-            .zip(s.dir_x[c0..c1].iter().zip(&s.dir_z[c0..c1]));
-        let (r2, inv) = (radius * radius, 1.0 / radius);
+            .zip(self.grey.iter_mut())
+            .zip(self.dir_x.iter().zip(self.dir_z));
         for ((depth, grey), (&dx, &dz)) in pixels {
             let a = dx * dx + v * v + dz * dz;
             let b = oc[0] * dx + oc[1] * v + oc[2] * dz;
             let c = oc[0] * oc[0] + oc[1] * oc[1] + oc[2] * oc[2] - r2;
             let disc = b * b - a * c;
             let t = (-b - disc.max(0.0).sqrt()) / a;
-            let hit = disc >= 0.0 && t >= su.near && t < *depth;
+            let hit = disc >= 0.0 && t >= self.near && t < *depth;
             // The hit lies on the sphere: its offset from the centre has length `radius`
             // (the shader normalises; the two agree to float rounding).
             let n = [
@@ -447,13 +502,7 @@ pub fn sphere(scene: &Scene, s: &mut Scratch, centre: [f32; 3], radius: f32, mat
                 (oc[1] + v * t) * inv,
                 (oc[2] + dz * t) * inv,
             ];
-            let shaded = match material {
-                Material::Lambert(albedo) => albedo * lambert(su, n),
-                Material::Metal => {
-                    let inv_len = 1.0 / a.sqrt();
-                    metal(su, n, [-dx * inv_len, -v * inv_len, -dz * inv_len])
-                }
-            };
+            let shaded = shade(n, [dx, v, dz], a);
             *depth = if hit { t } else { *depth };
             *grey = if hit { shaded } else { *grey };
         }

@@ -43,6 +43,10 @@ pub struct Scratch {
     /// Per column: the horizontal direction of its rays (forward component 1).
     dir_x: Vec<f32>,
     dir_z: Vec<f32>,
+    /// Per column: the distance to the far wall its rays meet, and the wall's grey (the
+    /// heads' fields as rows of their own, so that the walls are drawn a row at a time).
+    wall_t: Vec<f32>,
+    wall_grey: Vec<f32>,
     /// Per column: the first row of its ground band and the first row of flat ground below.
     band_first: Vec<u32>,
     band_end: Vec<u32>,
@@ -81,6 +85,8 @@ impl Scratch {
             row_a: vec![0.0; w],
             row_b: vec![0.0; w],
             row_c: vec![0.0; w],
+            wall_t: vec![0.0; w],
+            wall_grey: vec![0.0; w],
             drawn_on: None,
         }
     }
