@@ -186,17 +186,20 @@ fn metal(n: vec3<f32>, v: vec3<f32>) -> f32 {
     let f0 = globals.target_material.x;
     let smoothness = globals.target_material.y;
     let perceptual = 1.0 - smoothness;
-    let r = perceptual * perceptual;
+    // Unity's floor on the roughness, so that a smoothness of 1 keeps a highlight.
+    let r = max(perceptual * perceptual, 0.002);
     let nv = clamp(dot(n, v), 0.0, 1.0);
     let nl = clamp(dot(n, globals.sun), 0.0, 1.0);
-    let h = normalize(globals.sun + v);
+    // Unity's safe normalisation (the sun straight behind the eye).
+    let h_sum = globals.sun + v;
+    let h = h_sum / sqrt(max(dot(h_sum, h_sum), 0.001));
     let nh = clamp(dot(n, h), 0.0, 1.0);
     let lh = clamp(dot(globals.sun, h), 0.0, 1.0);
     // Smith-GGX visibility times the GGX distribution times pi, in one division.
-    let visibility = nl * (nv * (1.0 - r) + r) + nv * (nl * (1.0 - r) + r) + 1e-5;
+    let lambda_sum = nl * (nv * (1.0 - r) + r) + nv * (nl * (1.0 - r) + r) + 1e-5;
     let r2 = r * r;
     let d = nh * nh * (r2 - 1.0) + 1.0;
-    let vdp = 0.5 * r2 / (visibility * (d * d + 1e-7));
+    let vdp = 0.5 * r2 / (lambda_sum * (d * d + 1e-7));
     let specular = sqrt(max(vdp, 1e-4)) * nl;
     let fresnel = f0 + (1.0 - f0) * pow5(1.0 - lh);
     let grazing = clamp(smoothness + 1.0, 0.0, 1.0);

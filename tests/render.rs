@@ -888,6 +888,25 @@ fn the_target_is_a_dark_metal_against_the_light_distance(r: RendererChoice) {
     );
 }
 
+/// Settings built in code are checked as a look file's are: a fog that ends where it starts
+/// would divide by zero.
+#[test]
+fn render_settings_out_of_range_are_refused_by_name() {
+    let b = eval_batch(1, 2, 4.0, ConditionSchedule::Fixed(Condition::Normal));
+    let fog = RenderConfig {
+        distance_fog: DistanceFog {
+            start: 800.0,
+            ..DistanceFog::default()
+        },
+        ..on(RendererChoice::Cpu)
+    };
+    let err = Renderer::new(fog, &b).err().expect("refused").to_string();
+    assert!(
+        err.contains("distance_fog: start 800 is not below end 800"),
+        "{err}"
+    );
+}
+
 /// Each test above, once on each backend.
 macro_rules! on_both_backends {
     ($($name:ident),* $(,)?) => {

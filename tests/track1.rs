@@ -246,3 +246,33 @@ fn a_bad_recipe_or_budget_is_refused_by_name() {
         let _ = std::fs::remove_dir_all(dir);
     }
 }
+
+#[test]
+fn a_one_phase_recipe_trains_and_reports_phase_1_alone() {
+    // phase2_share 0: phase 2's file is never read (it does not exist here).
+    let one_phase = "phase1: one.yaml\nphase2: absent.yaml\narenas: 4\n\
+                     checkpoints_per_phase: 2\neval_episodes: 2\neval_arenas_per_condition: 1\n\
+                     phase1_share: 0.8\nphase2_share: 0\n";
+    let dir = recipe_folder("one-phase", one_phase);
+    let output = track1(&dir, "0.4");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    let out = dir.join("out");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let phases = report["phases"].as_array().unwrap();
+    assert_eq!(phases.len(), 1, "{phases:#?}");
+    let rows = report["checkpoints"].as_array().unwrap();
+    assert!(
+        !rows.is_empty() && rows.iter().all(|r| r["phase"] == 1),
+        "{rows:#?}"
+    );
+    assert!(!out.join("phase2").exists(), "a phase-2 folder was made");
+    let text = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        text.contains("Phase 2 did not run: the recipe's phase2_share is 0"),
+        "{text}"
+    );
+    assert!(!text.contains("Phase 2 starts from"), "{text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -64,8 +64,10 @@ def test_with_projection_the_pooled_score_is_the_references(train, model):
     for layer in s["layers"]:
         lo, hi = min(draws[layer["layer"]]), max(draws[layer["layer"]])
         assert lo - 0.02 < layer["mean_r"] < hi + 0.02, (layer["layer"], layer["mean_r"], draws)
-    best = max(draws, key=lambda name: np.mean(draws[name]))
-    assert min(draws[best]) - 0.02 < got["score"] < max(draws[best]) + 0.02, (got["score"], draws[best])
+    # The pooled score is the best layer's, so it lies within 0.02 of the best of the draws.
+    lo = max(min(d) for d in draws.values())
+    hi = max(max(d) for d in draws.values())
+    assert lo - 0.02 < got["score"] < hi + 0.02, (got["score"], draws)
 
 
 @pytest.fixture(scope="module")

@@ -525,10 +525,11 @@ pub fn run<B: AutodiffBackend>(
             options.recipe_path.display()
         )));
     }
-    let phases = [
-        phase_settings(&here.join(&recipe.phase1))?,
-        phase_settings(&here.join(&recipe.phase2))?,
-    ];
+    // A one-phase recipe (phase2_share 0) neither reads nor needs phase 2's file.
+    let mut phases = vec![phase_settings(&here.join(&recipe.phase1))?];
+    if recipe.phase2_share > 0.0 {
+        phases.push(phase_settings(&here.join(&recipe.phase2))?);
+    }
     let io = |path: &Path| {
         let path = path.to_path_buf();
         move |source| Track1Error::Io { path, source }
@@ -557,7 +558,8 @@ pub fn run<B: AutodiffBackend>(
     let mut rows: Vec<Evaluated> = Vec::new();
     let mut runs: Vec<PhaseRun> = Vec::new();
     let mut eval_seconds_total = 0.0;
-    let mut phase2_skipped = None;
+    let mut phase2_skipped =
+        (phases.len() == 1).then(|| "the recipe's phase2_share is 0 (phase 1 alone)".to_string());
 
     for (index, (settings, model)) in phases.iter().enumerate() {
         let phase = index as u8 + 1;
@@ -848,8 +850,7 @@ impl Track1Report {
              Within a phase the learning rate falls linearly to 0 at the phase's deadline \
              (re-aimed after every update from the phase's speed so far). Protocol (a) takes \
              the earliest checkpoint whose normal + fog success is within {:.1} points of the \
-             best; protocol (b) the best score, ties to the higher ASR. Phase 2 starts from \
-             the phase-1 checkpoint chosen by protocol (a), its GLU block {}.\n",
+             best; protocol (b) the best score, ties to the higher ASR.{}\n",
             recipe_path.display(),
             serde_json::to_string(&self.recipe).expect("serialises"),
             self.recipe.conditions,
@@ -866,9 +867,18 @@ impl Track1Report {
                 ""
             },
             100.0 * self.recipe.pair_tolerance,
-            match self.recipe.glu_start {
-                GluStart::Fresh => "fresh (orthogonal weights, the seed's)",
-                GluStart::NearIdentity => "near the identity (phase 1's policy carries over)",
+            if self.phases.len() > 1 {
+                format!(
+                    " Phase 2 starts from the phase-1 checkpoint chosen by protocol (a), its GLU \
+                     block {}.",
+                    match self.recipe.glu_start {
+                        GluStart::Fresh => "fresh (orthogonal weights, the seed's)",
+                        GluStart::NearIdentity =>
+                            "near the identity (phase 1's policy carries over)",
+                    }
+                )
+            } else {
+                String::new()
             }
         );
         s

@@ -48,6 +48,9 @@ pub enum RenderError {
     /// Reading the frames back failed.
     #[error("reading frames back failed: {0}")]
     Readback(String),
+    /// A render setting is out of range (`RenderConfig::check`).
+    #[error("render settings: {0}")]
+    Settings(#[from] super::LookFileError),
     /// The renderer's threads could not start.
     #[error("could not start the renderer's threads: {0}")]
     Threads(String),

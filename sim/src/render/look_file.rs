@@ -92,7 +92,7 @@ impl RenderConfig {
             })?;
         config.renderer = self.renderer;
         config.backend = self.backend;
-        config.check_ranges()?;
+        config.check()?;
         // The renderers take the sun's direction as a unit vector (one the file does not
         // set stays as it is, bit for bit).
         if sets_sun {
@@ -110,8 +110,9 @@ impl RenderConfig {
         self.with_overrides(&text)
     }
 
-    /// Every value a file can give is finite and within what the renderer draws sensibly.
-    fn check_ranges(&self) -> Result<(), LookFileError> {
+    /// Every value is finite and within what the renderer draws sensibly (a look file's
+    /// values, and any settings a renderer is built with). The error names the key.
+    pub fn check(&self) -> Result<(), LookFileError> {
         let (p, s) = (&self.perturbations, &self.strength);
         let unit = [
             ("strength.fog", s.fog),
@@ -190,8 +191,10 @@ impl RenderConfig {
                 key: "distance_fog".into(),
                 why: format!(
                     "start {} is not below end {}: expected start < end (a start beyond the \
-                     far plane, 3000, turns the fog off)",
-                    fog.start, fog.end
+                     camera's far plane, {}, turns the fog off)",
+                    fog.start,
+                    fog.end,
+                    crate::camera::CameraConfig::default().far
                 ),
             });
         }

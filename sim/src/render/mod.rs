@@ -119,6 +119,7 @@ impl Renderer {
     /// Makes the renderer `config.renderer` resolves to ([`resolve`]), for the maps and arena
     /// count of `batch`.
     pub fn new(config: RenderConfig, batch: &ArenaBatch) -> Result<Renderer, RenderError> {
+        config.check()?;
         match resolve(config.renderer, config.backend).renderer {
             RendererChoice::Wgpu => Ok(Renderer::wgpu(gpu::WgpuRenderer::new(&config, batch)?)),
             _ => Renderer::cpu(&config, batch),

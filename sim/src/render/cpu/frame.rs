@@ -55,19 +55,21 @@ pub fn metal(s: &SceneUniforms, n: [f32; 3], v: [f32; 3]) -> f32 {
     let dot = |a: [f32; 3], b: [f32; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
     let [f0, smoothness, reflected_grey, _] = s.target_material;
     let perceptual = 1.0 - smoothness;
-    let r = perceptual * perceptual;
+    // Unity's floor on the roughness, so that a smoothness of 1 keeps a highlight.
+    let r = (perceptual * perceptual).max(0.002);
     let nv = dot(n, v).clamp(0.0, 1.0);
     let nl = dot(n, s.sun).clamp(0.0, 1.0);
     let h = [s.sun[0] + v[0], s.sun[1] + v[1], s.sun[2] + v[2]];
-    let inv_h = 1.0 / dot(h, h).sqrt();
+    // Unity's safe normalisation (the sun straight behind the eye).
+    let inv_h = 1.0 / dot(h, h).max(0.001).sqrt();
     let h = [h[0] * inv_h, h[1] * inv_h, h[2] * inv_h];
     let nh = dot(n, h).clamp(0.0, 1.0);
     let lh = dot(s.sun, h).clamp(0.0, 1.0);
     // Smith-GGX visibility times the GGX distribution times π, in one division.
-    let visibility = nl * (nv * (1.0 - r) + r) + nv * (nl * (1.0 - r) + r) + 1e-5;
+    let lambda_sum = nl * (nv * (1.0 - r) + r) + nv * (nl * (1.0 - r) + r) + 1e-5;
     let r2 = r * r;
     let d = nh * nh * (r2 - 1.0) + 1.0;
-    let vdp = 0.5 * r2 / (visibility * (d * d + 1e-7));
+    let vdp = 0.5 * r2 / (lambda_sum * (d * d + 1e-7));
     let specular = vdp.max(1e-4).sqrt() * nl;
     let fresnel = f0 + (1.0 - f0) * pow5(1.0 - lh);
     let grazing = (smoothness + 1.0).clamp(0.0, 1.0);
@@ -537,6 +539,19 @@ mod tests {
         close(
             metal(&s, [0.0, 1.0, 0.0], [0.0, 1.0, 0.0]),
             0.8 * 1.33497 * 0.5 + 0.9358 * 0.72 * 0.5,
+        );
+        // Off the peak (nv 0.643, nl 0.926, nh 0.959, lh 0.818): Unity's functions written
+        // out in f64 give 0.74578.
+        let (sin, cos) = (
+            |deg: f32| deg.to_radians().sin(),
+            |deg: f32| deg.to_radians().cos(),
+        );
+        let sun = [-sin(20.0), cos(20.0), sin(10.0)];
+        let len = (sun[0] * sun[0] + sun[1] * sun[1] + sun[2] * sun[2]).sqrt();
+        s.sun = [sun[0] / len, sun[1] / len, sun[2] / len];
+        close(
+            metal(&s, [0.0, 1.0, 0.0], [sin(50.0), cos(50.0), 0.0]),
+            0.74578,
         );
     }
 }
