@@ -254,6 +254,12 @@ fn a_one_phase_recipe_trains_and_reports_phase_1_alone() {
                      checkpoints_per_phase: 2\neval_episodes: 2\neval_arenas_per_condition: 1\n\
                      phase1_share: 0.8\nphase2_share: 0\n";
     let dir = recipe_folder("one-phase", one_phase);
+    // And its frames noisy (forage_pixel_noise), which the report must own up to.
+    let noisy = phase_config("simple-norm").replace(
+        "num_epoch: 1\n",
+        "num_epoch: 1\n      forage_pixel_noise: 6\n",
+    );
+    std::fs::write(dir.join("one.yaml"), noisy).unwrap();
     let output = track1(&dir, "0.4");
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "{stderr}");
@@ -274,5 +280,10 @@ fn a_one_phase_recipe_trains_and_reports_phase_1_alone() {
         "{text}"
     );
     assert!(!text.contains("Phase 2 starts from"), "{text}");
+    assert!(
+        text.contains("transformations: additive Gaussian pixel noise (phase 1 up to σ = 6 grey"),
+        "{text}"
+    );
+    assert_eq!(phases[0]["ppo"]["pixel_noise"], 6.0, "{phases:#?}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -5,6 +5,7 @@
 //! burn 0.21 is used, not 0.22: 0.22 drops the `B: Backend` type parameter of modules, and
 //! the design names the backend in `main` alone (`forage-train` picks `Autodiff<NdArray>`).
 
+pub mod augment;
 pub mod checkpoint;
 pub mod env;
 pub mod eval;

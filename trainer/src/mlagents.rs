@@ -6,7 +6,8 @@
 //!   Mouse:                                  # one behavior; its name is not used
 //!     trainer_type: ppo
 //!     hyperparameters: {batch_size, buffer_size, learning_rate, learning_rate_schedule,
-//!                       beta, epsilon, lambd, num_epoch}
+//!                       beta, epsilon, lambd, num_epoch,
+//!                       forage_pixel_noise}   # ours: σ of training frames' noise, 0 = off
 //!     network_settings: {normalize, hidden_units, num_layers, vis_encode_type,
 //!                        forage_model,      # forage_model: ours, picks any forage model
 //!                        forage_obs_norm}   # ours: running (the seed's), frame or local
@@ -22,7 +23,7 @@ use serde::Deserialize;
 use serde_yaml_ng::{Mapping, Value};
 
 use crate::model::{ModelKind, NormScope};
-use crate::ppo::{LrSchedule, PpoConfig};
+use crate::ppo::{LrSchedule, PpoConfig, MAX_PIXEL_NOISE};
 
 /// Why a config was refused.
 #[derive(Debug, thiserror::Error)]
@@ -74,6 +75,8 @@ pub struct TrainerSettings {
     pub gamma: Option<f64>,
     /// Extrinsic reward scale.
     pub reward_scale: Option<f64>,
+    /// Largest σ of the training frames' pixel noise, grey levels (0: none).
+    pub pixel_noise: Option<f64>,
     /// Decisions to train for.
     pub max_steps: Option<u64>,
     /// Steps per trajectory segment.
@@ -88,7 +91,8 @@ pub struct TrainerSettings {
 
 impl TrainerSettings {
     /// `ppo` with the settings that have no `forage-train` flag of their own: the
-    /// learning-rate schedule, β, ε, λ, γ, the reward scale and the time horizon.
+    /// learning-rate schedule, β, ε, λ, γ, the reward scale, the time horizon and the pixel
+    /// noise.
     pub fn apply_unflagged(&self, mut ppo: PpoConfig) -> PpoConfig {
         if let Some(v) = self.lr_schedule {
             ppo.lr_schedule = v;
@@ -99,6 +103,9 @@ impl TrainerSettings {
         ppo.gamma = self.gamma.unwrap_or(ppo.gamma);
         ppo.reward_scale = self.reward_scale.unwrap_or(ppo.reward_scale);
         ppo.time_horizon = self.time_horizon.unwrap_or(ppo.time_horizon);
+        if let Some(sigma) = self.pixel_noise {
+            ppo.pixel_noise = (sigma > 0.0).then_some(sigma);
+        }
         ppo
     }
 
@@ -168,6 +175,7 @@ struct Hyperparameters {
     epsilon: Option<Unit>,
     lambd: Option<Unit>,
     num_epoch: Option<Count>,
+    forage_pixel_noise: Option<GreyLevels>,
     beta_schedule: Option<Value>,
     epsilon_schedule: Option<Value>,
 }
@@ -282,6 +290,17 @@ impl TryFrom<Value> for Unit {
     type Error = Invalid;
     fn try_from(v: Value) -> Result<Self, Invalid> {
         number_in(&v, 0.0, 1.0).map(Unit)
+    }
+}
+
+/// A pixel noise σ in grey levels, in [0, MAX_PIXEL_NOISE] (0: none).
+#[derive(Deserialize)]
+#[serde(try_from = "Value")]
+struct GreyLevels(f64);
+impl TryFrom<Value> for GreyLevels {
+    type Error = Invalid;
+    fn try_from(v: Value) -> Result<Self, Invalid> {
+        number_in(&v, 0.0, MAX_PIXEL_NOISE).map(GreyLevels)
     }
 }
 
@@ -443,6 +462,7 @@ pub fn parse(text: &str) -> Result<TrainerSettings, ConfigError> {
     out.epsilon = h.epsilon.map(|u| u.0);
     out.lambd = h.lambd.map(|u| u.0);
     out.num_epoch = h.num_epoch.map(|c| c.0);
+    out.pixel_noise = h.forage_pixel_noise.map(|g| g.0);
     for (key, set) in [
         ("beta_schedule", h.beta_schedule.is_some()),
         ("epsilon_schedule", h.epsilon_schedule.is_some()),
@@ -713,5 +733,37 @@ torch_settings:
         );
         let err = parse(&with("pixel")).unwrap_err().to_string();
         assert!(err.contains("pixel") && err.contains("frame"), "{err}");
+    }
+
+    #[test]
+    fn forage_pixel_noise_sets_the_training_noise_and_zero_turns_it_off() {
+        let with = |value: &str| {
+            STARTER_KIT.replace(
+                "      lambd: 0.95",
+                &format!("      lambd: 0.95\n      forage_pixel_noise: {value}"),
+            )
+        };
+        let noise = |value: &str| {
+            let settings = parse(&with(value)).unwrap();
+            let about_it = settings.warnings.iter().any(|w| w.contains("pixel"));
+            assert!(!about_it, "{:?}", settings.warnings);
+            settings
+                .apply_unflagged(PpoConfig::new().with_pixel_noise(Some(3.0)))
+                .pixel_noise
+        };
+        assert_eq!(noise("8"), Some(8.0));
+        assert_eq!(noise("0"), None);
+        assert_eq!(
+            parse(STARTER_KIT)
+                .unwrap()
+                .apply_unflagged(PpoConfig::new())
+                .pixel_noise,
+            None
+        );
+        let err = parse(&with("70")).unwrap_err().to_string();
+        assert!(
+            err.contains("forage_pixel_noise") && err.contains("70") && err.contains("[0, 64]"),
+            "{err}"
+        );
     }
 }

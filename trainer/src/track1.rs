@@ -846,8 +846,7 @@ impl Track1Report {
         s += &format!(
             "\n\n## Settings\n\nRecipe ({}): `{}`\n\nTraining conditions: {} only, {} arenas \
              seeded {}..{}; clutter, contrast and RDK are never drawn in training. Training-time \
-             transformations: none (no augmentation, no reward shaping beyond the task's).{} \
-             Within a phase the learning rate falls linearly to 0 at the phase's deadline \
+             transformations: {}{} Within a phase the learning rate falls linearly to 0 at the phase's deadline \
              (re-aimed after every update from the phase's speed so far). Protocol (a) takes \
              the earliest checkpoint whose normal + fog success is within {:.1} points of the \
              best; protocol (b) the best score, ties to the higher ASR.{}\n",
@@ -857,6 +856,7 @@ impl Track1Report {
             self.recipe.arenas,
             self.recipe.train_seeds(self.seed)[0],
             self.recipe.train_seeds(self.seed)[1],
+            self.transformations(),
             if self.phases.iter().any(|p| p.obs_norm != NormScope::Running) {
                 " Frames standardised by their own (or each pixel's neighbourhood's) mean and \
                  deviation are part of the network \
@@ -882,6 +882,30 @@ impl Track1Report {
             }
         );
         s
+    }
+
+    /// The report's account of what training did to its frames beyond rendering them.
+    fn transformations(&self) -> String {
+        let noisy: Vec<String> = self
+            .phases
+            .iter()
+            .filter_map(|p| {
+                p.ppo
+                    .pixel_noise
+                    .map(|sigma| format!("phase {} up to σ = {sigma} grey levels", p.phase))
+            })
+            .collect();
+        if noisy.is_empty() {
+            return "none (no augmentation, no reward shaping beyond the task's).".into();
+        }
+        format!(
+            "additive Gaussian pixel noise ({}; each frame draws its σ uniformly below that, \
+             each pixel its own deviate, every decision anew, from the trainer's RNG), and no \
+             reward shaping beyond the task's. It is sensor noise, i.i.d. per pixel: none of \
+             the held-out generators (clutter's trees, contrast's modulation field in cells of \
+             about 10×6 pixels, RDK's 3-pixel dots) is drawn from.",
+            noisy.join(", ")
+        )
     }
 }
 

@@ -13,6 +13,7 @@ use rand_distr::StandardNormal;
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
 
+use crate::augment::add_pixel_noise;
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
 use crate::env::{EnvError, VecEnv};
 use crate::model::{GluStart, NormScope, ObsNorm, Policy, PolicyConfig};
@@ -431,13 +432,17 @@ impl<B: AutodiffBackend> Trainer<B> {
         for t in 0..steps {
             let at = t * n;
             let infer_start = Instant::now();
-            let obs = env.observe();
-            // Read in place (shared memory over IPC): once into the input tensor, once into
-            // the rollout the update trains on.
+            // Read in place (shared memory over IPC) once, into the rollout the update trains
+            // on; the policy acts on that copy, so it sees what the update will (with
+            // `pixel_noise`, the noisy frame).
+            let frames = &mut self.frames[at * pixels..(at + n) * pixels];
+            frames.copy_from_slice(env.observe().frames);
+            if let Some(sigma) = self.ppo.pixel_noise {
+                add_pixel_noise(frames, pixels, sigma as f32, &mut self.rng);
+            }
             let x = self
                 .norm
-                .frames_tensor::<B::InnerBackend>(obs.frames, self.frame, &inner);
-            self.frames[at * pixels..(at + n) * pixels].copy_from_slice(obs.frames);
+                .frames_tensor::<B::InnerBackend>(frames, self.frame, &inner);
             let (mean, value) = policy.forward(x);
             let mean: Vec<f32> = mean.into_data().to_vec().unwrap();
             let value: Vec<f32> = value.into_data().to_vec().unwrap();
@@ -481,7 +486,8 @@ impl<B: AutodiffBackend> Trainer<B> {
         }
         self.step += (steps * n) as u64;
 
-        // 2. Advantages, bootstrapped from the values of the observations after the rollout.
+        // 2. Advantages, bootstrapped from the values of the observations after the rollout
+        // (as rendered: noise would only add variance to the value estimate).
         let infer_start = Instant::now();
         let x =
             self.norm
@@ -662,5 +668,53 @@ mod tests {
             stats.approx_kl
         );
         assert_eq!(stats.clip_fraction, 0.0);
+    }
+
+    #[test]
+    fn pixel_noise_reaches_the_rollout_and_only_when_asked() {
+        let first_rollout_frames = |pixel_noise| {
+            let mut env = InProcessEnv::new(
+                BatchConfig {
+                    num_arenas: 2,
+                    ..BatchConfig::default()
+                },
+                RenderConfig {
+                    renderer: RendererChoice::Cpu,
+                    ..RenderConfig::default()
+                },
+            )
+            .unwrap();
+            let rendered = env.observe().frames.to_vec();
+            let ppo = PpoConfig::new()
+                .with_buffer_size(8)
+                .with_batch_size(8)
+                .with_num_epoch(1)
+                .with_pixel_noise(pixel_noise);
+            let frame = env.frame_size();
+            let mut trainer = Trainer::<Autodiff<NdArray>>::new(
+                PolicyConfig::new(ModelKind::SimpleNorm),
+                ppo,
+                2,
+                frame,
+                5,
+                &Default::default(),
+            )
+            .unwrap();
+            trainer.iterate(&mut env).unwrap();
+            (rendered.clone(), trainer.frames[..rendered.len()].to_vec())
+        };
+        let (rendered, trained) = first_rollout_frames(None);
+        assert_eq!(rendered, trained, "frames changed without pixel_noise");
+        let (rendered, trained) = first_rollout_frames(Some(16.0));
+        let changed = rendered
+            .iter()
+            .zip(&trained)
+            .filter(|(a, b)| a != b)
+            .count();
+        assert!(
+            changed > rendered.len() / 4,
+            "{changed} of {} pixels noisy",
+            rendered.len()
+        );
     }
 }

@@ -13,6 +13,10 @@ pub enum LrSchedule {
     Constant,
 }
 
+/// The strongest pixel noise a run may ask for (grey levels): beyond it frames are mostly
+/// saturated.
+pub const MAX_PIXEL_NOISE: f64 = 64.0;
+
 /// PPO settings.
 #[derive(Config, Debug)]
 pub struct PpoConfig {
@@ -69,6 +73,11 @@ pub struct PpoConfig {
     /// Scale of the extrinsic reward (ML-Agents' `strength`). Default 1.
     #[config(default = 1.0)]
     pub reward_scale: f64,
+    /// Training frames' additive Gaussian noise ([`crate::augment`]): the largest σ in grey
+    /// levels (of 255), each frame drawing its own σ uniformly below it. Default none: frames
+    /// as rendered. (An `Option` so that checkpoints written before it load.)
+    #[config(default = "None")]
+    pub pixel_noise: Option<f64>,
 }
 
 impl PpoConfig {
@@ -114,6 +123,14 @@ impl PpoConfig {
                 return Err(format!("{name} = {v}: expected a number of 0 or more"));
             }
         }
+        if let Some(sigma) = self.pixel_noise {
+            if !(sigma > 0.0 && sigma <= MAX_PIXEL_NOISE) {
+                return Err(format!(
+                    "pixel_noise = {sigma}: expected a σ in grey levels above 0 and at most \
+                     {MAX_PIXEL_NOISE}"
+                ));
+            }
+        }
         if self.batch_size == 0 || self.num_epoch == 0 || self.time_horizon == 0 {
             return Err("batch_size, num_epoch and time_horizon must be at least 1".into());
         }
@@ -155,5 +172,16 @@ mod tests {
         assert!(c.validate(60).unwrap_err().contains("buffer_size = 4096"));
         let e = PpoConfig::new().with_gamma(1.5).validate(64).unwrap_err();
         assert!(e.contains("gamma = 1.5"), "{e}");
+        for sigma in [0.0, -2.0, 65.0, f64::NAN] {
+            let e = PpoConfig::new()
+                .with_pixel_noise(Some(sigma))
+                .validate(64)
+                .unwrap_err();
+            assert!(e.contains(&format!("pixel_noise = {sigma}")), "{e}");
+        }
+        assert!(PpoConfig::new()
+            .with_pixel_noise(Some(8.0))
+            .validate(64)
+            .is_ok());
     }
 }
