@@ -8,6 +8,7 @@ use forage_sim::render::{
     DistanceFog, PerturbationLook, PerturbationProfile, PerturbationStrength, RenderConfig,
     RenderError, Renderer, RendererChoice, TargetMaterial,
 };
+use forage_sim::scene::SceneConfig;
 use forage_sim::{
     ArenaBatch, BatchConfig, Condition, ConditionSchedule, CurriculumMode, StepBuffers,
 };
@@ -698,21 +699,38 @@ fn a_wrong_frame_buffer_or_batch_is_refused(r: RendererChoice) {
     );
 }
 
+/// Four arenas of seed 5 without trees, their agents at (`x`, 0) looking along `yaws`: only
+/// ground, hills and walls (and the target where a yaw finds it), drawn with `look`.
+fn treeless_looking_out(scene: SceneConfig, x: f32, yaws: [f32; 4], look: RenderConfig) -> Vec<u8> {
+    let mut config = BatchConfig {
+        num_arenas: 4,
+        seed: 5,
+        scene: SceneConfig {
+            tree_count: 0,
+            ..scene
+        },
+        ..BatchConfig::default()
+    };
+    let mut b = batch(config);
+    for (i, yaw) in yaws.into_iter().enumerate() {
+        b.place_agent(i, x, 0.0, yaw);
+    }
+    render(&b, look)
+}
+
+/// The mean grey of `frame` over `mask`'s (column, row) pixels.
+fn mean_grey(frame: &[u8], mask: &[(usize, usize)]) -> i32 {
+    mask.iter().map(|&(c, r)| px(frame, c, r)).sum::<i32>() / mask.len() as i32
+}
+
 fn hills_rise_above_the_horizon_and_the_clearing_stays_flat(r: RendererChoice) {
-    // No trees, the target out of sight: only ground, hills, walls and sky.
+    // The target out of sight: only ground, hills, walls and sky.
     let looking_out = |relief_amplitude: f32| {
-        let mut config = BatchConfig {
-            num_arenas: 4,
-            seed: 5,
-            ..BatchConfig::default()
+        let scene = SceneConfig {
+            relief_amplitude,
+            ..SceneConfig::default()
         };
-        config.scene.tree_count = 0;
-        config.scene.relief_amplitude = relief_amplitude;
-        let mut b = batch(config);
-        for (i, yaw) in [0.0f32, 1.6, 3.1, -1.6].into_iter().enumerate() {
-            b.place_agent(i, 2.0, 0.0, yaw);
-        }
-        render(&b, on(r))
+        treeless_looking_out(scene, 2.0, [0.0, 1.6, 3.1, -1.6], on(r))
     };
     let (flat, hilly) = (looking_out(0.0), looking_out(3.0));
     // Rows from the horizon (row 43 looks down a little) up: hills seen where sky was.
@@ -803,18 +821,8 @@ fn the_cpu_renderer_gives_the_same_bytes_on_1_2_and_3_threads() {
 fn the_far_landscape_fades_into_the_fog_grey_and_the_walls_hide_the_sky(r: RendererChoice) {
     // No trees: ground, hills and walls, looking out from the start in four directions away
     // from the target (which lies within 27 degrees of +x).
-    let looking_out = |config: RenderConfig| {
-        let mut batch_config = BatchConfig {
-            num_arenas: 4,
-            seed: 5,
-            ..BatchConfig::default()
-        };
-        batch_config.scene.tree_count = 0;
-        let mut b = batch(batch_config);
-        for (i, yaw) in [1.6f32, 3.1, -1.6, 2.4].into_iter().enumerate() {
-            b.place_agent(i, 0.0, 0.0, yaw);
-        }
-        render(&b, config)
+    let looking_out = |look: RenderConfig| {
+        treeless_looking_out(SceneConfig::default(), 0.0, [1.6, 3.1, -1.6, 2.4], look)
     };
     let fogged = looking_out(on(r));
     let clear = looking_out(RenderConfig {
@@ -869,7 +877,7 @@ fn the_target_is_a_dark_metal_against_the_light_distance(r: RendererChoice) {
     let (mask, _) = target_pixels(&frames, a, other);
     assert!(mask.len() > 100, "target of {} pixels", mask.len());
     let fa = frame(&frames, a);
-    let mean = mask.iter().map(|&(c, r)| px(fa, c, r)).sum::<i32>() / mask.len() as i32;
+    let mean = mean_grey(fa, &mask);
     let fog_grey = (DistanceFog::default().grey * 255.0).round() as i32;
     assert!(mean < fog_grey - 60, "the target's mean grey {mean}");
     let shiny = RenderConfig {
@@ -881,7 +889,7 @@ fn the_target_is_a_dark_metal_against_the_light_distance(r: RendererChoice) {
     };
     let (_, brighter, _, _) = posed_pair(shiny, Condition::Normal, 5.0);
     let fb = frame(&brighter, a);
-    let brighter_mean = mask.iter().map(|&(c, r)| px(fb, c, r)).sum::<i32>() / mask.len() as i32;
+    let brighter_mean = mean_grey(fb, &mask);
     assert!(
         brighter_mean > mean + 20,
         "material grey 0.9: {brighter_mean} against {mean}"

@@ -344,6 +344,9 @@ pub fn choose(rows: &[Evaluated], protocol: Protocol, pair_tolerance: f64) -> Op
     }
 }
 
+/// Why phase 2 does not run in a one-phase recipe.
+const ONE_PHASE: &str = "the recipe's phase2_share is 0 (phase 1 alone)";
+
 /// Phase 2's training time: its share of the budget, or less if the time to the deadline,
 /// less the evaluations still to come at `eval_seconds` each, is shorter. Otherwise why
 /// phase 2 does not run: a share of zero (the one-phase recipe), under a quarter of its
@@ -355,7 +358,7 @@ pub fn phase2_time(
     eval_seconds: f64,
 ) -> Result<Duration, String> {
     if share.is_zero() {
-        return Err("the recipe's phase2_share is 0 (phase 1 alone)".into());
+        return Err(ONE_PHASE.into());
     }
     if !(eval_seconds.is_finite() && eval_seconds >= 0.0) {
         return Err("phase 1's evaluations left no measure of their cost".into());
@@ -558,8 +561,7 @@ pub fn run<B: AutodiffBackend>(
     let mut rows: Vec<Evaluated> = Vec::new();
     let mut runs: Vec<PhaseRun> = Vec::new();
     let mut eval_seconds_total = 0.0;
-    let mut phase2_skipped =
-        (phases.len() == 1).then(|| "the recipe's phase2_share is 0 (phase 1 alone)".to_string());
+    let mut phase2_skipped = (phases.len() == 1).then(|| ONE_PHASE.to_string());
 
     for (index, (settings, model)) in phases.iter().enumerate() {
         let phase = index as u8 + 1;
