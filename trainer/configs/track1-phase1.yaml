@@ -20,7 +20,7 @@ behaviors:
       num_layers: 1
       vis_encode_type: simple
       forage_model: simple-norm
-      forage_obs_norm: frame      # each frame by its own mean and deviation (the seed's: running)
+      forage_obs_norm: local      # each pixel by its 9×9 neighbourhood's mean and deviation (the seed's: running)
     reward_signals:
       extrinsic:
         gamma: 0.99
