@@ -702,7 +702,7 @@ fn a_wrong_frame_buffer_or_batch_is_refused(r: RendererChoice) {
 /// Four arenas of seed 5 without trees, their agents at (`x`, 0) looking along `yaws`: only
 /// ground, hills and walls (and the target where a yaw finds it), drawn with `look`.
 fn treeless_looking_out(scene: SceneConfig, x: f32, yaws: [f32; 4], look: RenderConfig) -> Vec<u8> {
-    let mut config = BatchConfig {
+    let config = BatchConfig {
         num_arenas: 4,
         seed: 5,
         scene: SceneConfig {

@@ -5,13 +5,18 @@
 //! Each frame of a rollout draws its own strength σ uniformly in `[0, max_sigma]` grey levels
 //! (so the policy sees clean frames as well as noisy ones), and each pixel an independent
 //! normal deviate of that σ. The noise is i.i.d. per pixel and per decision, drawn from the
-//! trainer's own RNG: it uses no generator of a held-out condition (clutter's trees, contrast's
-//! cell-structured modulation field, RDK's 3-pixel dots), so Track 1's protocol holds.
+//! trainer's own RNG: it uses none of the generators of [`HELD_OUT_GENERATORS`], so Track 1's
+//! protocol holds.
 //! Standardised frames (`frame`, `local`) cancel any brightness or contrast jitter, which is
 //! why noise is the one transformation offered.
 
 use rand::Rng;
 use rand_distr::StandardNormal;
+
+/// What the held-out conditions draw, none of which the noise uses (Track 1's report quotes
+/// this).
+pub const HELD_OUT_GENERATORS: &str = "clutter's floating blobs, contrast's modulation field \
+    in cells of 6 to 10 pixels, RDK's 3-pixel dots";
 
 /// Adds noise to `frames` (`[frames, pixels]` u8, frame-major) in place: per frame σ ~
 /// U(0, `max_sigma`) grey levels, per pixel σ·z rounded, saturating at 0 and 255.

@@ -904,9 +904,9 @@ impl Track1Report {
             "additive Gaussian pixel noise ({}; each frame draws its σ uniformly below that, \
              each pixel its own deviate, every decision anew, from the trainer's RNG), and no \
              reward shaping beyond the task's. It is sensor noise, i.i.d. per pixel: none of \
-             the held-out generators (clutter's trees, contrast's modulation field in cells of \
-             about 10×6 pixels, RDK's 3-pixel dots) is drawn from.",
-            noisy.join(", ")
+             the held-out generators ({}) is drawn from.",
+            noisy.join(", "),
+            crate::augment::HELD_OUT_GENERATORS
         )
     }
 }

@@ -65,7 +65,8 @@ pub struct IterationStats {
     pub grad_norm: f64,
     /// Seconds stepping the environment.
     pub env_seconds: f64,
-    /// Seconds of policy inference while collecting.
+    /// Seconds of policy inference while collecting (with the copy of the frames into the
+    /// rollout and, with `pixel_noise`, their noise).
     pub infer_seconds: f64,
     /// Seconds of the update.
     pub update_seconds: f64,
@@ -691,17 +692,36 @@ mod tests {
                 .with_num_epoch(1)
                 .with_pixel_noise(pixel_noise);
             let frame = env.frame_size();
+            let device = Default::default();
+            // Local standardisation keeps no statistics, so the rollout's input is
+            // recomputable after the update.
             let mut trainer = Trainer::<Autodiff<NdArray>>::new(
                 PolicyConfig::new(ModelKind::SimpleNorm),
                 ppo,
                 2,
                 frame,
                 5,
-                &Default::default(),
+                &device,
             )
+            .unwrap()
+            .with_norm_scope(NormScope::Local)
             .unwrap();
+            let acting = trainer.model.valid();
             trainer.iterate(&mut env).unwrap();
-            (rendered.clone(), trainer.frames[..rendered.len()].to_vec())
+            let stored = trainer.frames[..rendered.len()].to_vec();
+            // The policy acted on the stored copy: its values on it are the recorded ones.
+            let x = trainer
+                .norm
+                .frames_tensor::<NdArray>(&stored, frame, &device);
+            let values: Vec<f32> = acting.forward(x).1.into_data().to_vec().unwrap();
+            for (i, v) in values.iter().enumerate() {
+                let recorded = trainer.records[i].value;
+                assert!(
+                    (v - recorded).abs() < 1e-6,
+                    "arena {i}: {v} against {recorded}"
+                );
+            }
+            (rendered, stored)
         };
         let (rendered, trained) = first_rollout_frames(None);
         assert_eq!(rendered, trained, "frames changed without pixel_noise");

@@ -13,8 +13,8 @@ pub enum LrSchedule {
     Constant,
 }
 
-/// The strongest pixel noise a run may ask for (grey levels): beyond it frames are mostly
-/// saturated.
+/// The strongest pixel noise a run may ask for (grey levels): beyond it the noise swamps the
+/// frame (σ a quarter of the grey range).
 pub const MAX_PIXEL_NOISE: f64 = 64.0;
 
 /// PPO settings.
@@ -76,7 +76,6 @@ pub struct PpoConfig {
     /// Training frames' additive Gaussian noise ([`crate::augment`]): the largest σ in grey
     /// levels (of 255), each frame drawing its own σ uniformly below it. Default none: frames
     /// as rendered. (An `Option` so that checkpoints written before it load.)
-    #[config(default = "None")]
     pub pixel_noise: Option<f64>,
 }
 
@@ -163,6 +162,17 @@ mod tests {
         assert_eq!(c.learning_rate_at(5000), 0.0);
         let constant = c.with_lr_schedule(LrSchedule::Constant);
         assert_eq!(constant.learning_rate_at(900), 9e-5);
+    }
+
+    #[test]
+    fn a_config_written_before_pixel_noise_reads_as_without_it() {
+        let mut json: serde_json::Value =
+            serde_json::to_value(PpoConfig::new().with_pixel_noise(Some(5.0))).unwrap();
+        assert_eq!(json["pixel_noise"], 5.0);
+        json.as_object_mut().unwrap().remove("pixel_noise");
+        let old: PpoConfig = serde_json::from_value(json).unwrap();
+        assert_eq!(old.pixel_noise, None);
+        assert_eq!(old.learning_rate, 9e-5);
     }
 
     #[test]
