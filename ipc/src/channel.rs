@@ -231,6 +231,11 @@ pub(crate) fn wait_for<T>(
             }
             if let Some((role, pid)) = peer {
                 if !peer_alive(role, pid) {
+                    // A peer that said goodbye and exited between the poll above and this
+                    // check left its last message behind: read it rather than report a death.
+                    if let Some(found) = poll().map_err(WaitEnd::Failed)? {
+                        return Ok(found);
+                    }
                     return Err(WaitEnd::PeerGone);
                 }
             }
@@ -247,4 +252,30 @@ pub(crate) fn termination_requested(node: &Node<Ipc>) -> bool {
         node.wait(Duration::ZERO),
         Err(NodeWaitFailure::TerminationRequest | NodeWaitFailure::Interrupt)
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_message_a_gone_peer_left_behind_is_read_not_reported_as_its_death() {
+        let node = node("forage-wait-test").unwrap();
+        let services =
+            Services::open_or_create(&node, &format!("wait-test-{}", std::process::id())).unwrap();
+        let listener = services.steps_ready.listener_builder().create().unwrap();
+        // No node has this role, so the peer is gone at the first liveness check; the message
+        // shows up only once that check is due, as a goodbye sent just before the peer's exit
+        // does: only a poll after the check can see it.
+        let gone_peer = Some(("forage-no-such-role", std::process::id()));
+        let mut first_poll = None;
+        let got = wait_for(&node, &listener, true, gone_peer, None, || {
+            let since = *first_poll.get_or_insert_with(Instant::now);
+            Ok((since.elapsed() >= LIVENESS_CHECK).then_some("goodbye"))
+        });
+        assert!(
+            matches!(got, Ok("goodbye")),
+            "the message was lost to the death check"
+        );
+    }
 }
