@@ -47,6 +47,12 @@ fn track1(dir: &Path, minutes: &str) -> std::process::Output {
         .expect("forage-train runs")
 }
 
+/// A run folder's report.json.
+fn read_report(out: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).expect("report.json"))
+        .expect("report.json is JSON")
+}
+
 /// The learning-rate column of a phase's progress.csv.
 fn learning_rates(csv: &Path) -> Vec<f64> {
     let text = std::fs::read_to_string(csv).expect("progress.csv");
@@ -66,8 +72,7 @@ fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
     assert!(output.status.success(), "{stderr}");
     let out = dir.join("out");
 
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let report = read_report(&out);
     let phases = report["phases"].as_array().unwrap();
     assert_eq!(phases.len(), 2, "both phases ran: {stderr}");
     assert_eq!(phases[0]["model"], "simple-norm");
@@ -254,18 +259,18 @@ fn a_one_phase_recipe_trains_and_reports_phase_1_alone() {
                      checkpoints_per_phase: 2\neval_episodes: 2\neval_arenas_per_condition: 1\n\
                      phase1_share: 0.8\nphase2_share: 0\n";
     let dir = recipe_folder("one-phase", one_phase);
-    // And its frames noisy (forage_pixel_noise), which the report must own up to.
+    // And its frames shifted and noisy (forage_random_shift, forage_pixel_noise), which the
+    // report must own up to.
     let noisy = phase_config("simple-norm").replace(
         "num_epoch: 1\n",
-        "num_epoch: 1\n      forage_pixel_noise: 6\n",
+        "num_epoch: 1\n      forage_pixel_noise: 6\n      forage_random_shift: 3\n",
     );
     std::fs::write(dir.join("one.yaml"), noisy).unwrap();
     let output = track1(&dir, "0.4");
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "{stderr}");
     let out = dir.join("out");
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let report = read_report(&out);
     let phases = report["phases"].as_array().unwrap();
     assert_eq!(phases.len(), 1, "{phases:#?}");
     let rows = report["checkpoints"].as_array().unwrap();
@@ -280,10 +285,13 @@ fn a_one_phase_recipe_trains_and_reports_phase_1_alone() {
         "{text}"
     );
     assert!(!text.contains("Phase 2 starts from"), "{text}");
-    assert!(
-        text.contains("transformations: additive Gaussian pixel noise (phase 1 up to σ = 6 grey"),
-        "{text}"
-    );
+    for named in [
+        "transformations: random shifts (phase 1 up to 3 pixels;",
+        "additive Gaussian pixel noise (phase 1 up to σ = 6 grey",
+    ] {
+        assert!(text.contains(named), "{named}: {text}");
+    }
     assert_eq!(phases[0]["ppo"]["pixel_noise"], 6.0, "{phases:#?}");
+    assert_eq!(phases[0]["ppo"]["random_shift"], 3, "{phases:#?}");
     let _ = std::fs::remove_dir_all(&dir);
 }

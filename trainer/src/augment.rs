@@ -1,14 +1,18 @@
-//! Training-time frame augmentation: additive Gaussian pixel noise, the sensor-noise
-//! augmentation of image-based RL (RAD, DrQ), off unless a run asks for it
-//! ([`crate::ppo::PpoConfig::pixel_noise`]).
+//! Training-time frame augmentation, off unless a run asks for it: additive Gaussian pixel
+//! noise ([`crate::ppo::PpoConfig::pixel_noise`]) and random shifts
+//! ([`crate::ppo::PpoConfig::random_shift`]), the sensor-noise and pad-and-crop augmentations
+//! of image-based RL (RAD, DrQ).
 //!
-//! Each frame of a rollout draws its own strength σ uniformly in `[0, max_sigma]` grey levels
-//! (so the policy sees clean frames as well as noisy ones), and each pixel an independent
-//! normal deviate of that σ. The noise is i.i.d. per pixel and per decision, drawn from the
-//! trainer's own RNG: it uses none of the generators of [`HELD_OUT_GENERATORS`], so Track 1's
-//! protocol holds.
-//! Standardised frames (`frame`, `local`) cancel any brightness or contrast jitter, which is
-//! why noise is the one transformation offered.
+//! Noise: each frame of a rollout draws its own strength σ uniformly in `[0, max_sigma]` grey
+//! levels (so the policy sees clean frames as well as noisy ones), and each pixel an
+//! independent normal deviate of that σ.
+//! Shift: each frame moves by its own whole-pixel offset in x and y, each uniform in
+//! `[-max_shift, max_shift]`, the edge rows and columns repeated into the gap (DrQ's
+//! replicate padding and random crop, without the resize).
+//! Both draw from the trainer's own RNG, anew at every decision, and use none of the
+//! generators of [`HELD_OUT_GENERATORS`], so Track 1's protocol holds. Standardised frames
+//! (`frame`, `local`) cancel any brightness or contrast jitter, which is why these two are the
+//! transformations offered.
 
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -27,6 +31,50 @@ pub fn add_pixel_noise(frames: &mut [u8], pixels: usize, max_sigma: f32, rng: &m
             let z: f32 = rng.sample(StandardNormal);
             *g = (*g as f32 + sigma * z).round().clamp(0.0, 255.0) as u8;
         }
+    }
+}
+
+/// Shifts each frame of `frames` (`[frames, h·w]` u8, frame-major, rows of `w`) in place by
+/// its own offset: `out[y][x] = in[y + dy][x + dx]`, dx and dy uniform in
+/// `[-max_shift, max_shift]`, coordinates beyond the frame clamped to its edge. `scratch`
+/// holds one frame's copy (grown once, then reused).
+pub fn shift_randomly(
+    frames: &mut [u8],
+    [h, w]: [usize; 2],
+    max_shift: usize,
+    scratch: &mut Vec<u8>,
+    rng: &mut impl Rng,
+) {
+    let reach = max_shift as i32;
+    scratch.resize(h * w, 0);
+    for frame in frames.chunks_exact_mut(h * w) {
+        let dx = rng.random_range(-reach..=reach) as isize;
+        let dy = rng.random_range(-reach..=reach) as isize;
+        scratch.copy_from_slice(frame);
+        shift_frame(scratch, frame, [h, w], [dx, dy]);
+    }
+}
+
+/// `out[y][x] = src[y + dy][x + dx]` with coordinates clamped to the frame: per row one copy
+/// of the part that stays inside and the edge pixel repeated beside it.
+pub(crate) fn shift_frame(src: &[u8], out: &mut [u8], [h, w]: [usize; 2], [dx, dy]: [isize; 2]) {
+    let clamp = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
+    // Columns x with x + dx inside the frame: [inside_lo, inside_hi).
+    let inside_lo = (-dx).clamp(0, w as isize) as usize;
+    let inside_hi = (w as isize - dx).clamp(0, w as isize) as usize;
+    for (y, row) in out.chunks_exact_mut(w).enumerate() {
+        let sy = clamp(y as isize + dy, h);
+        let src_row = &src[sy * w..(sy + 1) * w];
+        if inside_lo >= inside_hi {
+            // The shift is the frame's width or more: every column is an edge column.
+            row.fill(src_row[if dx > 0 { w - 1 } else { 0 }]);
+            continue;
+        }
+        row[..inside_lo].fill(src_row[0]);
+        row[inside_lo..inside_hi].copy_from_slice(
+            &src_row[(inside_lo as isize + dx) as usize..(inside_hi as isize + dx) as usize],
+        );
+        row[inside_hi..].fill(src_row[w - 1]);
     }
 }
 
@@ -88,5 +136,59 @@ mod tests {
         }
         assert_eq!(noisy(3, 90, 8.0, 7), noisy(3, 90, 8.0, 7));
         assert_ne!(noisy(3, 90, 8.0, 7), noisy(3, 90, 8.0, 8));
+    }
+
+    /// A frame whose every pixel tells where it is: 16·y + x.
+    fn ramp([h, w]: [usize; 2]) -> Vec<u8> {
+        (0..h * w).map(|i| (16 * (i / w) + i % w) as u8).collect()
+    }
+
+    #[test]
+    fn a_shift_moves_the_content_and_repeats_the_edge_into_the_gap() {
+        let [h, w] = [5, 7];
+        let src = ramp([h, w]);
+        for (dx, dy) in [(0, 0), (2, 1), (-3, -2), (1, -4), (7, 0), (-9, 6)] {
+            let mut out = vec![0; h * w];
+            shift_frame(&src, &mut out, [h, w], [dx, dy]);
+            for y in 0..h {
+                for x in 0..w {
+                    let sy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
+                    let sx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
+                    assert_eq!(
+                        out[y * w + x],
+                        src[sy * w + sx],
+                        "shift ({dx}, {dy}) at ({x}, {y})"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn each_frame_draws_its_own_shift_within_the_bound_and_the_rng_fixes_it() {
+        let [h, w] = [9, 12];
+        let frames = 400;
+        let src = ramp([h, w]);
+        let shifted = |seed| {
+            let mut all: Vec<u8> = src.repeat(frames);
+            let mut rng = Pcg64Mcg::seed_from_u64(seed);
+            shift_randomly(&mut all, [h, w], 2, &mut Vec::new(), &mut rng);
+            all
+        };
+        let out = shifted(1);
+        // The centre pixel (x 6, y 4) of each frame names the offset it was read from.
+        let mut seen = std::collections::BTreeSet::new();
+        for frame in out.chunks_exact(h * w) {
+            let centre = frame[4 * w + 6] as isize;
+            let (dy, dx) = (centre / 16 - 4, centre % 16 - 6);
+            assert!(dx.abs() <= 2 && dy.abs() <= 2, "offset ({dx}, {dy})");
+            let mut expected = vec![0; h * w];
+            shift_frame(&src, &mut expected, [h, w], [dx, dy]);
+            assert_eq!(frame, &expected[..], "not one shift of the whole frame");
+            seen.insert((dx, dy));
+        }
+        assert_eq!(seen.len(), 25, "offsets drawn: {seen:?}");
+        assert_eq!(out, shifted(1));
+        assert_ne!(out, shifted(2));
     }
 }

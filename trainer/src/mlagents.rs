@@ -7,7 +7,8 @@
 //!     trainer_type: ppo
 //!     hyperparameters: {batch_size, buffer_size, learning_rate, learning_rate_schedule,
 //!                       beta, epsilon, lambd, num_epoch,
-//!                       forage_pixel_noise}   # ours: largest σ of training frames' noise, 0 = off
+//!                       forage_pixel_noise,   # ours: largest σ of training frames' noise, 0 = off
+//!                       forage_random_shift}  # ours: largest shift of training frames, pixels
 //!     network_settings: {normalize, hidden_units, num_layers, vis_encode_type,
 //!                        forage_model,      # forage_model: ours, picks any forage model
 //!                        forage_obs_norm}   # ours: running (the seed's), frame or local
@@ -23,7 +24,7 @@ use serde::Deserialize;
 use serde_yaml_ng::{Mapping, Value};
 
 use crate::model::{ModelKind, NormScope};
-use crate::ppo::{LrSchedule, PpoConfig, MAX_PIXEL_NOISE};
+use crate::ppo::{LrSchedule, PpoConfig, MAX_PIXEL_NOISE, MAX_RANDOM_SHIFT};
 
 /// Why a config was refused.
 #[derive(Debug, thiserror::Error)]
@@ -77,6 +78,8 @@ pub struct TrainerSettings {
     pub reward_scale: Option<f64>,
     /// Largest σ of the training frames' pixel noise, grey levels (0: none).
     pub pixel_noise: Option<f64>,
+    /// Largest random shift of the training frames, pixels (0: none).
+    pub random_shift: Option<u32>,
     /// Decisions to train for.
     pub max_steps: Option<u64>,
     /// Steps per trajectory segment.
@@ -91,8 +94,8 @@ pub struct TrainerSettings {
 
 impl TrainerSettings {
     /// `ppo` with the settings that have no `forage-train` flag of their own: the
-    /// learning-rate schedule, β, ε, λ, γ, the reward scale, the time horizon and the pixel
-    /// noise.
+    /// learning-rate schedule, β, ε, λ, γ, the reward scale, the time horizon and the
+    /// augmentations (pixel noise, random shift).
     pub fn apply_unflagged(&self, mut ppo: PpoConfig) -> PpoConfig {
         if let Some(v) = self.lr_schedule {
             ppo.lr_schedule = v;
@@ -105,6 +108,9 @@ impl TrainerSettings {
         ppo.time_horizon = self.time_horizon.unwrap_or(ppo.time_horizon);
         if let Some(sigma) = self.pixel_noise {
             ppo.pixel_noise = (sigma > 0.0).then_some(sigma);
+        }
+        if let Some(shift) = self.random_shift {
+            ppo.random_shift = (shift > 0).then_some(shift);
         }
         ppo
     }
@@ -176,6 +182,7 @@ struct Hyperparameters {
     lambd: Option<Unit>,
     num_epoch: Option<Count>,
     forage_pixel_noise: Option<GreyLevels>,
+    forage_random_shift: Option<ShiftPixels>,
     beta_schedule: Option<Value>,
     epsilon_schedule: Option<Value>,
 }
@@ -301,6 +308,23 @@ impl TryFrom<Value> for GreyLevels {
     type Error = Invalid;
     fn try_from(v: Value) -> Result<Self, Invalid> {
         number_in(&v, 0.0, MAX_PIXEL_NOISE).map(GreyLevels)
+    }
+}
+
+/// A random shift in whole pixels, in [0, MAX_RANDOM_SHIFT] (0: none).
+#[derive(Deserialize)]
+#[serde(try_from = "Value")]
+struct ShiftPixels(u32);
+impl TryFrom<Value> for ShiftPixels {
+    type Error = Invalid;
+    fn try_from(v: Value) -> Result<Self, Invalid> {
+        match v.as_u64() {
+            Some(n) if n <= MAX_RANDOM_SHIFT as u64 => Ok(ShiftPixels(n as u32)),
+            _ => Err(invalid(
+                &v,
+                &format!("a whole number of pixels in [0, {MAX_RANDOM_SHIFT}]"),
+            )),
+        }
     }
 }
 
@@ -463,6 +487,7 @@ pub fn parse(text: &str) -> Result<TrainerSettings, ConfigError> {
     out.lambd = h.lambd.map(|u| u.0);
     out.num_epoch = h.num_epoch.map(|c| c.0);
     out.pixel_noise = h.forage_pixel_noise.map(|g| g.0);
+    out.random_shift = h.forage_random_shift.map(|p| p.0);
     for (key, set) in [
         ("beta_schedule", h.beta_schedule.is_some()),
         ("epsilon_schedule", h.epsilon_schedule.is_some()),
@@ -765,5 +790,32 @@ torch_settings:
             err.contains("forage_pixel_noise") && err.contains("70") && err.contains("[0, 64]"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn forage_random_shift_sets_the_training_shift_and_zero_turns_it_off() {
+        let with = |value: &str| {
+            STARTER_KIT.replace(
+                "      lambd: 0.95",
+                &format!("      lambd: 0.95\n      forage_random_shift: {value}"),
+            )
+        };
+        let shift = |value: &str| {
+            let settings = parse(&with(value)).unwrap();
+            let about_it = settings.warnings.iter().any(|w| w.contains("shift"));
+            assert!(!about_it, "{:?}", settings.warnings);
+            settings
+                .apply_unflagged(PpoConfig::new().with_random_shift(Some(2)))
+                .random_shift
+        };
+        assert_eq!(shift("4"), Some(4));
+        assert_eq!(shift("0"), None);
+        for bad in ["17", "2.5", "-1"] {
+            let err = parse(&with(bad)).unwrap_err().to_string();
+            assert!(
+                err.contains("forage_random_shift") && err.contains(bad) && err.contains("[0, 16]"),
+                "{err}"
+            );
+        }
     }
 }

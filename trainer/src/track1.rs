@@ -888,24 +888,39 @@ impl Track1Report {
 
     /// The report's account of what training did to its frames beyond rendering them.
     fn transformations(&self) -> String {
-        let noisy: Vec<String> = self
-            .phases
-            .iter()
-            .filter_map(|p| {
-                p.ppo
-                    .pixel_noise
-                    .map(|sigma| format!("phase {} up to σ = {sigma} grey levels", p.phase))
-            })
-            .collect();
-        if noisy.is_empty() {
+        let per_phase = |what: &dyn Fn(&PpoConfig) -> Option<String>| -> Vec<String> {
+            self.phases
+                .iter()
+                .filter_map(|p| what(&p.ppo).map(|w| format!("phase {} {w}", p.phase)))
+                .collect()
+        };
+        let noisy = per_phase(&|ppo| {
+            ppo.pixel_noise
+                .map(|sigma| format!("up to σ = {sigma} grey levels"))
+        });
+        let shifted = per_phase(&|ppo| ppo.random_shift.map(|px| format!("up to {px} pixels")));
+        let mut kinds = Vec::new();
+        if !shifted.is_empty() {
+            kinds.push(format!(
+                "random shifts ({}; each frame moves by its own whole-pixel offset in x and y, \
+                 uniform up to that, the edge rows and columns repeated into the gap)",
+                shifted.join(", ")
+            ));
+        }
+        if !noisy.is_empty() {
+            kinds.push(format!(
+                "additive Gaussian pixel noise ({}; each frame draws its σ uniformly below that, \
+                 each pixel its own deviate)",
+                noisy.join(", ")
+            ));
+        }
+        if kinds.is_empty() {
             return "none (no augmentation, no reward shaping beyond the task's).".into();
         }
         format!(
-            "additive Gaussian pixel noise ({}; each frame draws its σ uniformly below that, \
-             each pixel its own deviate, every decision anew, from the trainer's RNG), and no \
-             reward shaping beyond the task's. It is sensor noise, i.i.d. per pixel: none of \
-             the held-out generators ({}) is drawn from.",
-            noisy.join(", "),
+            "{}, drawn every decision anew from the trainer's RNG, and no reward shaping \
+             beyond the task's. None of the held-out generators ({}) is drawn from.",
+            kinds.join("; "),
             crate::augment::HELD_OUT_GENERATORS
         )
     }

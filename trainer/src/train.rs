@@ -13,7 +13,7 @@ use rand_distr::StandardNormal;
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
 
-use crate::augment::add_pixel_noise;
+use crate::augment::{add_pixel_noise, shift_randomly};
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
 use crate::env::{EnvError, VecEnv};
 use crate::model::{GluStart, NormScope, ObsNorm, Policy, PolicyConfig};
@@ -121,6 +121,8 @@ pub struct Trainer<B: AutodiffBackend> {
     returns: Vec<f32>,
     /// The clipped actions sent to the environment (scratch).
     env_actions: Vec<[f32; 3]>,
+    /// One frame's copy for `random_shift` (scratch).
+    shift_scratch: Vec<u8>,
     episodes: std::collections::VecDeque<(f32, bool)>,
     episode_count: u64,
 }
@@ -236,6 +238,7 @@ impl<B: AutodiffBackend> Trainer<B> {
             arenas,
             frame,
             frames: vec![0; n * pixels],
+            shift_scratch: Vec::with_capacity(pixels),
             actions: vec![[0.0; 3]; n],
             log_probs: vec![0.0; n],
             records: vec![StepRecord::default(); n],
@@ -435,9 +438,18 @@ impl<B: AutodiffBackend> Trainer<B> {
             let infer_start = Instant::now();
             // Read in place (shared memory over IPC) once, into the rollout the update trains
             // on; the policy acts on that copy, so it sees what the update will (with
-            // `pixel_noise`, the noisy frame).
+            // `random_shift` or `pixel_noise`, the augmented frame).
             let frames = &mut self.frames[at * pixels..(at + n) * pixels];
             frames.copy_from_slice(env.observe().frames);
+            if let Some(shift) = self.ppo.random_shift {
+                shift_randomly(
+                    frames,
+                    self.frame,
+                    shift as usize,
+                    &mut self.shift_scratch,
+                    &mut self.rng,
+                );
+            }
             if let Some(sigma) = self.ppo.pixel_noise {
                 add_pixel_noise(frames, pixels, sigma as f32, &mut self.rng);
             }
@@ -637,17 +649,7 @@ mod tests {
         // those the rollout recorded (its hand formula against `loss.rs`), so every ratio is
         // 1: no clipping, approx-KL 0.
         let device = Default::default();
-        let mut env = InProcessEnv::new(
-            BatchConfig {
-                num_arenas: 4,
-                ..BatchConfig::default()
-            },
-            RenderConfig {
-                renderer: RendererChoice::Cpu,
-                ..RenderConfig::default()
-            },
-        )
-        .unwrap();
+        let mut env = cpu_env(4);
         let ppo = PpoConfig::new()
             .with_buffer_size(32)
             .with_batch_size(32)
@@ -671,61 +673,67 @@ mod tests {
         assert_eq!(stats.clip_fraction, 0.0);
     }
 
+    /// `arenas` arenas of the default task on the CPU renderer.
+    fn cpu_env(arenas: usize) -> InProcessEnv {
+        InProcessEnv::new(
+            BatchConfig {
+                num_arenas: arenas,
+                ..BatchConfig::default()
+            },
+            RenderConfig {
+                renderer: RendererChoice::Cpu,
+                ..RenderConfig::default()
+            },
+        )
+        .unwrap()
+    }
+
+    /// The frames two arenas render first, and the first rollout's copy of them after a
+    /// trainer with `ppo`'s augmentations took them in; checks that the policy acted on that
+    /// copy.
+    fn first_rollout_frames(ppo: PpoConfig) -> (Vec<u8>, Vec<u8>) {
+        let mut env = cpu_env(2);
+        let rendered = env.observe().frames.to_vec();
+        let ppo = ppo.with_buffer_size(8).with_batch_size(8).with_num_epoch(1);
+        let frame = env.frame_size();
+        let device = Default::default();
+        // Local standardisation keeps no statistics, so the rollout's input is recomputable
+        // after the update.
+        let mut trainer = Trainer::<Autodiff<NdArray>>::new(
+            PolicyConfig::new(ModelKind::SimpleNorm),
+            ppo,
+            2,
+            frame,
+            5,
+            &device,
+        )
+        .unwrap()
+        .with_norm_scope(NormScope::Local)
+        .unwrap();
+        let acting = trainer.model.valid();
+        trainer.iterate(&mut env).unwrap();
+        let stored = trainer.frames[..rendered.len()].to_vec();
+        // The policy acted on the stored copy: its values on it are the recorded ones.
+        let x = trainer
+            .norm
+            .frames_tensor::<NdArray>(&stored, frame, &device);
+        let values: Vec<f32> = acting.forward(x).1.into_data().to_vec().unwrap();
+        for (i, v) in values.iter().enumerate() {
+            let recorded = trainer.records[i].value;
+            assert!(
+                (v - recorded).abs() < 1e-6,
+                "arena {i}: {v} against {recorded}"
+            );
+        }
+        (rendered, stored)
+    }
+
     #[test]
     fn pixel_noise_reaches_the_rollout_and_only_when_asked() {
-        let first_rollout_frames = |pixel_noise| {
-            let mut env = InProcessEnv::new(
-                BatchConfig {
-                    num_arenas: 2,
-                    ..BatchConfig::default()
-                },
-                RenderConfig {
-                    renderer: RendererChoice::Cpu,
-                    ..RenderConfig::default()
-                },
-            )
-            .unwrap();
-            let rendered = env.observe().frames.to_vec();
-            let ppo = PpoConfig::new()
-                .with_buffer_size(8)
-                .with_batch_size(8)
-                .with_num_epoch(1)
-                .with_pixel_noise(pixel_noise);
-            let frame = env.frame_size();
-            let device = Default::default();
-            // Local standardisation keeps no statistics, so the rollout's input is
-            // recomputable after the update.
-            let mut trainer = Trainer::<Autodiff<NdArray>>::new(
-                PolicyConfig::new(ModelKind::SimpleNorm),
-                ppo,
-                2,
-                frame,
-                5,
-                &device,
-            )
-            .unwrap()
-            .with_norm_scope(NormScope::Local)
-            .unwrap();
-            let acting = trainer.model.valid();
-            trainer.iterate(&mut env).unwrap();
-            let stored = trainer.frames[..rendered.len()].to_vec();
-            // The policy acted on the stored copy: its values on it are the recorded ones.
-            let x = trainer
-                .norm
-                .frames_tensor::<NdArray>(&stored, frame, &device);
-            let values: Vec<f32> = acting.forward(x).1.into_data().to_vec().unwrap();
-            for (i, v) in values.iter().enumerate() {
-                let recorded = trainer.records[i].value;
-                assert!(
-                    (v - recorded).abs() < 1e-6,
-                    "arena {i}: {v} against {recorded}"
-                );
-            }
-            (rendered, stored)
-        };
-        let (rendered, trained) = first_rollout_frames(None);
-        assert_eq!(rendered, trained, "frames changed without pixel_noise");
-        let (rendered, trained) = first_rollout_frames(Some(16.0));
+        let (rendered, trained) = first_rollout_frames(PpoConfig::new());
+        assert_eq!(rendered, trained, "frames changed without augmentation");
+        let (rendered, trained) =
+            first_rollout_frames(PpoConfig::new().with_pixel_noise(Some(16.0)));
         let changed = rendered
             .iter()
             .zip(&trained)
@@ -736,5 +744,33 @@ mod tests {
             "{changed} of {} pixels noisy",
             rendered.len()
         );
+    }
+
+    #[test]
+    fn a_random_shift_reaches_the_rollout_as_one_whole_frame_shift_per_arena() {
+        let (rendered, trained) = first_rollout_frames(PpoConfig::new().with_random_shift(Some(3)));
+        let frame_size = cpu_env(1).frame_size();
+        let pixels = frame_size[0] * frame_size[1];
+        let mut moved = 0;
+        for (arena, (before, after)) in rendered
+            .chunks_exact(pixels)
+            .zip(trained.chunks_exact(pixels))
+            .enumerate()
+        {
+            let offsets: Vec<[isize; 2]> = (-3..=3)
+                .flat_map(|dx| (-3..=3).map(move |dy| [dx, dy]))
+                .filter(|&offset| {
+                    let mut expected = vec![0; pixels];
+                    crate::augment::shift_frame(before, &mut expected, frame_size, offset);
+                    expected == after
+                })
+                .collect();
+            assert!(
+                !offsets.is_empty(),
+                "arena {arena}: not a shift of its frame"
+            );
+            moved += usize::from(!offsets.contains(&[0, 0]));
+        }
+        assert!(moved > 0, "no arena's frame moved");
     }
 }

@@ -17,6 +17,10 @@ pub enum LrSchedule {
 /// frame (σ a quarter of the grey range).
 pub const MAX_PIXEL_NOISE: f64 = 64.0;
 
+/// The largest random shift a run may ask for (pixels): DrQ shifts 84-pixel frames by up to
+/// 4; past 16 a shift moves the target out of the 86-row frame's middle third.
+pub const MAX_RANDOM_SHIFT: u32 = 16;
+
 /// PPO settings.
 #[derive(Config, Debug)]
 pub struct PpoConfig {
@@ -77,6 +81,9 @@ pub struct PpoConfig {
     /// levels (of 255), each frame drawing its own σ uniformly below it. Default none: frames
     /// as rendered. (An `Option` so that checkpoints written before it load.)
     pub pixel_noise: Option<f64>,
+    /// Training frames' random shift ([`crate::augment`]): the largest offset in pixels, in x
+    /// and in y, each frame drawing its own. Default none (an `Option`, as `pixel_noise`).
+    pub random_shift: Option<u32>,
 }
 
 impl PpoConfig {
@@ -130,6 +137,14 @@ impl PpoConfig {
                 ));
             }
         }
+        if let Some(shift) = self.random_shift {
+            if !(1..=MAX_RANDOM_SHIFT).contains(&shift) {
+                return Err(format!(
+                    "random_shift = {shift}: expected a whole number of pixels from 1 to \
+                     {MAX_RANDOM_SHIFT}"
+                ));
+            }
+        }
         if self.batch_size == 0 || self.num_epoch == 0 || self.time_horizon == 0 {
             return Err("batch_size, num_epoch and time_horizon must be at least 1".into());
         }
@@ -165,13 +180,20 @@ mod tests {
     }
 
     #[test]
-    fn a_config_written_before_pixel_noise_reads_as_without_it() {
-        let mut json: serde_json::Value =
-            serde_json::to_value(PpoConfig::new().with_pixel_noise(Some(5.0))).unwrap();
+    fn a_config_written_before_the_augmentations_reads_as_without_them() {
+        let mut json: serde_json::Value = serde_json::to_value(
+            PpoConfig::new()
+                .with_pixel_noise(Some(5.0))
+                .with_random_shift(Some(3)),
+        )
+        .unwrap();
         assert_eq!(json["pixel_noise"], 5.0);
+        assert_eq!(json["random_shift"], 3);
         json.as_object_mut().unwrap().remove("pixel_noise");
+        json.as_object_mut().unwrap().remove("random_shift");
         let old: PpoConfig = serde_json::from_value(json).unwrap();
         assert_eq!(old.pixel_noise, None);
+        assert_eq!(old.random_shift, None);
         assert_eq!(old.learning_rate, 9e-5);
     }
 
@@ -191,6 +213,17 @@ mod tests {
         }
         assert!(PpoConfig::new()
             .with_pixel_noise(Some(8.0))
+            .validate(64)
+            .is_ok());
+        for shift in [0, 17] {
+            let e = PpoConfig::new()
+                .with_random_shift(Some(shift))
+                .validate(64)
+                .unwrap_err();
+            assert!(e.contains(&format!("random_shift = {shift}")), "{e}");
+        }
+        assert!(PpoConfig::new()
+            .with_random_shift(Some(16))
             .validate(64)
             .is_ok());
     }

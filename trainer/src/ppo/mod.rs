@@ -8,5 +8,5 @@ pub mod gae;
 pub mod loss;
 pub mod optimizer;
 
-pub use config::{LrSchedule, PpoConfig, MAX_PIXEL_NOISE};
+pub use config::{LrSchedule, PpoConfig, MAX_PIXEL_NOISE, MAX_RANDOM_SHIFT};
 pub use optimizer::{policy_adam, PolicyAdam};
