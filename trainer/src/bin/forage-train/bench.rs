@@ -1,7 +1,8 @@
 //! `forage-train bench`: forward of a batch of 64 and a train step of a batch of 128 per
 //! model (`Trainer::minibatch_step`, the step training takes: gather, advantage
 //! normalisation, PPO loss, backward, global-norm clipping, Adam), and the split of one PPO
-//! iteration; and the observation normalisation's conversion of 64 frames per scope.
+//! iteration; the observation normalisation's conversion of 64 frames per scope, and the
+//! training-time augmentations of 64 frames.
 
 use std::time::Instant;
 
@@ -10,6 +11,7 @@ use burn::module::AutodiffModule;
 use burn::tensor::backend::AutodiffBackend;
 use forage_sim::render::RenderConfig;
 use forage_sim::BatchConfig;
+use forage_train::augment::{add_pixel_noise, shift_randomly};
 use forage_train::env::InProcessEnv;
 use forage_train::model::{ModelKind, NormScope, ObsNorm, PolicyConfig};
 use forage_train::ppo::PpoConfig;
@@ -121,6 +123,34 @@ pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
             );
         } else {
             println!("obs-norm {:<8} convert 64 frames: {ms:.2} ms", scope.name());
+        }
+    }
+    // The augmentations a rollout's frames may get, once a decision (`pixel_noise` 16,
+    // `random_shift` 4), on a copy so that every repetition starts from the same frames.
+    let mut rng = <rand_pcg::Pcg64Mcg as rand::SeedableRng>::seed_from_u64(0);
+    let mut scratch = Vec::new();
+    let mut work = f64s.clone();
+    for name in ["random-shift", "pixel-noise"] {
+        let mut times = Vec::new();
+        for rep in 0..=args.reps {
+            work.copy_from_slice(&f64s);
+            let t = Instant::now();
+            match name {
+                "random-shift" => shift_randomly(&mut work, [h, w], 4, &mut scratch, &mut rng),
+                _ => add_pixel_noise(&mut work, h * w, 16.0, &mut rng),
+            }
+            if rep > 0 {
+                times.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        let ms = median(times);
+        if args.json {
+            println!(
+                "{}",
+                serde_json::json!({"bench": "augment", "augmentation": name, "batch": 64, "ms": ms, "sps": 64e3 / ms})
+            );
+        } else {
+            println!("augment {name:<12} 64 frames: {ms:.2} ms");
         }
     }
     if args.e2e {
