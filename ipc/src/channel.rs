@@ -233,6 +233,8 @@ pub(crate) fn wait_for<T>(
                 if !peer_alive(role, pid) {
                     // A peer that said goodbye and exited between the poll above and this
                     // check left its last message behind: read it rather than report a death.
+                    // (A crashed peer's leftovers were just removed; its last step, if any,
+                    // may be gone, and its death is reported as before.)
                     if let Some(found) = poll().map_err(WaitEnd::Failed)? {
                         return Ok(found);
                     }
@@ -269,7 +271,10 @@ mod tests {
         // does: only a poll after the check can see it.
         let gone_peer = Some(("forage-no-such-role", std::process::id()));
         let mut first_poll = None;
-        let got = wait_for(&node, &listener, true, gone_peer, None, || {
+        // Waiting on the listener (not spinning), the polls fall 100 ms apart, the check
+        // right after one: no poll but the check's own lands between the check's being due
+        // and the check.
+        let got = wait_for(&node, &listener, false, gone_peer, None, || {
             let since = *first_poll.get_or_insert_with(Instant::now);
             Ok((since.elapsed() >= LIVENESS_CHECK).then_some("goodbye"))
         });

@@ -45,6 +45,11 @@ pub fn shift_randomly(
     scratch: &mut Vec<u8>,
     rng: &mut impl Rng,
 ) {
+    debug_assert!(
+        h * w > 0 && frames.len().is_multiple_of(h * w),
+        "{} bytes are not whole {h}×{w} frames",
+        frames.len()
+    );
     let reach = max_shift as i32;
     scratch.resize(h * w, 0);
     for frame in frames.chunks_exact_mut(h * w) {

@@ -8,7 +8,7 @@
 //!     hyperparameters: {batch_size, buffer_size, learning_rate, learning_rate_schedule,
 //!                       beta, epsilon, lambd, num_epoch,
 //!                       forage_pixel_noise,   # ours: largest σ of training frames' noise, 0 = off
-//!                       forage_random_shift}  # ours: largest shift of training frames, pixels
+//!                       forage_random_shift}  # ours: largest shift of training frames, pixels, 0 = off
 //!     network_settings: {normalize, hidden_units, num_layers, vis_encode_type,
 //!                        forage_model,      # forage_model: ours, picks any forage model
 //!                        forage_obs_norm}   # ours: running (the seed's), frame or local

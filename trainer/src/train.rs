@@ -66,7 +66,7 @@ pub struct IterationStats {
     /// Seconds stepping the environment.
     pub env_seconds: f64,
     /// Seconds of policy inference while collecting (with the copy of the frames into the
-    /// rollout and, with `pixel_noise`, their noise).
+    /// rollout and, with `random_shift` or `pixel_noise`, their augmentation).
     pub infer_seconds: f64,
     /// Seconds of the update.
     pub update_seconds: f64,

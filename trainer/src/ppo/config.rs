@@ -18,7 +18,7 @@ pub enum LrSchedule {
 pub const MAX_PIXEL_NOISE: f64 = 64.0;
 
 /// The largest random shift a run may ask for (pixels): DrQ shifts 84-pixel frames by up to
-/// 4; past 16 a shift moves the target out of the 86-row frame's middle third.
+/// 4; 16 is a fifth of the 86-row frame, past which a shift stops being a small jitter.
 pub const MAX_RANDOM_SHIFT: u32 = 16;
 
 /// PPO settings.
