@@ -739,14 +739,24 @@ torch_settings:
         assert_eq!(parse(&ours).unwrap().model, Some(ModelKind::SimpleGluNorm));
     }
 
+    /// The starter kit with `key: value` added as the line after `after` (a key of its own
+    /// mapping, as `lambd: 0.95`), at that line's indentation.
+    fn starter_kit_with(after: &str, key: &str, value: &str) -> String {
+        let at = STARTER_KIT
+            .find(after)
+            .expect("the starter kit has the line");
+        let indent = &STARTER_KIT[STARTER_KIT[..at].rfind('\n').unwrap() + 1..at];
+        let end = at + after.len();
+        format!(
+            "{}\n{indent}{key}: {value}{}",
+            &STARTER_KIT[..end],
+            &STARTER_KIT[end..]
+        )
+    }
+
     #[test]
     fn forage_obs_norm_names_the_normalisations_scope() {
-        let with = |value: &str| {
-            STARTER_KIT.replace(
-                "      normalize: false",
-                &format!("      normalize: false\n      forage_obs_norm: {value}"),
-            )
-        };
+        let with = |value: &str| starter_kit_with("normalize: false", "forage_obs_norm", value);
         assert_eq!(parse(STARTER_KIT).unwrap().obs_norm, None);
         assert_eq!(
             parse(&with("frame")).unwrap().obs_norm,
@@ -762,12 +772,7 @@ torch_settings:
 
     #[test]
     fn forage_pixel_noise_sets_the_training_noise_and_zero_turns_it_off() {
-        let with = |value: &str| {
-            STARTER_KIT.replace(
-                "      lambd: 0.95",
-                &format!("      lambd: 0.95\n      forage_pixel_noise: {value}"),
-            )
-        };
+        let with = |value: &str| starter_kit_with("lambd: 0.95", "forage_pixel_noise", value);
         let noise = |value: &str| {
             let settings = parse(&with(value)).unwrap();
             let about_it = settings.warnings.iter().any(|w| w.contains("pixel"));
@@ -794,12 +799,7 @@ torch_settings:
 
     #[test]
     fn forage_random_shift_sets_the_training_shift_and_zero_turns_it_off() {
-        let with = |value: &str| {
-            STARTER_KIT.replace(
-                "      lambd: 0.95",
-                &format!("      lambd: 0.95\n      forage_random_shift: {value}"),
-            )
-        };
+        let with = |value: &str| starter_kit_with("lambd: 0.95", "forage_random_shift", value);
         let shift = |value: &str| {
             let settings = parse(&with(value)).unwrap();
             let about_it = settings.warnings.iter().any(|w| w.contains("shift"));

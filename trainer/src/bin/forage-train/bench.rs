@@ -38,9 +38,30 @@ pub struct BenchArgs {
     json: bool,
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+/// The median, in milliseconds, of `reps` timed calls of `timed` after one untimed call;
+/// before each call `setup` readies the state they share, outside the clock.
+fn median_ms_after<S>(
+    reps: usize,
+    state: &mut S,
+    mut setup: impl FnMut(&mut S),
+    mut timed: impl FnMut(&mut S),
+) -> f64 {
+    let mut times: Vec<f64> = (0..=reps)
+        .map(|_| {
+            setup(state);
+            let t = Instant::now();
+            timed(state);
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .skip(1)
+        .collect();
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}
+
+/// [`median_ms_after`] with nothing to ready.
+fn median_ms(reps: usize, mut timed: impl FnMut()) -> f64 {
+    median_ms_after(reps, &mut (), |_| {}, |_| timed())
 }
 
 pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
@@ -58,16 +79,11 @@ pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
         let model = PolicyConfig::new(kind).init::<B>(&device);
         let inference = model.valid();
         let f64s = frames(64);
-        let mut forward = Vec::new();
-        for rep in 0..=args.reps {
-            let t = Instant::now();
+        let fwd = median_ms(args.reps, || {
             let x = norm.frames_tensor::<B::InnerBackend>(&f64s, [h, w], &device);
             let (mean, _) = inference.forward(x);
             let _ = mean.into_data();
-            if rep > 0 {
-                forward.push(t.elapsed().as_secs_f64() * 1e3);
-            }
-        }
+        });
         // The minibatch step training takes (`Trainer::minibatch_step`: gather from the
         // rollout, advantage normalisation, loss, backward, clipping, Adam), on a rollout of
         // 1,024 blank samples.
@@ -75,19 +91,12 @@ pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
         let learning_rate = ppo.learning_rate;
         let mut trainer = Trainer::<B>::new(PolicyConfig::new(kind), ppo, 16, [h, w], 0, &device)?;
         let picks: Vec<usize> = (0..128).map(|i| i * 7 % 1024).collect();
-        let mut step = Vec::new();
-        for rep in 0..=args.reps.clamp(1, 3) {
-            let t = Instant::now();
+        let mut losses_finite = true;
+        let train = median_ms(args.reps.clamp(1, 3), || {
             let stats = trainer.minibatch_step(&picks, learning_rate);
-            if rep > 0 {
-                step.push(t.elapsed().as_secs_f64() * 1e3);
-            }
-            anyhow::ensure!(
-                stats.policy_loss.is_finite(),
-                "the bench's loss is not finite"
-            );
-        }
-        let (fwd, train) = (median(forward), median(step));
+            losses_finite &= stats.policy_loss.is_finite();
+        });
+        anyhow::ensure!(losses_finite, "the bench's loss is not finite");
         if args.json {
             println!(
                 "{}",
@@ -107,15 +116,7 @@ pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
     let mut out = vec![0.0f32; f64s.len()];
     for scope in [NormScope::Running, NormScope::Frame, NormScope::Local] {
         let norm = ObsNorm::new(true).with_scope(scope);
-        let mut convert = Vec::new();
-        for rep in 0..=args.reps {
-            let t = Instant::now();
-            norm.convert(&f64s, [h, w], &mut out);
-            if rep > 0 {
-                convert.push(t.elapsed().as_secs_f64() * 1e3);
-            }
-        }
-        let ms = median(convert);
+        let ms = median_ms(args.reps, || norm.convert(&f64s, [h, w], &mut out));
         if args.json {
             println!(
                 "{}",
@@ -127,23 +128,18 @@ pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
     }
     // The augmentations a rollout's frames may get, once a decision (`pixel_noise` 16,
     // `random_shift` 4), on a copy so that every repetition starts from the same frames.
-    let mut rng = <rand_pcg::Pcg64Mcg as rand::SeedableRng>::seed_from_u64(0);
-    let mut scratch = Vec::new();
-    let mut work = f64s.clone();
+    let rng = <rand_pcg::Pcg64Mcg as rand::SeedableRng>::seed_from_u64(0);
+    let mut state = (f64s.clone(), Vec::new(), rng);
     for name in ["random-shift", "pixel-noise"] {
-        let mut times = Vec::new();
-        for rep in 0..=args.reps {
-            work.copy_from_slice(&f64s);
-            let t = Instant::now();
-            match name {
-                "random-shift" => shift_randomly(&mut work, [h, w], 4, &mut scratch, &mut rng),
-                _ => add_pixel_noise(&mut work, h * w, 16.0, &mut rng),
-            }
-            if rep > 0 {
-                times.push(t.elapsed().as_secs_f64() * 1e3);
-            }
-        }
-        let ms = median(times);
+        let ms = median_ms_after(
+            args.reps,
+            &mut state,
+            |(work, _, _)| work.copy_from_slice(&f64s),
+            |(work, scratch, rng)| match name {
+                "random-shift" => shift_randomly(work, [h, w], 4, scratch, rng),
+                _ => add_pixel_noise(work, h * w, 16.0, rng),
+            },
+        );
         if args.json {
             println!(
                 "{}",
