@@ -259,11 +259,12 @@ fn a_one_phase_recipe_trains_and_reports_phase_1_alone() {
                      checkpoints_per_phase: 2\neval_episodes: 2\neval_arenas_per_condition: 1\n\
                      phase1_share: 0.8\nphase2_share: 0\n";
     let dir = recipe_folder("one-phase", one_phase);
-    // And its frames shifted and noisy (forage_random_shift, forage_pixel_noise), which the
-    // report must own up to.
+    // And its frames shifted and noisy (forage_random_shift, forage_pixel_noise on half of
+    // them), which the report must own up to.
     let noisy = phase_config("simple-norm").replace(
         "num_epoch: 1\n",
-        "num_epoch: 1\n      forage_pixel_noise: 6\n      forage_random_shift: 3\n",
+        "num_epoch: 1\n      forage_pixel_noise: 6\n      forage_pixel_noise_share: 0.5\n      \
+         forage_random_shift: 3\n",
     );
     std::fs::write(dir.join("one.yaml"), noisy).unwrap();
     let output = track1(&dir, "0.4");
@@ -287,11 +288,12 @@ fn a_one_phase_recipe_trains_and_reports_phase_1_alone() {
     assert!(!text.contains("Phase 2 starts from"), "{text}");
     for named in [
         "transformations: random shifts (phase 1 up to 3 pixels;",
-        "additive Gaussian pixel noise (phase 1 up to σ = 6 grey",
+        "additive Gaussian pixel noise (phase 1 up to σ = 6 grey levels on 50% of the frames;",
     ] {
         assert!(text.contains(named), "{named}: {text}");
     }
     assert_eq!(phases[0]["ppo"]["pixel_noise"], 6.0, "{phases:#?}");
+    assert_eq!(phases[0]["ppo"]["pixel_noise_share"], 0.5, "{phases:#?}");
     assert_eq!(phases[0]["ppo"]["random_shift"], 3, "{phases:#?}");
     let _ = std::fs::remove_dir_all(&dir);
 }

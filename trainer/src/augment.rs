@@ -5,7 +5,8 @@
 //!
 //! Noise: each frame of a rollout draws its own strength σ uniformly in `[0, max_sigma]` grey
 //! levels (so the policy sees clean frames as well as noisy ones), and each pixel an
-//! independent normal deviate of that σ.
+//! independent normal deviate of that σ; with a share below 1
+//! ([`crate::ppo::PpoConfig::pixel_noise_share`]) each frame first draws whether it gets any.
 //! Shift: each frame moves by its own whole-pixel offset in x and y, each uniform in
 //! `[-max_shift, max_shift]`, the edge rows and columns repeated into the gap (DrQ's
 //! replicate padding and random crop, without the resize).
@@ -22,10 +23,20 @@ use rand_distr::StandardNormal;
 pub const HELD_OUT_GENERATORS: &str = "clutter's floating blobs, contrast's modulation field \
     in cells of 6 to 10 pixels, RDK's 3-pixel dots";
 
-/// Adds noise to `frames` (`[frames, pixels]` u8, frame-major) in place: per frame σ ~
+/// Adds noise to `frames` (`[frames, pixels]` u8, frame-major) in place: each frame with
+/// probability `share` (in (0, 1]; at 1 no draw is spent on it), then per frame σ ~
 /// U(0, `max_sigma`) grey levels, per pixel σ·z rounded, saturating at 0 and 255.
-pub fn add_pixel_noise(frames: &mut [u8], pixels: usize, max_sigma: f32, rng: &mut impl Rng) {
+pub fn add_pixel_noise(
+    frames: &mut [u8],
+    pixels: usize,
+    max_sigma: f32,
+    share: f64,
+    rng: &mut impl Rng,
+) {
     for frame in frames.chunks_exact_mut(pixels) {
+        if share < 1.0 && rng.random::<f64>() >= share {
+            continue;
+        }
         let sigma = max_sigma * rng.random::<f32>();
         for g in frame {
             let z: f32 = rng.sample(StandardNormal);
@@ -90,11 +101,16 @@ mod tests {
     use rand_pcg::Pcg64Mcg;
 
     fn noisy(frames: usize, grey: u8, max_sigma: f32, seed: u64) -> Vec<u8> {
+        noisy_share(frames, grey, max_sigma, 1.0, seed)
+    }
+
+    fn noisy_share(frames: usize, grey: u8, max_sigma: f32, share: f64, seed: u64) -> Vec<u8> {
         let mut out = vec![grey; frames * 1000];
         add_pixel_noise(
             &mut out,
             1000,
             max_sigma,
+            share,
             &mut Pcg64Mcg::seed_from_u64(seed),
         );
         out
@@ -126,6 +142,31 @@ mod tests {
         // Unbiased: the frames' mean stays the grey.
         let mean = out.iter().map(|&g| g as f64).sum::<f64>() / out.len() as f64;
         assert!((mean - 128.0).abs() < 0.05, "{mean}");
+    }
+
+    #[test]
+    fn a_share_below_one_leaves_the_rest_of_the_frames_as_rendered() {
+        let clean = |out: &[u8]| {
+            out.chunks_exact(1000)
+                .filter(|f| f.iter().all(|&g| g == 128))
+                .count()
+        };
+        // σ ≥ 0.5 rounds some of a frame's 1,000 pixels away from the grey all but surely; only
+        // frames drawn below that (1 in 24 of them at 12) stay clean by chance.
+        let all = noisy_share(2000, 128, 12.0, 1.0, 3);
+        assert!(
+            clean(&all) < 2000 / 12,
+            "{} clean of 2000 at share 1",
+            clean(&all)
+        );
+        let quarter = noisy_share(2000, 128, 12.0, 0.25, 3);
+        let expected = 2000.0 * (0.75 + 0.25 / 24.0);
+        let got = clean(&quarter) as f64;
+        assert!(
+            (got - expected).abs() < 80.0,
+            "{got} clean of 2000 at share 0.25, expected {expected}"
+        );
+        assert_eq!(quarter, noisy_share(2000, 128, 12.0, 0.25, 3));
     }
 
     #[test]

@@ -78,6 +78,8 @@ pub struct TrainerSettings {
     pub reward_scale: Option<f64>,
     /// Largest σ of the training frames' pixel noise, grey levels (0: none).
     pub pixel_noise: Option<f64>,
+    /// Share of the training frames that get the pixel noise, in (0, 1].
+    pub pixel_noise_share: Option<f64>,
     /// Largest random shift of the training frames, pixels (0: none).
     pub random_shift: Option<u32>,
     /// Decisions to train for.
@@ -108,6 +110,9 @@ impl TrainerSettings {
         ppo.time_horizon = self.time_horizon.unwrap_or(ppo.time_horizon);
         if let Some(sigma) = self.pixel_noise {
             ppo.pixel_noise = (sigma > 0.0).then_some(sigma);
+        }
+        if let Some(share) = self.pixel_noise_share {
+            ppo.pixel_noise_share = (share < 1.0).then_some(share);
         }
         if let Some(shift) = self.random_shift {
             ppo.random_shift = (shift > 0).then_some(shift);
@@ -182,6 +187,7 @@ struct Hyperparameters {
     lambd: Option<Unit>,
     num_epoch: Option<Count>,
     forage_pixel_noise: Option<GreyLevels>,
+    forage_pixel_noise_share: Option<Share>,
     forage_random_shift: Option<ShiftPixels>,
     beta_schedule: Option<Value>,
     epsilon_schedule: Option<Value>,
@@ -308,6 +314,20 @@ impl TryFrom<Value> for GreyLevels {
     type Error = Invalid;
     fn try_from(v: Value) -> Result<Self, Invalid> {
         number_in(&v, 0.0, MAX_PIXEL_NOISE).map(GreyLevels)
+    }
+}
+
+/// A share of the frames, above 0 and at most 1.
+#[derive(Deserialize)]
+#[serde(try_from = "Value")]
+struct Share(f64);
+impl TryFrom<Value> for Share {
+    type Error = Invalid;
+    fn try_from(v: Value) -> Result<Self, Invalid> {
+        match v.as_f64() {
+            Some(x) if x > 0.0 && x <= 1.0 => Ok(Share(x)),
+            _ => Err(invalid(&v, "a share above 0 and at most 1")),
+        }
     }
 }
 
@@ -487,6 +507,7 @@ pub fn parse(text: &str) -> Result<TrainerSettings, ConfigError> {
     out.lambd = h.lambd.map(|u| u.0);
     out.num_epoch = h.num_epoch.map(|c| c.0);
     out.pixel_noise = h.forage_pixel_noise.map(|g| g.0);
+    out.pixel_noise_share = h.forage_pixel_noise_share.map(|s| s.0);
     out.random_shift = h.forage_random_shift.map(|p| p.0);
     for (key, set) in [
         ("beta_schedule", h.beta_schedule.is_some()),
@@ -795,6 +816,28 @@ torch_settings:
             err.contains("forage_pixel_noise") && err.contains("70") && err.contains("[0, 64]"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn forage_pixel_noise_share_sets_the_noisy_share_and_one_means_every_frame() {
+        let with = |value: &str| starter_kit_with("lambd: 0.95", "forage_pixel_noise_share", value);
+        let share = |value: &str| {
+            parse(&with(value))
+                .unwrap()
+                .apply_unflagged(PpoConfig::new().with_pixel_noise_share(Some(0.9)))
+                .pixel_noise_share
+        };
+        assert_eq!(share("0.5"), Some(0.5));
+        assert_eq!(share("1"), None);
+        for bad in ["0", "1.5", "-0.2", "half"] {
+            let err = parse(&with(bad)).unwrap_err().to_string();
+            assert!(
+                err.contains("forage_pixel_noise_share")
+                    && err.contains(bad)
+                    && err.contains("above 0 and at most 1"),
+                "{err}"
+            );
+        }
     }
 
     #[test]

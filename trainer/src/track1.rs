@@ -895,8 +895,13 @@ impl Track1Report {
                 .collect()
         };
         let noisy = per_phase(&|ppo| {
-            ppo.pixel_noise
-                .map(|sigma| format!("up to σ = {sigma} grey levels"))
+            ppo.pixel_noise.map(|sigma| match ppo.pixel_noise_share {
+                Some(share) => format!(
+                    "up to σ = {sigma} grey levels on {}% of the frames",
+                    share * 100.0
+                ),
+                None => format!("up to σ = {sigma} grey levels"),
+            })
         });
         let shifted = per_phase(&|ppo| ppo.random_shift.map(|px| format!("up to {px} pixels")));
         let mut kinds = Vec::new();

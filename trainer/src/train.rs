@@ -451,7 +451,8 @@ impl<B: AutodiffBackend> Trainer<B> {
                 );
             }
             if let Some(sigma) = self.ppo.pixel_noise {
-                add_pixel_noise(frames, pixels, sigma as f32, &mut self.rng);
+                let share = self.ppo.pixel_noise_share.unwrap_or(1.0);
+                add_pixel_noise(frames, pixels, sigma as f32, share, &mut self.rng);
             }
             let x = self
                 .norm
@@ -744,6 +745,13 @@ mod tests {
             "{changed} of {} pixels noisy",
             rendered.len()
         );
+        // The share reaches it too: at a share near 0 no frame draws the noise.
+        let (rendered, trained) = first_rollout_frames(
+            PpoConfig::new()
+                .with_pixel_noise(Some(16.0))
+                .with_pixel_noise_share(Some(1e-9)),
+        );
+        assert_eq!(rendered, trained, "frames noisy at a share of 1e-9");
     }
 
     #[test]

@@ -81,6 +81,9 @@ pub struct PpoConfig {
     /// levels (of 255), each frame drawing its own σ uniformly below it. Default none: frames
     /// as rendered. (An `Option` so that checkpoints written before it load.)
     pub pixel_noise: Option<f64>,
+    /// The share of training frames that get [`Self::pixel_noise`], each frame drawing
+    /// whether it does; in (0, 1]. Default none: every frame.
+    pub pixel_noise_share: Option<f64>,
     /// Training frames' random shift ([`crate::augment`]): the largest offset in pixels, in x
     /// and in y, each frame drawing its own. Default none (an `Option`, as `pixel_noise`).
     pub random_shift: Option<u32>,
@@ -137,6 +140,18 @@ impl PpoConfig {
                 ));
             }
         }
+        if let Some(share) = self.pixel_noise_share {
+            if !(share > 0.0 && share <= 1.0) {
+                return Err(format!(
+                    "pixel_noise_share = {share}: expected a share above 0 and at most 1"
+                ));
+            }
+            if self.pixel_noise.is_none() {
+                return Err(format!(
+                    "pixel_noise_share = {share} without pixel_noise: expected a noise σ too"
+                ));
+            }
+        }
         if let Some(shift) = self.random_shift {
             if !(1..=MAX_RANDOM_SHIFT).contains(&shift) {
                 return Err(format!(
@@ -189,10 +204,12 @@ mod tests {
         .unwrap();
         assert_eq!(json["pixel_noise"], 5.0);
         assert_eq!(json["random_shift"], 3);
-        json.as_object_mut().unwrap().remove("pixel_noise");
-        json.as_object_mut().unwrap().remove("random_shift");
+        for key in ["pixel_noise", "pixel_noise_share", "random_shift"] {
+            json.as_object_mut().unwrap().remove(key);
+        }
         let old: PpoConfig = serde_json::from_value(json).unwrap();
         assert_eq!(old.pixel_noise, None);
+        assert_eq!(old.pixel_noise_share, None);
         assert_eq!(old.random_shift, None);
         assert_eq!(old.learning_rate, 9e-5);
     }
@@ -213,6 +230,24 @@ mod tests {
         }
         assert!(PpoConfig::new()
             .with_pixel_noise(Some(8.0))
+            .validate(64)
+            .is_ok());
+        for share in [0.0, 1.5, f64::NAN] {
+            let e = PpoConfig::new()
+                .with_pixel_noise(Some(8.0))
+                .with_pixel_noise_share(Some(share))
+                .validate(64)
+                .unwrap_err();
+            assert!(e.contains(&format!("pixel_noise_share = {share}")), "{e}");
+        }
+        let e = PpoConfig::new()
+            .with_pixel_noise_share(Some(0.5))
+            .validate(64)
+            .unwrap_err();
+        assert!(e.contains("without pixel_noise"), "{e}");
+        assert!(PpoConfig::new()
+            .with_pixel_noise(Some(8.0))
+            .with_pixel_noise_share(Some(0.5))
             .validate(64)
             .is_ok());
         for shift in [0, 17] {

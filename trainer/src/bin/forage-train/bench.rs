@@ -137,7 +137,7 @@ pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
             |(work, _, _)| work.copy_from_slice(&f64s),
             |(work, scratch, rng)| match name {
                 "random-shift" => shift_randomly(work, [h, w], 4, scratch, rng),
-                _ => add_pixel_noise(work, h * w, 16.0, rng),
+                _ => add_pixel_noise(work, h * w, 16.0, 1.0, rng),
             },
         );
         if args.json {
