@@ -14,6 +14,7 @@ behaviors:
       epsilon: 0.2
       lambd: 0.95
       num_epoch: 3
+      forage_pixel_noise: 16      # training frames get Gaussian noise, σ uniform in [0, 16] grey levels (README: seeds 1-2)
     network_settings:
       normalize: true
       hidden_units: 256
