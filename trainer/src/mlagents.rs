@@ -24,7 +24,10 @@ use serde::Deserialize;
 use serde_yaml_ng::{Mapping, Value};
 
 use crate::model::{ModelKind, NormScope};
-use crate::ppo::{LrSchedule, PpoConfig, MAX_PIXEL_NOISE, MAX_RANDOM_SHIFT};
+use crate::ppo::{
+    is_pixel_noise_share, LrSchedule, PpoConfig, MAX_PIXEL_NOISE, MAX_RANDOM_SHIFT,
+    PIXEL_NOISE_SHARE_EXPECTED,
+};
 
 /// Why a config was refused.
 #[derive(Debug, thiserror::Error)]
@@ -325,8 +328,8 @@ impl TryFrom<Value> for Share {
     type Error = Invalid;
     fn try_from(v: Value) -> Result<Self, Invalid> {
         match v.as_f64() {
-            Some(x) if x > 0.0 && x <= 1.0 => Ok(Share(x)),
-            _ => Err(invalid(&v, "a share above 0 and at most 1")),
+            Some(x) if is_pixel_noise_share(x) => Ok(Share(x)),
+            _ => Err(invalid(&v, PIXEL_NOISE_SHARE_EXPECTED)),
         }
     }
 }

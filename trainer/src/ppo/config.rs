@@ -21,6 +21,15 @@ pub const MAX_PIXEL_NOISE: f64 = 64.0;
 /// 4; 16 is a fifth of the 86-row frame, past which a shift stops being a small jitter.
 pub const MAX_RANDOM_SHIFT: u32 = 16;
 
+/// What [`PpoConfig::pixel_noise_share`] must be, in the words of an error message.
+pub const PIXEL_NOISE_SHARE_EXPECTED: &str = "a share above 0 and at most 1";
+
+/// Whether `share` is a valid [`PpoConfig::pixel_noise_share`]: above 0 (a share of 0 is no
+/// noise, said by leaving `pixel_noise` out) and at most 1 (every frame).
+pub fn is_pixel_noise_share(share: f64) -> bool {
+    share > 0.0 && share <= 1.0
+}
+
 /// PPO settings.
 #[derive(Config, Debug)]
 pub struct PpoConfig {
@@ -141,9 +150,9 @@ impl PpoConfig {
             }
         }
         if let Some(share) = self.pixel_noise_share {
-            if !(share > 0.0 && share <= 1.0) {
+            if !is_pixel_noise_share(share) {
                 return Err(format!(
-                    "pixel_noise_share = {share}: expected a share above 0 and at most 1"
+                    "pixel_noise_share = {share}: expected {PIXEL_NOISE_SHARE_EXPECTED}"
                 ));
             }
             if self.pixel_noise.is_none() {

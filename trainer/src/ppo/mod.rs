@@ -8,5 +8,8 @@ pub mod gae;
 pub mod loss;
 pub mod optimizer;
 
-pub use config::{LrSchedule, PpoConfig, MAX_PIXEL_NOISE, MAX_RANDOM_SHIFT};
+pub use config::{
+    is_pixel_noise_share, LrSchedule, PpoConfig, MAX_PIXEL_NOISE, MAX_RANDOM_SHIFT,
+    PIXEL_NOISE_SHARE_EXPECTED,
+};
 pub use optimizer::{policy_adam, PolicyAdam};
