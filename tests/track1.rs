@@ -259,11 +259,12 @@ fn a_one_phase_recipe_trains_and_reports_phase_1_alone() {
                      checkpoints_per_phase: 2\neval_episodes: 2\neval_arenas_per_condition: 1\n\
                      phase1_share: 0.8\nphase2_share: 0\n";
     let dir = recipe_folder("one-phase", one_phase);
-    // And its frames shifted and noisy (forage_random_shift, forage_pixel_noise on half of
-    // them), which the report must own up to.
+    // And its frames shifted and noisy (forage_random_shift, forage_pixel_noise on 29% of
+    // them), which the report must own up to; 0.29 because 0.29 × 100 is 28.999999999999996
+    // in f64, which the report must round.
     let noisy = phase_config("simple-norm").replace(
         "num_epoch: 1\n",
-        "num_epoch: 1\n      forage_pixel_noise: 6\n      forage_pixel_noise_share: 0.5\n      \
+        "num_epoch: 1\n      forage_pixel_noise: 6\n      forage_pixel_noise_share: 0.29\n      \
          forage_random_shift: 3\n",
     );
     std::fs::write(dir.join("one.yaml"), noisy).unwrap();
@@ -288,12 +289,12 @@ fn a_one_phase_recipe_trains_and_reports_phase_1_alone() {
     assert!(!text.contains("Phase 2 starts from"), "{text}");
     for named in [
         "transformations: random shifts (phase 1 up to 3 pixels;",
-        "additive Gaussian pixel noise (phase 1 up to σ = 6 grey levels on 50% of the frames;",
+        "additive Gaussian pixel noise (phase 1 up to σ = 6 grey levels on 29% of the frames;",
     ] {
         assert!(text.contains(named), "{named}: {text}");
     }
     assert_eq!(phases[0]["ppo"]["pixel_noise"], 6.0, "{phases:#?}");
-    assert_eq!(phases[0]["ppo"]["pixel_noise_share"], 0.5, "{phases:#?}");
+    assert_eq!(phases[0]["ppo"]["pixel_noise_share"], 0.29, "{phases:#?}");
     assert_eq!(phases[0]["ppo"]["random_shift"], 3, "{phases:#?}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -897,8 +897,8 @@ impl Track1Report {
         let noisy = per_phase(&|ppo| {
             ppo.pixel_noise.map(|sigma| match ppo.pixel_noise_share {
                 Some(share) => format!(
-                    "up to σ = {sigma} grey levels on {}% of the frames",
-                    share * 100.0
+                    "up to σ = {sigma} grey levels on {} of the frames",
+                    pct(share)
                 ),
                 None => format!("up to σ = {sigma} grey levels"),
             })
