@@ -1,5 +1,6 @@
 # Track 1, phase 1 (the seed's appendix, table "PPO training hyperparameters"): the SimpleCNN
-# backbone with observation normalisation, 1.4M decisions.
+# backbone with observation normalisation, 1.4M decisions. forage's keys (forage_*) are what
+# the README's runs added to the seed's settings, each commented with the run behind it.
 #   forage-train --config trainer/configs/track1-phase1.yaml --condition normal,fog --out runs/phase1
 # An ML-Agents trainer config; `forage_model` is forage's own key (ML-Agents has no GLU model).
 behaviors:
@@ -15,7 +16,7 @@ behaviors:
       lambd: 0.95
       num_epoch: 3
       forage_pixel_noise: 16      # training frames get Gaussian noise, σ uniform in [0, 16] grey levels (README: seeds 1-3)
-      forage_pixel_noise_share: 0.5   # ...on half of them, the rest as rendered (README: seed 1, 0.583 -> 0.911)
+      forage_pixel_noise_share: 0.5   # ...on half of them, the rest as rendered (README: seeds 1-3, (a) 0.606 -> 0.882)
     network_settings:
       normalize: true
       hidden_units: 256

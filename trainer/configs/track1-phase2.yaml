@@ -15,7 +15,7 @@ behaviors:
       lambd: 0.95
       num_epoch: 3
       forage_pixel_noise: 16      # training frames get Gaussian noise, σ uniform in [0, 16] grey levels (README: seeds 1-3)
-      forage_pixel_noise_share: 0.5   # ...on half of them, the rest as rendered (README: seed 1, 0.583 -> 0.911)
+      forage_pixel_noise_share: 0.5   # ...on half of them, the rest as rendered (README: seeds 1-3, (a) 0.606 -> 0.882)
     network_settings:
       normalize: true
       hidden_units: 256
