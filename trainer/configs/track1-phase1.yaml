@@ -1,6 +1,6 @@
 # Track 1, phase 1 (the seed's appendix, table "PPO training hyperparameters"): the SimpleCNN
-# backbone with observation normalisation, 1.4M decisions. forage's keys (forage_*) are what
-# the README's runs added to the seed's settings, each commented with the run behind it.
+# backbone with observation normalisation, 1.4M decisions. forage_obs_norm and the
+# forage_pixel_noise keys are what the README's runs added to the seed's settings.
 #   forage-train --config trainer/configs/track1-phase1.yaml --condition normal,fog --out runs/phase1
 # An ML-Agents trainer config; `forage_model` is forage's own key (ML-Agents has no GLU model).
 behaviors:
