@@ -2,13 +2,15 @@
 //! phases, evaluates every checkpoint, starts phase 2 from a phase-1 checkpoint, lets each
 //! phase's learning rate fall to near 0 at its deadline, passes the recipe's normalisation
 //! and GLU start to the phases and writes the report, which `track1-summary` reads back and
-//! whose checkpoints `average` averages; bad recipes and budgets are refused by name.
+//! whose checkpoints `average` averages; a budget of decisions gives the same run twice, bit
+//! for bit; bad recipes and budgets are refused by name.
 
 mod common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use burn::backend::{Autodiff, NdArray};
 use common::process::binary;
 
 /// A phase config of the seed's shape with a small buffer, so that a minute holds many
@@ -226,6 +228,82 @@ fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// What a checkpoint holds but the time it took: its settings and counters (the meta less
+/// `wall_seconds`) and its weights. (Not the file's bytes: burn writes each parameter's id,
+/// drawn anew in every process, into the records.)
+fn checkpoint_state(path: &Path) -> (String, Vec<Vec<f32>>) {
+    let mut loaded =
+        forage_train::checkpoint::load::<Autodiff<NdArray>>(path, None, false, &Default::default())
+            .expect("the checkpoint loads");
+    loaded.meta.wall_seconds = 0.0;
+    let meta = serde_json::to_string(&loaded.meta).expect("the meta serialises");
+    (meta, loaded.weights())
+}
+
+#[test]
+fn a_decision_budget_gives_the_same_run_twice() {
+    let dir = recipe_folder("decisions", SMALL);
+    let run = |out: &str| {
+        let output = Command::new(binary("forage-train"))
+            .args(["track1", "--decisions", "1600", "--seed", "5", "--quiet"])
+            .arg("--recipe")
+            .arg(dir.join("recipe.yaml"))
+            .arg("--out")
+            .arg(dir.join(out))
+            .output()
+            .expect("forage-train runs");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(output.status.success(), "{stderr}");
+        read_report(&dir.join(out))
+    };
+    let (first, second) = (run("first"), run("second"));
+    assert_eq!(first["budget"]["decisions"], 1600);
+
+    // Phase 1 gets 0.5 / (0.5 + 0.3) of the decisions and phase 2 the rest, each to the
+    // end of the update that reaches its count (rollouts of 64 here).
+    let decisions: Vec<u64> = first["phases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["decisions"].as_u64().unwrap())
+        .collect();
+    assert_eq!(decisions, [1024, 640], "{first:#}");
+
+    // Nothing follows the clock: the same checkpoints, scores and weights.
+    let rows = |report: &serde_json::Value| {
+        report["checkpoints"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| {
+                (
+                    r["phase"].clone(),
+                    r["step"].clone(),
+                    r["report"]["track1"].clone(),
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(rows(&first), rows(&second));
+    assert_eq!(rows(&first).len(), 4, "two checkpoints a phase");
+    for phase in ["phase1", "phase2"] {
+        let states = |out: &str| {
+            forage_train::checkpoint::list(&dir.join(out).join(phase))
+                .iter()
+                .map(|f| checkpoint_state(f))
+                .collect::<Vec<_>>()
+        };
+        assert!(
+            states("first") == states("second"),
+            "{phase}'s checkpoints differ"
+        );
+    }
+    let md = std::fs::read_to_string(dir.join("first").join("report.md")).unwrap();
+    assert!(md.contains("track1 --decisions 1600 --seed 5"), "{md}");
+    assert!(md.contains("at the phase's share of the decisions"), "{md}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn a_bad_recipe_or_budget_is_refused_by_name() {
     let unknown = recipe_folder("unknown", &format!("{SMALL}phase3: three.yaml\n"));
@@ -247,6 +325,21 @@ fn a_bad_recipe_or_budget_is_refused_by_name() {
     let output = track1(&unknown, "0");
     assert!(!output.status.success());
     assert!(String::from_utf8_lossy(&output.stderr).contains("--minutes 0"));
+    for args in [
+        &["--decisions", "0"][..],
+        &["--decisions", "1000", "--minutes", "5"][..],
+    ] {
+        let output = Command::new(binary("forage-train"))
+            .arg("track1")
+            .args(args)
+            .arg("--recipe")
+            .arg(unknown.join("recipe.yaml"))
+            .output()
+            .expect("forage-train runs");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(!output.status.success(), "{args:?}");
+        assert!(stderr.contains("--decisions"), "{args:?}: {stderr}");
+    }
     for dir in [unknown, held_out] {
         let _ = std::fs::remove_dir_all(dir);
     }

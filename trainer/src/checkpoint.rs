@@ -343,6 +343,15 @@ pub fn average<B: AutodiffBackend>(
     Ok(last)
 }
 
+impl<B: AutodiffBackend> Loaded<B> {
+    /// The network's float parameters, in the order burn visits them: what two files'
+    /// weights are compared by (the records' bytes also hold burn's parameter ids, which are
+    /// drawn anew in every process).
+    pub fn weights(&self) -> Vec<Vec<f32>> {
+        ParamValues::of(&self.model).0
+    }
+}
+
 /// Every float parameter of a module, in the order burn visits them.
 struct ParamValues(Vec<Vec<f32>>);
 

@@ -3,10 +3,12 @@
 //! evaluated; phase 2 (`simple-glu-norm`) from the phase-1 checkpoint chosen on normal + fog,
 //! its checkpoints evaluated; then `report.md` with the checkpoint each protocol chooses.
 //!
-//! The budget is wall-clock time, not decisions: each phase trains until its deadline, its
+//! The budget is wall-clock time by default: each phase trains until its deadline, its
 //! learning rate re-aimed after every update so that the linear schedule reaches 0 there
 //! ([`crate::session::RunOptions::deadline`]), and phase 2 gets what is left of its share
-//! once phase 1's evaluations have shown what an evaluation costs on this machine.
+//! once phase 1's evaluations have shown what an evaluation costs on this machine. Or it is
+//! a count of training decisions ([`Budget::Decisions`]), which the clock does not touch:
+//! the same seed then gives the same run on any machine.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime};
@@ -375,11 +377,69 @@ pub fn phase2_time(
     }
 }
 
+/// What the recipe's shares divide between the phases.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Budget {
+    /// Wall-clock minutes, training and evaluation: each phase trains until its deadline,
+    /// its learning rate re-aimed at it, so how many decisions a phase gets (and so its
+    /// checkpoints) follows the machine's speed; phase 2 gets what phase 1's evaluations
+    /// leave of its share.
+    Minutes(f64),
+    /// Training decisions, split between the phases by their shares (evaluation comes on
+    /// top); each phase's learning rate falls to 0 at its own count. Nothing follows the
+    /// clock, so a seed gives the same checkpoints and scores, bit for bit, on any
+    /// machine: a rerun separates what a choice does from what the clock did.
+    Decisions(u64),
+}
+
+impl Budget {
+    /// The wall-clock budget, if it is one.
+    pub fn time(self) -> Option<Duration> {
+        match self {
+            Budget::Minutes(m) => Some(Duration::from_secs_f64(m * 60.0)),
+            Budget::Decisions(_) => None,
+        }
+    }
+
+    /// How the command line says it: `--minutes 60` or `--decisions 1000000`.
+    pub fn flag(self) -> String {
+        match self {
+            Budget::Minutes(m) => format!("--minutes {m}"),
+            Budget::Decisions(n) => format!("--decisions {n}"),
+        }
+    }
+}
+
+/// Reads a report's budget, also as reports before [`Budget::Decisions`] wrote it (a
+/// number of minutes under `budget_minutes`).
+fn budget_read<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Budget, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Written {
+        Minutes(f64),
+        Budget(Budget),
+    }
+    Ok(match Written::deserialize(d)? {
+        Written::Minutes(m) => Budget::Minutes(m),
+        Written::Budget(b) => b,
+    })
+}
+
+/// Each phase's decisions under a budget of `total` training decisions: phase 1 gets
+/// `phase1_share / (phase1_share + phase2_share)` of them, phase 2 the rest (none in a
+/// one-phase recipe).
+pub fn phase_decisions(total: u64, recipe: &Recipe) -> [u64; 2] {
+    let whole = recipe.phase1_share + recipe.phase2_share;
+    let first = ((total as f64 * recipe.phase1_share / whole).round() as u64).clamp(1, total);
+    [first, total - first]
+}
+
 /// What the command was asked.
 #[derive(Clone, Debug)]
 pub struct Track1Options {
-    /// The whole budget, training and evaluation.
-    pub budget: Duration,
+    /// The whole budget: time (training and evaluation) or training decisions.
+    pub budget: Budget,
     /// Seed of the weights, the sampling and the training arenas (`seed` + arena id).
     pub seed: u64,
     /// Output folder: `phase1/`, `phase2/`, `report.md`, `report.json`.
@@ -422,8 +482,10 @@ fn model_name<'de, D: serde::Deserializer<'de>>(d: D) -> Result<StaticName, D::E
 /// Everything the report says (`report.json`; [`Track1Report::load`] reads it back).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Track1Report {
-    /// Minutes of budget.
-    pub budget_minutes: f64,
+    /// The budget (`budget_minutes`, a number, in reports written before decisions could
+    /// be one).
+    #[serde(alias = "budget_minutes", deserialize_with = "budget_read")]
+    pub budget: Budget,
     /// Seconds the whole recipe took.
     pub wall_seconds: f64,
     /// The training seed.
@@ -511,7 +573,7 @@ pub fn run<B: AutodiffBackend>(
 ) -> Result<Track1Report, Track1Error> {
     let started = Instant::now();
     let start_time = SystemTime::now();
-    let deadline = started + options.budget;
+    let deadline = options.budget.time().map(|budget| started + budget);
     let recipe = &options.recipe;
     let here = options.recipe_path.parent().unwrap_or(Path::new("."));
     let [eval_first, eval_end] = recipe.eval_seeds();
@@ -566,24 +628,33 @@ pub fn run<B: AutodiffBackend>(
     for (index, (settings, model)) in phases.iter().enumerate() {
         let phase = index as u8 + 1;
         let phase_start = Instant::now();
-        let train_time = if phase == 1 {
-            options.budget.mul_f64(recipe.phase1_share)
-        } else {
-            let evaluations = rows.len().max(1) as f64;
-            let per_eval = eval_seconds_total / evaluations;
-            // Phase 2's own checkpoints and the two harsh-look evaluations come after it.
-            match phase2_time(
-                options.budget.mul_f64(recipe.phase2_share),
-                deadline.saturating_duration_since(Instant::now()),
-                recipe.checkpoints_per_phase + 2,
-                per_eval,
-            ) {
-                Ok(time) => time,
-                Err(why) => {
-                    phase2_skipped = Some(why);
-                    break;
+        // Either a time to train for or a count of decisions.
+        let (train_time, decisions) = match (options.budget, deadline) {
+            (Budget::Decisions(total), _) => (None, Some(phase_decisions(total, recipe)[index])),
+            (Budget::Minutes(_), Some(deadline)) => {
+                let budget = deadline.saturating_duration_since(started);
+                if phase == 1 {
+                    (Some(budget.mul_f64(recipe.phase1_share)), None)
+                } else {
+                    let evaluations = rows.len().max(1) as f64;
+                    let per_eval = eval_seconds_total / evaluations;
+                    // Phase 2's own checkpoints and the two harsh-look evaluations come
+                    // after it.
+                    match phase2_time(
+                        budget.mul_f64(recipe.phase2_share),
+                        deadline.saturating_duration_since(Instant::now()),
+                        recipe.checkpoints_per_phase + 2,
+                        per_eval,
+                    ) {
+                        Ok(time) => (Some(time), None),
+                        Err(why) => {
+                            phase2_skipped = Some(why);
+                            break;
+                        }
+                    }
                 }
             }
+            (Budget::Minutes(_), None) => unreachable!("a time budget has a deadline"),
         };
         let init_from = match phase {
             1 => None,
@@ -593,7 +664,10 @@ pub fn run<B: AutodiffBackend>(
                 Some(rows[chosen].path.clone())
             }
         };
-        let ppo = settings.apply(PpoConfig::new());
+        let mut ppo = settings.apply(PpoConfig::new());
+        if let Some(decisions) = decisions {
+            ppo.max_steps = decisions;
+        }
         let config_path = here.join(if phase == 1 {
             &recipe.phase1
         } else {
@@ -623,17 +697,20 @@ pub fn run<B: AutodiffBackend>(
         }
         let out = options.out.join(format!("phase{phase}"));
         eprintln!(
-            "track1: phase {phase}: {} on {} arenas ({}) for {:.1} minutes, run folder {}",
+            "track1: phase {phase}: {} on {} arenas ({}) for {}, run folder {}",
             model.name(),
             recipe.arenas,
             recipe.conditions,
-            train_time.as_secs_f64() / 60.0,
+            match train_time {
+                Some(time) => format!("{:.1} minutes", time.as_secs_f64() / 60.0),
+                None => format!("{} decisions", ppo.max_steps),
+            },
             out.display()
         );
         let run_options = RunOptions {
             checkpoints: CheckpointSchedule::Evenly(recipe.checkpoints_per_phase),
             keep_checkpoints: 0,
-            deadline: Some(Instant::now() + train_time),
+            deadline: train_time.map(|time| Instant::now() + time),
             quiet: options.quiet,
             label: format!("track1 phase {phase}"),
             ..RunOptions::new(&out)
@@ -686,7 +763,7 @@ pub fn run<B: AutodiffBackend>(
     let [chosen_training_pair, chosen_leaderboard]: [(usize, EvalReport); 2] =
         chosen.try_into().expect("two protocols");
     let report = Track1Report {
-        budget_minutes: options.budget.as_secs_f64() / 60.0,
+        budget: options.budget,
         wall_seconds: started.elapsed().as_secs_f64(),
         seed: options.seed,
         recipe: recipe.clone(),
@@ -732,17 +809,21 @@ fn pct(rate: f64) -> String {
 impl Track1Report {
     /// `report.md`.
     pub fn markdown(&self, recipe_path: &Path) -> String {
+        let budget = match self.budget {
+            Budget::Minutes(m) => format!("{m:.0} minutes"),
+            Budget::Decisions(n) => format!("{n} decisions"),
+        };
         let mut s = format!(
-            "# Track 1 recipe: seed {}, {:.0} minutes on {} cores\n\n",
-            self.seed, self.budget_minutes, self.cores
+            "# Track 1 recipe: seed {}, {budget} on {} cores\n\n",
+            self.seed, self.cores
         );
         s += &format!(
-            "`forage-train track1 --minutes {} --seed {} --recipe {}`: wall time {:.1} minutes \
+            "`forage-train track1 {} --seed {} --recipe {}`: wall time {:.1} minutes \
              (training {:.1}, evaluation the rest, {:.0} s per checkpoint). Evaluation: d = 5, \
              {} episodes per condition, sampled actions, arena seeds {}.., the calibrated \
              look; the harsh look beside it for the chosen checkpoints. Score = ½·ASR + ½·MSR \
              (the leaderboard's rule).\n\n",
-            self.budget_minutes,
+            self.budget.flag(),
             self.seed,
             recipe_path.display(),
             self.wall_seconds / 60.0,
@@ -848,8 +929,8 @@ impl Track1Report {
         s += &format!(
             "\n\n## Settings\n\nRecipe ({}): `{}`\n\nTraining conditions: {} only, {} arenas \
              seeded {}..{}; clutter, contrast and RDK are never drawn in training. Training-time \
-             transformations: {}{} Within a phase the learning rate falls linearly to 0 at the phase's deadline \
-             (re-aimed after every update from the phase's speed so far). Protocol (a) takes \
+             transformations: {}{} Within a phase the learning rate falls linearly to 0 {}. \
+             Protocol (a) takes \
              the earliest checkpoint whose normal + fog success is within {:.1} points of the \
              best; protocol (b) the best score, ties to the higher ASR.{}\n",
             recipe_path.display(),
@@ -867,6 +948,12 @@ impl Track1Report {
                  no generator of a held-out condition is drawn from."
             } else {
                 ""
+            },
+            match self.budget {
+                Budget::Minutes(_) =>
+                    "at the phase's deadline (re-aimed after every update \
+                                       from the phase's speed so far)",
+                Budget::Decisions(_) => "at the phase's share of the decisions",
             },
             100.0 * self.recipe.pair_tolerance,
             if self.phases.len() > 1 {
@@ -1024,6 +1111,41 @@ mod tests {
         ];
         assert_eq!(choose(&even, Protocol::Leaderboard, 0.0), Some(1), "step 2");
         assert!(choose(&[], Protocol::Leaderboard, 0.0).is_none());
+    }
+
+    #[test]
+    fn a_decision_budget_splits_by_the_shares() {
+        let recipe = Recipe::default(); // 0.6 and 0.33
+        assert_eq!(phase_decisions(930, &recipe), [600, 330]);
+        assert_eq!(phase_decisions(1_000_000, &recipe), [645_161, 354_839]);
+        let one_phase = Recipe {
+            phase2_share: 0.0,
+            ..Recipe::default()
+        };
+        assert_eq!(phase_decisions(5000, &one_phase), [5000, 0]);
+        assert_eq!(
+            phase_decisions(1, &recipe),
+            [1, 0],
+            "phase 1 trains at least one"
+        );
+    }
+
+    #[test]
+    fn a_report_reads_its_budget_also_as_older_reports_wrote_it() {
+        #[derive(Deserialize)]
+        struct Only {
+            #[serde(alias = "budget_minutes", deserialize_with = "budget_read")]
+            budget: Budget,
+        }
+        let read = |json: &str| serde_json::from_str::<Only>(json).unwrap().budget;
+        assert_eq!(read(r#"{"budget_minutes": 60.0}"#), Budget::Minutes(60.0));
+        for budget in [Budget::Minutes(0.5), Budget::Decisions(123_456)] {
+            let json = format!(
+                r#"{{"budget": {}}}"#,
+                serde_json::to_string(&budget).unwrap()
+            );
+            assert_eq!(read(&json), budget, "{json}");
+        }
     }
 
     #[test]

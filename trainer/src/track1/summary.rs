@@ -192,7 +192,7 @@ mod tests {
     fn run(seed: u64, rows: Vec<Evaluated>, recorded: [usize; 2]) -> Track1Report {
         let harsh = |i: usize| rows[i].report.clone();
         Track1Report {
-            budget_minutes: 60.0,
+            budget: super::super::Budget::Minutes(60.0),
             wall_seconds: 3420.0,
             seed,
             recipe: Default::default(),

@@ -158,6 +158,10 @@ struct Track1Args {
     /// The whole budget in minutes, training and evaluation.
     #[arg(long, default_value_t = 60.0)]
     minutes: f64,
+    /// A budget of training decisions instead of time, split between the phases by their
+    /// shares (evaluation on top): the same seed then gives the same run on any machine.
+    #[arg(long, conflicts_with = "minutes")]
+    decisions: Option<u64>,
     /// Seed of the weights, the action sampling and the training arenas (seed + arena id).
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -180,13 +184,16 @@ struct Track1Args {
 }
 
 fn track1(args: &Track1Args) -> Result<()> {
-    use forage_train::track1::{self, Recipe, Track1Options};
-    if !(args.minutes.is_finite() && args.minutes > 0.0) {
-        bail!(
+    use forage_train::track1::{self, Budget, Recipe, Track1Options};
+    let budget = match args.decisions {
+        Some(0) => bail!("--decisions 0: expected at least 1 training decision"),
+        Some(decisions) => Budget::Decisions(decisions),
+        None if !(args.minutes.is_finite() && args.minutes > 0.0) => bail!(
             "--minutes {}: expected a number of minutes above 0",
             args.minutes
-        );
-    }
+        ),
+        None => Budget::Minutes(args.minutes),
+    };
     let mut recipe = Recipe::load(&args.recipe)?;
     recipe.eval_episodes = args.eval_episodes.unwrap_or(recipe.eval_episodes);
     recipe.arenas = args.arenas.unwrap_or(recipe.arenas);
@@ -194,7 +201,7 @@ fn track1(args: &Track1Args) -> Result<()> {
         .check()
         .map_err(|why| anyhow::anyhow!("{why} (after the command line's replacements)"))?;
     let options = Track1Options {
-        budget: Duration::from_secs_f64(args.minutes * 60.0),
+        budget,
         seed: args.seed,
         out: args
             .out
