@@ -276,11 +276,10 @@ fn a_decision_budget_gives_the_same_run_twice() {
             .unwrap()
             .iter()
             .map(|r| {
-                (
-                    r["phase"].clone(),
-                    r["step"].clone(),
-                    r["report"]["track1"].clone(),
-                )
+                // The whole evaluation: every condition's rates, returns and lengths, the
+                // score.
+                assert!(r["report"]["score"].is_number(), "{r:#}");
+                (r["phase"].clone(), r["step"].clone(), r["report"].clone())
             })
             .collect::<Vec<_>>()
     };
