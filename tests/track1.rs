@@ -304,6 +304,37 @@ fn a_decision_budget_gives_the_same_run_twice() {
 }
 
 #[test]
+fn a_budget_too_small_for_phase_2_runs_phase_1_and_says_so() {
+    // One decision: phase 1 takes it (one update), phase 2 would get none.
+    let dir = recipe_folder("one-decision", SMALL);
+    let output = Command::new(binary("forage-train"))
+        .args(["track1", "--decisions", "1", "--seed", "5", "--quiet"])
+        .arg("--recipe")
+        .arg(dir.join("recipe.yaml"))
+        .arg("--out")
+        .arg(dir.join("out"))
+        .output()
+        .expect("forage-train runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    let out = dir.join("out");
+    let report = read_report(&out);
+    assert_eq!(report["phases"].as_array().unwrap().len(), 1, "{report:#}");
+    let rows = report["checkpoints"].as_array().unwrap();
+    assert!(
+        !rows.is_empty() && rows.iter().all(|r| r["phase"] == 1),
+        "{rows:#?}"
+    );
+    assert!(!out.join("phase2").exists(), "a phase-2 folder was made");
+    let text = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        text.contains("Phase 2 did not run: --decisions 1 leaves it none of them"),
+        "{text}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn a_bad_recipe_or_budget_is_refused_by_name() {
     let unknown = recipe_folder("unknown", &format!("{SMALL}phase3: three.yaml\n"));
     let output = track1(&unknown, "1");

@@ -630,7 +630,16 @@ pub fn run<B: AutodiffBackend>(
         let phase_start = Instant::now();
         // Either a time to train for or a count of decisions.
         let (train_time, decisions) = match (options.budget, deadline) {
-            (Budget::Decisions(total), _) => (None, Some(phase_decisions(total, recipe)[index])),
+            (Budget::Decisions(total), _) => match phase_decisions(total, recipe)[index] {
+                // Phase 1 always gets one; a tiny budget can leave phase 2 none.
+                0 => {
+                    phase2_skipped = Some(format!(
+                        "--decisions {total} leaves it none of them (phase 1 takes at least one)"
+                    ));
+                    break;
+                }
+                decisions => (None, Some(decisions)),
+            },
             (Budget::Minutes(_), Some(deadline)) => {
                 let budget = deadline.saturating_duration_since(started);
                 if phase == 1 {
