@@ -38,15 +38,43 @@ const SMALL: &str = "phase1: one.yaml\nphase2: two.yaml\narenas: 4\ncheckpoints_
                      eval_episodes: 2\neval_arenas_per_condition: 1\nphase1_share: 0.5\n\
                      phase2_share: 0.3\nglu_start: near-identity\n";
 
-fn track1(dir: &Path, minutes: &str) -> std::process::Output {
+/// `forage-train track1 BUDGET --seed 5` on `dir`'s recipe, into `dir/<out>`.
+fn track1_run(dir: &Path, out: &str, budget: &[&str]) -> std::process::Output {
     Command::new(binary("forage-train"))
-        .args(["track1", "--minutes", minutes, "--seed", "5", "--quiet"])
+        .arg("track1")
+        .args(budget)
+        .args(["--seed", "5", "--quiet"])
         .arg("--recipe")
         .arg(dir.join("recipe.yaml"))
         .arg("--out")
-        .arg(dir.join("out"))
+        .arg(dir.join(out))
         .output()
         .expect("forage-train runs")
+}
+
+fn track1(dir: &Path, minutes: &str) -> std::process::Output {
+    track1_run(dir, "out", &["--minutes", minutes])
+}
+
+/// A run folder that holds phase 1 alone: one phase in the report, every checkpoint of
+/// phase 1, no phase-2 folder, and `report.md` saying why phase 2 did not run. Returns
+/// the report and `report.md`.
+fn assert_phase_1_alone(out: &Path, why: &str) -> (serde_json::Value, String) {
+    let report = read_report(out);
+    let phases = report["phases"].as_array().unwrap();
+    assert_eq!(phases.len(), 1, "{phases:#?}");
+    let rows = report["checkpoints"].as_array().unwrap();
+    assert!(
+        !rows.is_empty() && rows.iter().all(|r| r["phase"] == 1),
+        "{rows:#?}"
+    );
+    assert!(!out.join("phase2").exists(), "a phase-2 folder was made");
+    let text = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        text.contains(&format!("Phase 2 did not run: {why}")),
+        "{text}"
+    );
+    (report, text)
 }
 
 /// A run folder's report.json.
@@ -244,14 +272,7 @@ fn checkpoint_state(path: &Path) -> (String, Vec<Vec<f32>>) {
 fn a_decision_budget_gives_the_same_run_twice() {
     let dir = recipe_folder("decisions", SMALL);
     let run = |out: &str| {
-        let output = Command::new(binary("forage-train"))
-            .args(["track1", "--decisions", "1600", "--seed", "5", "--quiet"])
-            .arg("--recipe")
-            .arg(dir.join("recipe.yaml"))
-            .arg("--out")
-            .arg(dir.join(out))
-            .output()
-            .expect("forage-train runs");
+        let output = track1_run(&dir, out, &["--decisions", "1600"]);
         let stderr = String::from_utf8_lossy(&output.stderr);
         assert!(output.status.success(), "{stderr}");
         read_report(&dir.join(out))
@@ -307,30 +328,10 @@ fn a_decision_budget_gives_the_same_run_twice() {
 fn a_budget_too_small_for_phase_2_runs_phase_1_and_says_so() {
     // One decision: phase 1 takes it (one update), phase 2 would get none.
     let dir = recipe_folder("one-decision", SMALL);
-    let output = Command::new(binary("forage-train"))
-        .args(["track1", "--decisions", "1", "--seed", "5", "--quiet"])
-        .arg("--recipe")
-        .arg(dir.join("recipe.yaml"))
-        .arg("--out")
-        .arg(dir.join("out"))
-        .output()
-        .expect("forage-train runs");
+    let output = track1_run(&dir, "out", &["--decisions", "1"]);
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "{stderr}");
-    let out = dir.join("out");
-    let report = read_report(&out);
-    assert_eq!(report["phases"].as_array().unwrap().len(), 1, "{report:#}");
-    let rows = report["checkpoints"].as_array().unwrap();
-    assert!(
-        !rows.is_empty() && rows.iter().all(|r| r["phase"] == 1),
-        "{rows:#?}"
-    );
-    assert!(!out.join("phase2").exists(), "a phase-2 folder was made");
-    let text = std::fs::read_to_string(out.join("report.md")).unwrap();
-    assert!(
-        text.contains("Phase 2 did not run: --decisions 1 leaves it none of them"),
-        "{text}"
-    );
+    assert_phase_1_alone(&dir.join("out"), "--decisions 1 leaves it none of them");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -359,13 +360,7 @@ fn a_bad_recipe_or_budget_is_refused_by_name() {
         &["--decisions", "0"][..],
         &["--decisions", "1000", "--minutes", "5"][..],
     ] {
-        let output = Command::new(binary("forage-train"))
-            .arg("track1")
-            .args(args)
-            .arg("--recipe")
-            .arg(unknown.join("recipe.yaml"))
-            .output()
-            .expect("forage-train runs");
+        let output = track1_run(&unknown, "out", args);
         let stderr = String::from_utf8_lossy(&output.stderr);
         assert!(!output.status.success(), "{args:?}");
         assert!(stderr.contains("--decisions"), "{args:?}: {stderr}");
@@ -394,21 +389,8 @@ fn a_one_phase_recipe_trains_and_reports_phase_1_alone() {
     let output = track1(&dir, "0.4");
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "{stderr}");
-    let out = dir.join("out");
-    let report = read_report(&out);
+    let (report, text) = assert_phase_1_alone(&dir.join("out"), "the recipe's phase2_share is 0");
     let phases = report["phases"].as_array().unwrap();
-    assert_eq!(phases.len(), 1, "{phases:#?}");
-    let rows = report["checkpoints"].as_array().unwrap();
-    assert!(
-        !rows.is_empty() && rows.iter().all(|r| r["phase"] == 1),
-        "{rows:#?}"
-    );
-    assert!(!out.join("phase2").exists(), "a phase-2 folder was made");
-    let text = std::fs::read_to_string(out.join("report.md")).unwrap();
-    assert!(
-        text.contains("Phase 2 did not run: the recipe's phase2_share is 0"),
-        "{text}"
-    );
     assert!(!text.contains("Phase 2 starts from"), "{text}");
     for named in [
         "transformations: random shifts (phase 1 up to 3 pixels;",
