@@ -53,7 +53,7 @@ fn appending(log: &Path) -> std::fs::File {
 }
 
 fn start_sim(run: &str, log: &Path) -> Killed {
-    Killed(
+    Killed::new(
         Command::new(binary("forage-sim"))
             .args(["--envs", "4", "--seed", "1", "--run", run, "--quiet"])
             .stdout(Stdio::null())
@@ -89,7 +89,7 @@ fn start_trainer(run: &str, out: &Path, log: &Path) -> Killed {
     if !checkpoint::list(out).is_empty() {
         cmd.arg("--resume").arg(out);
     }
-    Killed(
+    Killed::new(
         cmd.stdout(Stdio::null())
             .stderr(appending(log))
             .spawn()

@@ -15,13 +15,32 @@ pub fn binary(name: &str) -> PathBuf {
         .to_path_buf()
 }
 
-/// A child process, killed when dropped.
-pub struct Killed(pub Child);
+/// A child process, killed when dropped; the log it writes (if named) is removed with it
+/// unless the test is failing, so a passing run leaves nothing in the temporary folder and a
+/// failing one keeps the server's own account of what went wrong.
+pub struct Killed(pub Child, Option<PathBuf>);
+
+impl Killed {
+    /// `child`, nothing to remove after it.
+    pub fn new(child: Child) -> Self {
+        Self(child, None)
+    }
+
+    /// `child`, whose `log` is removed with it when the test passes.
+    pub fn logging_to(child: Child, log: PathBuf) -> Self {
+        Self(child, Some(log))
+    }
+}
 
 impl Drop for Killed {
     fn drop(&mut self) {
         let _ = self.0.kill();
         let _ = self.0.wait();
+        if let Some(log) = &self.1 {
+            if !std::thread::panicking() {
+                let _ = std::fs::remove_file(log);
+            }
+        }
     }
 }
 
@@ -31,17 +50,19 @@ pub fn server_log(run: &str) -> PathBuf {
 }
 
 /// `forage-sim --envs envs --seed seed --run run --quiet extra...`, its stderr in
-/// [`server_log`].
+/// [`server_log`] (removed with the server when the test passes).
 pub fn serve_with(run: &str, envs: usize, seed: u64, extra: &[&str]) -> Killed {
-    Killed(
+    let log = server_log(run);
+    Killed::logging_to(
         Command::new(binary("forage-sim"))
             .args(["--envs", &envs.to_string(), "--seed", &seed.to_string()])
             .args(["--run", run, "--quiet"])
             .args(extra)
             .stdout(Stdio::null())
-            .stderr(std::fs::File::create(server_log(run)).unwrap())
+            .stderr(std::fs::File::create(&log).unwrap())
             .spawn()
             .expect("starting forage-sim"),
+        log,
     )
 }
 
