@@ -378,12 +378,12 @@ fn a_one_phase_recipe_trains_and_reports_phase_1_alone() {
                      phase1_share: 0.8\nphase2_share: 0\n";
     let dir = recipe_folder("one-phase", one_phase);
     // And its frames shifted and noisy (forage_random_shift, forage_pixel_noise on 29% of
-    // them), which the report must own up to; 0.29 because 0.29 × 100 is 28.999999999999996
-    // in f64, which the report must round.
+    // them, forage_impulse_noise), which the report must own up to; 0.29 because 0.29 × 100
+    // is 28.999999999999996 in f64, which the report must round.
     let noisy = phase_config("simple-norm").replace(
         "num_epoch: 1\n",
         "num_epoch: 1\n      forage_pixel_noise: 6\n      forage_pixel_noise_share: 0.29\n      \
-         forage_random_shift: 3\n",
+         forage_random_shift: 3\n      forage_impulse_noise: 0.12\n",
     );
     std::fs::write(dir.join("one.yaml"), noisy).unwrap();
     let output = track1(&dir, "0.4");
@@ -395,11 +395,13 @@ fn a_one_phase_recipe_trains_and_reports_phase_1_alone() {
     for named in [
         "transformations: random shifts (phase 1 up to 3 pixels;",
         "additive Gaussian pixel noise (phase 1 up to σ = 6 grey levels on 29% of the frames;",
+        "impulse noise (phase 1 up to 12% of the pixels;",
     ] {
         assert!(text.contains(named), "{named}: {text}");
     }
     assert_eq!(phases[0]["ppo"]["pixel_noise"], 6.0, "{phases:#?}");
     assert_eq!(phases[0]["ppo"]["pixel_noise_share"], 0.29, "{phases:#?}");
     assert_eq!(phases[0]["ppo"]["random_shift"], 3, "{phases:#?}");
+    assert_eq!(phases[0]["ppo"]["impulse_noise"], 0.12, "{phases:#?}");
     let _ = std::fs::remove_dir_all(&dir);
 }

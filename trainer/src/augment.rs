@@ -1,17 +1,25 @@
 //! Training-time frame augmentation, off unless a run asks for it: additive Gaussian pixel
-//! noise ([`crate::ppo::PpoConfig::pixel_noise`]) and random shifts
+//! noise ([`crate::ppo::PpoConfig::pixel_noise`]), impulse noise
+//! ([`crate::ppo::PpoConfig::impulse_noise`]) and random shifts
 //! ([`crate::ppo::PpoConfig::random_shift`]), the sensor-noise and pad-and-crop augmentations
-//! of image-based RL (RAD, DrQ).
+//! of image-based RL (RAD, DrQ) and image corruption benchmarks (ImageNet-C's impulse noise).
 //!
 //! Noise: each frame of a rollout draws its own strength σ uniformly in `[0, max_sigma]` grey
 //! levels (so the policy sees clean frames as well as noisy ones), and each pixel an
 //! independent normal deviate of that σ; with a share below 1
 //! ([`crate::ppo::PpoConfig::pixel_noise_share`]) each frame first draws whether it gets any.
+//! Impulse noise: each frame draws its share `q` uniformly in `[0, max_share]`, then sets
+//! `round(q · pixels)` pixels, at positions drawn uniformly (with replacement), to black or
+//! white with even odds: single pixels, i.i.d. over the frame and over decisions; a share of
+//! the frames as for the Gaussian noise.
 //! Shift: each frame moves by its own whole-pixel offset in x and y, each uniform in
 //! `[-max_shift, max_shift]`, the edge rows and columns repeated into the gap (DrQ's
 //! replicate padding and random crop, without the resize).
-//! Both draw from the trainer's own RNG, anew at every decision, and use none of the
-//! generators of [`HELD_OUT_GENERATORS`], so Track 1's protocol holds. Standardised frames
+//! All draw from the trainer's own RNG, anew at every decision, and use none of the
+//! generators of [`HELD_OUT_GENERATORS`], so Track 1's protocol holds (impulse noise is the
+//! nearest to one of them, RDK's dots, and differs from it in what the dots are: single
+//! pixels at i.i.d. positions redrawn every decision, against 3×3-pixel cells on a fixed
+//! lattice at one density, half of them drifting together). Standardised frames
 //! (`frame`, `local`) cancel any brightness or contrast jitter, which is why these two are the
 //! transformations offered.
 
@@ -34,7 +42,7 @@ pub fn add_pixel_noise(
     rng: &mut impl Rng,
 ) {
     for frame in frames.chunks_exact_mut(pixels) {
-        if share < 1.0 && rng.random::<f64>() >= share {
+        if !drawn(share, rng) {
             continue;
         }
         let sigma = max_sigma * rng.random::<f32>();
@@ -43,6 +51,32 @@ pub fn add_pixel_noise(
             *g = (*g as f32 + sigma * z).round().clamp(0.0, 255.0) as u8;
         }
     }
+}
+
+/// Adds impulse noise to `frames` (`[frames, pixels]` u8, frame-major) in place: each frame
+/// with probability `share` (as [`add_pixel_noise`]), then per frame q ~ U(0, `max_share`)
+/// and `round(q · pixels)` uniform positions each set to 0 or 255.
+pub fn add_impulse_noise(
+    frames: &mut [u8],
+    pixels: usize,
+    max_share: f64,
+    share: f64,
+    rng: &mut impl Rng,
+) {
+    for frame in frames.chunks_exact_mut(pixels) {
+        if !drawn(share, rng) {
+            continue;
+        }
+        let count = (max_share * rng.random::<f64>() * pixels as f64).round() as usize;
+        for _ in 0..count {
+            frame[rng.random_range(0..pixels)] = if rng.random::<bool>() { 255 } else { 0 };
+        }
+    }
+}
+
+/// Whether a frame gets a noise given to `share` of the frames (at 1 no draw is spent).
+fn drawn(share: f64, rng: &mut impl Rng) -> bool {
+    share >= 1.0 || rng.random::<f64>() < share
 }
 
 /// Shifts each frame of `frames` (`[frames, h·w]` u8, frame-major, rows of `w`) in place by
@@ -182,6 +216,72 @@ mod tests {
         }
         assert_eq!(noisy(3, 90, 8.0, 7), noisy(3, 90, 8.0, 7));
         assert_ne!(noisy(3, 90, 8.0, 7), noisy(3, 90, 8.0, 8));
+    }
+
+    fn impulsive(frames: usize, grey: u8, max_share: f64, share: f64, seed: u64) -> Vec<u8> {
+        let mut out = vec![grey; frames * 1000];
+        add_impulse_noise(
+            &mut out,
+            1000,
+            max_share,
+            share,
+            &mut Pcg64Mcg::seed_from_u64(seed),
+        );
+        out
+    }
+
+    #[test]
+    fn impulse_noise_sets_each_frames_own_share_of_pixels_to_black_or_white() {
+        let out = impulsive(400, 128, 0.2, 1.0, 1);
+        let mut shares = Vec::new();
+        for frame in out.chunks_exact(1000) {
+            assert!(
+                frame.iter().all(|&g| [0, 128, 255].contains(&g)),
+                "a pixel neither kept, black nor white"
+            );
+            let (black, white) = (
+                frame.iter().filter(|&&g| g == 0).count(),
+                frame.iter().filter(|&&g| g == 255).count(),
+            );
+            // At most round(0.2 · 1000) positions, some drawn twice.
+            assert!(black + white <= 200, "{black} + {white} of 1000");
+            shares.push((black + white) as f64 / 1000.0);
+        }
+        // q uniform in [0, 0.2]: a mean near 0.1 (a little under it: repeated positions),
+        // frames near clean and frames near the largest share.
+        let mean = shares.iter().sum::<f64>() / shares.len() as f64;
+        assert!((0.085..0.101).contains(&mean), "mean share {mean}");
+        let (lo, hi) = shares
+            .iter()
+            .fold((f64::MAX, 0.0f64), |(l, h), &s| (l.min(s), h.max(s)));
+        assert!(lo < 0.005 && hi > 0.18, "shares from {lo} to {hi}");
+        // Black and white with even odds.
+        let black = out.iter().filter(|&&g| g == 0).count() as f64;
+        let white = out.iter().filter(|&&g| g == 255).count() as f64;
+        assert!(
+            (black / (black + white) - 0.5).abs() < 0.02,
+            "{black} black, {white} white"
+        );
+        assert_eq!(out, impulsive(400, 128, 0.2, 1.0, 1));
+        assert_ne!(out, impulsive(400, 128, 0.2, 1.0, 2));
+    }
+
+    #[test]
+    fn impulse_noise_on_a_share_of_the_frames_leaves_the_rest_as_rendered() {
+        let clean = |out: &[u8]| {
+            out.chunks_exact(1000)
+                .filter(|f| f.iter().all(|&g| g == 128))
+                .count()
+        };
+        // q below 0.0005 rounds to no pixel: 1 frame in 400 at 0.2 stays clean by chance.
+        let quarter = impulsive(2000, 128, 0.2, 0.25, 3);
+        let expected = 2000.0 * (0.75 + 0.25 / 400.0);
+        let got = clean(&quarter) as f64;
+        assert!(
+            (got - expected).abs() < 80.0,
+            "{got} clean of 2000 at share 0.25, expected {expected}"
+        );
+        assert!(clean(&impulsive(2000, 128, 0.2, 1.0, 3)) < 20);
     }
 
     /// A frame whose every pixel tells where it is: 16·y + x.

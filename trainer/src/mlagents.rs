@@ -8,7 +8,8 @@
 //!     hyperparameters: {batch_size, buffer_size, learning_rate, learning_rate_schedule,
 //!                       beta, epsilon, lambd, num_epoch,
 //!                       forage_pixel_noise,   # ours: largest σ of training frames' noise, 0 = off
-//!                       forage_random_shift}  # ours: largest shift of training frames, pixels, 0 = off
+//!                       forage_random_shift,  # ours: largest shift of training frames, pixels, 0 = off
+//!                       forage_impulse_noise} # ours: largest share of pixels set black or white, 0 = off
 //!     network_settings: {normalize, hidden_units, num_layers, vis_encode_type,
 //!                        forage_model,      # forage_model: ours, picks any forage model
 //!                        forage_obs_norm}   # ours: running (the seed's), frame or local
@@ -25,8 +26,8 @@ use serde_yaml_ng::{Mapping, Value};
 
 use crate::model::{ModelKind, NormScope};
 use crate::ppo::{
-    is_pixel_noise_share, LrSchedule, PpoConfig, MAX_PIXEL_NOISE, MAX_RANDOM_SHIFT,
-    PIXEL_NOISE_SHARE_EXPECTED,
+    is_frame_share, LrSchedule, PpoConfig, FRAME_SHARE_EXPECTED, MAX_IMPULSE_NOISE,
+    MAX_PIXEL_NOISE, MAX_RANDOM_SHIFT,
 };
 
 /// Why a config was refused.
@@ -85,6 +86,10 @@ pub struct TrainerSettings {
     pub pixel_noise_share: Option<f64>,
     /// Largest random shift of the training frames, pixels (0: none).
     pub random_shift: Option<u32>,
+    /// Largest share of a training frame's pixels set to black or white (0: none).
+    pub impulse_noise: Option<f64>,
+    /// Share of the training frames that get the impulse noise, in (0, 1].
+    pub impulse_noise_share: Option<f64>,
     /// Decisions to train for.
     pub max_steps: Option<u64>,
     /// Steps per trajectory segment.
@@ -119,6 +124,12 @@ impl TrainerSettings {
         }
         if let Some(shift) = self.random_shift {
             ppo.random_shift = (shift > 0).then_some(shift);
+        }
+        if let Some(share) = self.impulse_noise {
+            ppo.impulse_noise = (share > 0.0).then_some(share);
+        }
+        if let Some(share) = self.impulse_noise_share {
+            ppo.impulse_noise_share = (share < 1.0).then_some(share);
         }
         ppo
     }
@@ -192,6 +203,8 @@ struct Hyperparameters {
     forage_pixel_noise: Option<GreyLevels>,
     forage_pixel_noise_share: Option<Share>,
     forage_random_shift: Option<ShiftPixels>,
+    forage_impulse_noise: Option<PixelShare>,
+    forage_impulse_noise_share: Option<Share>,
     beta_schedule: Option<Value>,
     epsilon_schedule: Option<Value>,
 }
@@ -328,9 +341,20 @@ impl TryFrom<Value> for Share {
     type Error = Invalid;
     fn try_from(v: Value) -> Result<Self, Invalid> {
         match v.as_f64() {
-            Some(x) if is_pixel_noise_share(x) => Ok(Share(x)),
-            _ => Err(invalid(&v, PIXEL_NOISE_SHARE_EXPECTED)),
+            Some(x) if is_frame_share(x) => Ok(Share(x)),
+            _ => Err(invalid(&v, FRAME_SHARE_EXPECTED)),
         }
+    }
+}
+
+/// A share of a frame's pixels, in [0, MAX_IMPULSE_NOISE] (0: none).
+#[derive(Deserialize)]
+#[serde(try_from = "Value")]
+struct PixelShare(f64);
+impl TryFrom<Value> for PixelShare {
+    type Error = Invalid;
+    fn try_from(v: Value) -> Result<Self, Invalid> {
+        number_in(&v, 0.0, MAX_IMPULSE_NOISE).map(PixelShare)
     }
 }
 
@@ -512,6 +536,8 @@ pub fn parse(text: &str) -> Result<TrainerSettings, ConfigError> {
     out.pixel_noise = h.forage_pixel_noise.map(|g| g.0);
     out.pixel_noise_share = h.forage_pixel_noise_share.map(|s| s.0);
     out.random_shift = h.forage_random_shift.map(|p| p.0);
+    out.impulse_noise = h.forage_impulse_noise.map(|s| s.0);
+    out.impulse_noise_share = h.forage_impulse_noise_share.map(|s| s.0);
     for (key, set) in [
         ("beta_schedule", h.beta_schedule.is_some()),
         ("epsilon_schedule", h.epsilon_schedule.is_some()),
@@ -863,5 +889,49 @@ torch_settings:
                 "{err}"
             );
         }
+    }
+
+    #[test]
+    fn forage_impulse_noise_and_its_share_set_the_training_impulses_and_zero_turns_them_off() {
+        let with = |key: &str, value: &str| starter_kit_with("lambd: 0.95", key, value);
+        let noise = |value: &str| {
+            let settings = parse(&with("forage_impulse_noise", value)).unwrap();
+            let about_it = settings.warnings.iter().any(|w| w.contains("impulse"));
+            assert!(!about_it, "{:?}", settings.warnings);
+            settings
+                .apply_unflagged(PpoConfig::new().with_impulse_noise(Some(0.3)))
+                .impulse_noise
+        };
+        assert_eq!(noise("0.1"), Some(0.1));
+        assert_eq!(noise("0"), None);
+        assert_eq!(
+            parse(STARTER_KIT)
+                .unwrap()
+                .apply_unflagged(PpoConfig::new())
+                .impulse_noise,
+            None
+        );
+        let err = parse(&with("forage_impulse_noise", "0.7"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("forage_impulse_noise") && err.contains("0.7") && err.contains("[0, 0.5]"),
+            "{err}"
+        );
+        let share = |value: &str| {
+            parse(&with("forage_impulse_noise_share", value))
+                .unwrap()
+                .apply_unflagged(PpoConfig::new().with_impulse_noise_share(Some(0.9)))
+                .impulse_noise_share
+        };
+        assert_eq!(share("0.5"), Some(0.5));
+        assert_eq!(share("1"), None);
+        let err = parse(&with("forage_impulse_noise_share", "0"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("forage_impulse_noise_share") && err.contains("above 0 and at most 1"),
+            "{err}"
+        );
     }
 }

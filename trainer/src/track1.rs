@@ -1000,6 +1000,16 @@ impl Track1Report {
             })
         });
         let shifted = per_phase(&|ppo| ppo.random_shift.map(|px| format!("up to {px} pixels")));
+        let impulsive = per_phase(&|ppo| {
+            ppo.impulse_noise.map(|q| match ppo.impulse_noise_share {
+                Some(share) => format!(
+                    "up to {} of the pixels on {} of the frames",
+                    pct(q),
+                    pct(share)
+                ),
+                None => format!("up to {} of the pixels", pct(q)),
+            })
+        });
         let mut kinds = Vec::new();
         if !shifted.is_empty() {
             kinds.push(format!(
@@ -1013,6 +1023,13 @@ impl Track1Report {
                 "additive Gaussian pixel noise ({}; each frame draws its σ uniformly below that, \
                  each pixel its own deviate)",
                 noisy.join(", ")
+            ));
+        }
+        if !impulsive.is_empty() {
+            kinds.push(format!(
+                "impulse noise ({}; each frame draws its share uniformly below that, single \
+                 pixels at uniform positions set to black or white)",
+                impulsive.join(", ")
             ));
         }
         if kinds.is_empty() {

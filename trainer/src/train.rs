@@ -13,7 +13,7 @@ use rand_distr::StandardNormal;
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
 
-use crate::augment::{add_pixel_noise, shift_randomly};
+use crate::augment::{add_impulse_noise, add_pixel_noise, shift_randomly};
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
 use crate::env::{EnvError, VecEnv};
 use crate::model::{GluStart, NormScope, ObsNorm, Policy, PolicyConfig};
@@ -66,7 +66,7 @@ pub struct IterationStats {
     /// Seconds stepping the environment.
     pub env_seconds: f64,
     /// Seconds of policy inference while collecting (with the copy of the frames into the
-    /// rollout and, with `random_shift` or `pixel_noise`, their augmentation).
+    /// rollout and, with `random_shift`, `pixel_noise` or `impulse_noise`, their augmentation).
     pub infer_seconds: f64,
     /// Seconds of the update.
     pub update_seconds: f64,
@@ -438,7 +438,7 @@ impl<B: AutodiffBackend> Trainer<B> {
             let infer_start = Instant::now();
             // Read in place (shared memory over IPC) once, into the rollout the update trains
             // on; the policy acts on that copy, so it sees what the update will (with
-            // `random_shift` or `pixel_noise`, the augmented frame).
+            // an augmentation, the augmented frame).
             let frames = &mut self.frames[at * pixels..(at + n) * pixels];
             frames.copy_from_slice(env.observe().frames);
             if let Some(shift) = self.ppo.random_shift {
@@ -453,6 +453,10 @@ impl<B: AutodiffBackend> Trainer<B> {
             if let Some(sigma) = self.ppo.pixel_noise {
                 let share = self.ppo.pixel_noise_share.unwrap_or(1.0);
                 add_pixel_noise(frames, pixels, sigma as f32, share, &mut self.rng);
+            }
+            if let Some(max_share) = self.ppo.impulse_noise {
+                let share = self.ppo.impulse_noise_share.unwrap_or(1.0);
+                add_impulse_noise(frames, pixels, max_share, share, &mut self.rng);
             }
             let x = self
                 .norm
@@ -752,6 +756,36 @@ mod tests {
                 .with_pixel_noise_share(Some(1e-9)),
         );
         assert_eq!(rendered, trained, "frames noisy at a share of 1e-9");
+    }
+
+    #[test]
+    fn impulse_noise_reaches_the_rollout_and_only_when_asked() {
+        let (rendered, trained) =
+            first_rollout_frames(PpoConfig::new().with_impulse_noise(Some(0.2)));
+        let (mut black_or_white, mut other) = (0, 0);
+        for (&a, &b) in rendered.iter().zip(&trained) {
+            if a != b {
+                match b {
+                    0 | 255 => black_or_white += 1,
+                    _ => other += 1,
+                }
+            }
+        }
+        assert_eq!(
+            other, 0,
+            "pixels changed to a grey that is not black or white"
+        );
+        assert!(
+            black_or_white > rendered.len() / 50,
+            "{black_or_white} of {} pixels impulsive",
+            rendered.len()
+        );
+        let (rendered, trained) = first_rollout_frames(
+            PpoConfig::new()
+                .with_impulse_noise(Some(0.2))
+                .with_impulse_noise_share(Some(1e-9)),
+        );
+        assert_eq!(rendered, trained, "frames impulsive at a share of 1e-9");
     }
 
     #[test]

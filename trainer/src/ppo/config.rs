@@ -21,12 +21,17 @@ pub const MAX_PIXEL_NOISE: f64 = 64.0;
 /// 4; 16 is a fifth of the 86-row frame, past which a shift stops being a small jitter.
 pub const MAX_RANDOM_SHIFT: u32 = 16;
 
-/// What [`PpoConfig::pixel_noise_share`] must be, in the words of an error message.
-pub const PIXEL_NOISE_SHARE_EXPECTED: &str = "a share above 0 and at most 1";
+/// The largest impulse noise a run may ask for (share of a frame's pixels): beyond half the
+/// pixels the frame is more noise than picture.
+pub const MAX_IMPULSE_NOISE: f64 = 0.5;
 
-/// Whether `share` is a valid [`PpoConfig::pixel_noise_share`]: above 0 (a share of 0 is no
-/// noise, said by leaving `pixel_noise` out) and at most 1 (every frame).
-pub fn is_pixel_noise_share(share: f64) -> bool {
+/// What a share of the frames ([`PpoConfig::pixel_noise_share`],
+/// [`PpoConfig::impulse_noise_share`]) must be, in the words of an error message.
+pub const FRAME_SHARE_EXPECTED: &str = "a share above 0 and at most 1";
+
+/// Whether `share` is a valid share of the frames: above 0 (a share of 0 is no noise, said by
+/// leaving the noise out) and at most 1 (every frame).
+pub fn is_frame_share(share: f64) -> bool {
     share > 0.0 && share <= 1.0
 }
 
@@ -96,6 +101,14 @@ pub struct PpoConfig {
     /// Training frames' random shift ([`crate::augment`]): the largest offset in pixels, in x
     /// and in y, each frame drawing its own. Default none (an `Option`, as `pixel_noise`).
     pub random_shift: Option<u32>,
+    /// Training frames' impulse (salt-and-pepper) noise ([`crate::augment`]): the largest
+    /// share of a frame's pixels set to black or white, each frame drawing its own share
+    /// uniformly below it; in (0, [`MAX_IMPULSE_NOISE`]]. Default none (an `Option`, as
+    /// `pixel_noise`).
+    pub impulse_noise: Option<f64>,
+    /// The share of training frames that get [`Self::impulse_noise`], each frame drawing
+    /// whether it does; in (0, 1]. Default none: every frame.
+    pub impulse_noise_share: Option<f64>,
 }
 
 impl PpoConfig {
@@ -150,14 +163,35 @@ impl PpoConfig {
             }
         }
         if let Some(share) = self.pixel_noise_share {
-            if !is_pixel_noise_share(share) {
+            if !is_frame_share(share) {
                 return Err(format!(
-                    "pixel_noise_share = {share}: expected {PIXEL_NOISE_SHARE_EXPECTED}"
+                    "pixel_noise_share = {share}: expected {FRAME_SHARE_EXPECTED}"
                 ));
             }
             if self.pixel_noise.is_none() {
                 return Err(format!(
                     "pixel_noise_share = {share} without pixel_noise: expected a noise σ too"
+                ));
+            }
+        }
+        if let Some(share) = self.impulse_noise {
+            if !(share > 0.0 && share <= MAX_IMPULSE_NOISE) {
+                return Err(format!(
+                    "impulse_noise = {share}: expected a share of the pixels above 0 and at \
+                     most {MAX_IMPULSE_NOISE}"
+                ));
+            }
+        }
+        if let Some(share) = self.impulse_noise_share {
+            if !is_frame_share(share) {
+                return Err(format!(
+                    "impulse_noise_share = {share}: expected {FRAME_SHARE_EXPECTED}"
+                ));
+            }
+            if self.impulse_noise.is_none() {
+                return Err(format!(
+                    "impulse_noise_share = {share} without impulse_noise: expected a share of \
+                     the pixels too"
                 ));
             }
         }
@@ -208,18 +242,28 @@ mod tests {
         let mut json: serde_json::Value = serde_json::to_value(
             PpoConfig::new()
                 .with_pixel_noise(Some(5.0))
-                .with_random_shift(Some(3)),
+                .with_random_shift(Some(3))
+                .with_impulse_noise(Some(0.1)),
         )
         .unwrap();
         assert_eq!(json["pixel_noise"], 5.0);
         assert_eq!(json["random_shift"], 3);
-        for key in ["pixel_noise", "pixel_noise_share", "random_shift"] {
+        assert_eq!(json["impulse_noise"], 0.1);
+        for key in [
+            "pixel_noise",
+            "pixel_noise_share",
+            "random_shift",
+            "impulse_noise",
+            "impulse_noise_share",
+        ] {
             json.as_object_mut().unwrap().remove(key);
         }
         let old: PpoConfig = serde_json::from_value(json).unwrap();
         assert_eq!(old.pixel_noise, None);
         assert_eq!(old.pixel_noise_share, None);
         assert_eq!(old.random_shift, None);
+        assert_eq!(old.impulse_noise, None);
+        assert_eq!(old.impulse_noise_share, None);
         assert_eq!(old.learning_rate, 9e-5);
     }
 
@@ -268,6 +312,31 @@ mod tests {
         }
         assert!(PpoConfig::new()
             .with_random_shift(Some(16))
+            .validate(64)
+            .is_ok());
+        for share in [0.0, 0.6, f64::NAN] {
+            let e = PpoConfig::new()
+                .with_impulse_noise(Some(share))
+                .validate(64)
+                .unwrap_err();
+            assert!(e.contains(&format!("impulse_noise = {share}")), "{e}");
+        }
+        for share in [0.0, 1.5] {
+            let e = PpoConfig::new()
+                .with_impulse_noise(Some(0.1))
+                .with_impulse_noise_share(Some(share))
+                .validate(64)
+                .unwrap_err();
+            assert!(e.contains(&format!("impulse_noise_share = {share}")), "{e}");
+        }
+        let e = PpoConfig::new()
+            .with_impulse_noise_share(Some(0.5))
+            .validate(64)
+            .unwrap_err();
+        assert!(e.contains("without impulse_noise"), "{e}");
+        assert!(PpoConfig::new()
+            .with_impulse_noise(Some(0.5))
+            .with_impulse_noise_share(Some(0.5))
             .validate(64)
             .is_ok());
     }

@@ -9,7 +9,7 @@ pub mod loss;
 pub mod optimizer;
 
 pub use config::{
-    is_pixel_noise_share, LrSchedule, PpoConfig, MAX_PIXEL_NOISE, MAX_RANDOM_SHIFT,
-    PIXEL_NOISE_SHARE_EXPECTED,
+    is_frame_share, LrSchedule, PpoConfig, FRAME_SHARE_EXPECTED, MAX_IMPULSE_NOISE,
+    MAX_PIXEL_NOISE, MAX_RANDOM_SHIFT,
 };
 pub use optimizer::{policy_adam, PolicyAdam};
