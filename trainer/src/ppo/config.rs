@@ -154,45 +154,55 @@ impl PpoConfig {
                 return Err(format!("{name} = {v}: expected a number of 0 or more"));
             }
         }
-        if let Some(sigma) = self.pixel_noise {
-            if !(sigma > 0.0 && sigma <= MAX_PIXEL_NOISE) {
-                return Err(format!(
-                    "pixel_noise = {sigma}: expected a σ in grey levels above 0 and at most \
-                     {MAX_PIXEL_NOISE}"
-                ));
+        // The two noises: a strength within its bound, and a share of the frames only
+        // beside a strength.
+        for (name, strength, max, unit) in [
+            (
+                "pixel_noise",
+                self.pixel_noise,
+                MAX_PIXEL_NOISE,
+                "a σ in grey levels",
+            ),
+            (
+                "impulse_noise",
+                self.impulse_noise,
+                MAX_IMPULSE_NOISE,
+                "a share of the pixels",
+            ),
+        ] {
+            if let Some(v) = strength {
+                if !(v > 0.0 && v <= max) {
+                    return Err(format!(
+                        "{name} = {v}: expected {unit} above 0 and at most {max}"
+                    ));
+                }
             }
         }
-        if let Some(share) = self.pixel_noise_share {
-            if !is_frame_share(share) {
-                return Err(format!(
-                    "pixel_noise_share = {share}: expected {FRAME_SHARE_EXPECTED}"
-                ));
-            }
-            if self.pixel_noise.is_none() {
-                return Err(format!(
-                    "pixel_noise_share = {share} without pixel_noise: expected a noise σ too"
-                ));
-            }
-        }
-        if let Some(share) = self.impulse_noise {
-            if !(share > 0.0 && share <= MAX_IMPULSE_NOISE) {
-                return Err(format!(
-                    "impulse_noise = {share}: expected a share of the pixels above 0 and at \
-                     most {MAX_IMPULSE_NOISE}"
-                ));
-            }
-        }
-        if let Some(share) = self.impulse_noise_share {
-            if !is_frame_share(share) {
-                return Err(format!(
-                    "impulse_noise_share = {share}: expected {FRAME_SHARE_EXPECTED}"
-                ));
-            }
-            if self.impulse_noise.is_none() {
-                return Err(format!(
-                    "impulse_noise_share = {share} without impulse_noise: expected a share of \
-                     the pixels too"
-                ));
+        for (name, share, noise, noise_set, what) in [
+            (
+                "pixel_noise_share",
+                self.pixel_noise_share,
+                "pixel_noise",
+                self.pixel_noise.is_some(),
+                "a noise σ",
+            ),
+            (
+                "impulse_noise_share",
+                self.impulse_noise_share,
+                "impulse_noise",
+                self.impulse_noise.is_some(),
+                "a share of the pixels",
+            ),
+        ] {
+            if let Some(share) = share {
+                if !is_frame_share(share) {
+                    return Err(format!("{name} = {share}: expected {FRAME_SHARE_EXPECTED}"));
+                }
+                if !noise_set {
+                    return Err(format!(
+                        "{name} = {share} without {noise}: expected {what} too"
+                    ));
+                }
             }
         }
         if let Some(shift) = self.random_shift {
