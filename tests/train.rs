@@ -347,7 +347,7 @@ fn an_ml_agents_config_sets_the_run_and_flags_win() {
         &config,
         "behaviors:\n  Mouse:\n    trainer_type: ppo\n    hyperparameters:\n      \
          batch_size: 8\n      buffer_size: 32\n      beta: 0.01\n      num_epoch: 1\n      \
-         forage_pixel_noise: 4\n      forage_random_shift: 2\n    \
+         forage_pixel_noise: 4\n      forage_random_shift: 2\n      forage_minibatch_shards: 4\n    \
          network_settings:\n      normalize: true\n      vis_encode_type: simple\n    \
          max_steps: 64\n    time_horizon: 16\n    threaded: true\n",
     )
@@ -378,6 +378,22 @@ fn an_ml_agents_config_sets_the_run_and_flags_win() {
     assert_eq!(ppo["batch_size"], 16, "the flag beats the file");
     assert_eq!(ppo["pixel_noise"], 4.0, "forage's own key reaches the run");
     assert_eq!(ppo["random_shift"], 2, "forage's own key reaches the run");
+    assert_eq!(
+        ppo["minibatch_shards"], 4,
+        "the file beats the flag's default"
+    );
+
+    let output = Command::new(binary("forage-train"))
+        .args(["--envs", "4", "--minibatch-shards", "0", "--out"])
+        .arg(&run)
+        .output()
+        .expect("forage-train runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(
+        stderr.contains("--minibatch-shards 0 is invalid"),
+        "{stderr}"
+    );
 
     std::fs::write(
         &config,

@@ -9,7 +9,8 @@
 //!                       beta, epsilon, lambd, num_epoch,
 //!                       forage_pixel_noise,   # ours: largest σ of training frames' noise, 0 = off
 //!                       forage_random_shift,  # ours: largest shift of training frames, pixels, 0 = off
-//!                       forage_impulse_noise} # ours: largest share of pixels set black or white, 0 = off
+//!                       forage_impulse_noise, # ours: largest share of pixels set black or white, 0 = off
+//!                       forage_minibatch_shards} # ours: a minibatch's gradient in that many parts side by side
 //!     network_settings: {normalize, hidden_units, num_layers, vis_encode_type,
 //!                        forage_model,      # forage_model: ours, picks any forage model
 //!                        forage_obs_norm}   # ours: running (the seed's), frame or local
@@ -90,6 +91,8 @@ pub struct TrainerSettings {
     pub impulse_noise: Option<f64>,
     /// Share of the training frames that get the impulse noise, in (0, 1].
     pub impulse_noise_share: Option<f64>,
+    /// Parts a minibatch's gradient is computed in side by side (1: the whole on one graph).
+    pub minibatch_shards: Option<usize>,
     /// Decisions to train for.
     pub max_steps: Option<u64>,
     /// Steps per trajectory segment.
@@ -104,8 +107,8 @@ pub struct TrainerSettings {
 
 impl TrainerSettings {
     /// `ppo` with the settings that have no `forage-train` flag of their own: the
-    /// learning-rate schedule, β, ε, λ, γ, the reward scale, the time horizon and the
-    /// augmentations (pixel noise, random shift).
+    /// learning-rate schedule, β, ε, λ, γ, the reward scale, the time horizon, the
+    /// augmentations (pixel noise, random shift, impulse noise) and the minibatch's shards.
     pub fn apply_unflagged(&self, mut ppo: PpoConfig) -> PpoConfig {
         if let Some(v) = self.lr_schedule {
             ppo.lr_schedule = v;
@@ -130,6 +133,9 @@ impl TrainerSettings {
         }
         if let Some(share) = self.impulse_noise_share {
             ppo.impulse_noise_share = (share < 1.0).then_some(share);
+        }
+        if let Some(shards) = self.minibatch_shards {
+            ppo.minibatch_shards = (shards > 1).then_some(shards);
         }
         ppo
     }
@@ -205,6 +211,7 @@ struct Hyperparameters {
     forage_random_shift: Option<ShiftPixels>,
     forage_impulse_noise: Option<PixelShare>,
     forage_impulse_noise_share: Option<Share>,
+    forage_minibatch_shards: Option<Count>,
     beta_schedule: Option<Value>,
     epsilon_schedule: Option<Value>,
 }
@@ -538,6 +545,7 @@ pub fn parse(text: &str) -> Result<TrainerSettings, ConfigError> {
     out.random_shift = h.forage_random_shift.map(|p| p.0);
     out.impulse_noise = h.forage_impulse_noise.map(|s| s.0);
     out.impulse_noise_share = h.forage_impulse_noise_share.map(|s| s.0);
+    out.minibatch_shards = h.forage_minibatch_shards.map(|c| c.0);
     for (key, set) in [
         ("beta_schedule", h.beta_schedule.is_some()),
         ("epsilon_schedule", h.epsilon_schedule.is_some()),
@@ -931,6 +939,25 @@ torch_settings:
             .to_string();
         assert!(
             err.contains("forage_impulse_noise_share") && err.contains("above 0 and at most 1"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn forage_minibatch_shards_sets_the_shards_and_one_is_the_default() {
+        let shards = |value: &str| {
+            let yaml = starter_kit_with("lambd: 0.95", "forage_minibatch_shards", value);
+            parse(&yaml)
+                .unwrap()
+                .apply_unflagged(PpoConfig::new().with_minibatch_shards(Some(4)))
+                .minibatch_shards
+        };
+        assert_eq!(shards("2"), Some(2));
+        assert_eq!(shards("1"), None);
+        let yaml = starter_kit_with("lambd: 0.95", "forage_minibatch_shards", "0");
+        let err = parse(&yaml).unwrap_err().to_string();
+        assert!(
+            err.contains("forage_minibatch_shards") && err.contains("at least 1"),
             "{err}"
         );
     }

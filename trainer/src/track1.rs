@@ -900,11 +900,11 @@ impl Track1Report {
                 row.report.training_rate.map_or("–".into(), pct)
             );
         }
-        s += "\n## Phases\n\n| phase | model | frames standardised by | from | minutes | decisions | decisions/s | learning rate | buffer | batch | epochs |\n";
-        s += "| ---: | --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n";
+        s += "\n## Phases\n\n| phase | model | frames standardised by | from | minutes | decisions | decisions/s | learning rate | buffer | batch | epochs | minibatch shards |\n";
+        s += "| ---: | --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n";
         for p in &self.phases {
             s += &format!(
-                "| {} | {} | {} | {} | {:.1} | {} | {:.0} | {:e} → 0 ({:?}) | {} | {} | {} |\n",
+                "| {} | {} | {} | {} | {:.1} | {} | {:.0} | {:e} → 0 ({:?}) | {} | {} | {} | {} |\n",
                 p.phase,
                 p.model,
                 match p.obs_norm {
@@ -922,7 +922,8 @@ impl Track1Report {
                 p.ppo.lr_schedule,
                 p.ppo.buffer_size,
                 p.ppo.batch_size,
-                p.ppo.num_epoch
+                p.ppo.num_epoch,
+                p.ppo.minibatch_shards.unwrap_or(1)
             );
         }
         if let Some(why) = &self.phase2_skipped {

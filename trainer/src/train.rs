@@ -11,6 +11,7 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 use rand_pcg::Pcg64Mcg;
+use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::augment::{add_impulse_noise, add_pixel_noise, shift_randomly};
@@ -20,6 +21,7 @@ use crate::model::{GluStart, NormScope, ObsNorm, Policy, PolicyConfig};
 use crate::ppo::clip::clip_global_norm;
 use crate::ppo::gae::{gae, Discount, StepRecord};
 use crate::ppo::loss::{gaussian_entropy, gaussian_log_prob, ppo_loss, LossInputs};
+use crate::ppo::shards::{shard_ranges, sum_gradients};
 use crate::ppo::{policy_adam, PolicyAdam, PpoConfig};
 
 /// ln(2π), for the log-probability of sampled actions.
@@ -183,6 +185,77 @@ pub enum TrainError {
     /// The network produced a non-finite action mean.
     #[error("the policy produced a non-finite action mean at step {0}: training diverged")]
     Diverged(u64),
+}
+
+/// What a minibatch's gradient reads of a trainer: the rollout and the settings, shared by
+/// its shards ([`crate::ppo::shards`]).
+struct RolloutView<'a, B: AutodiffBackend> {
+    norm: &'a ObsNorm,
+    frames: &'a [u8],
+    frame: [usize; 2],
+    actions: &'a [[f32; 3]],
+    log_probs: &'a [f32],
+    records: &'a [StepRecord],
+    returns: &'a [f32],
+    ppo: &'a PpoConfig,
+    device: &'a B::Device,
+}
+
+impl<B: AutodiffBackend> RolloutView<'_, B> {
+    /// The PPO loss's gradient over rollout samples `picks` (with their normalised
+    /// `advantages`) through `model`, and the loss's parts. A shard's loss is weighted by
+    /// `share`, its part of the minibatch, and so are its statistics (so that the shards'
+    /// sum is the minibatch's); `None` for the whole minibatch, unweighted. The gradient
+    /// norm is left at 0: it is the summed gradient's.
+    fn shard_gradients(
+        &self,
+        model: &Policy<B>,
+        picks: &[usize],
+        advantages: &[f32],
+        share: Option<f64>,
+    ) -> (GradientsParams, MinibatchStats) {
+        let batch = picks.len();
+        let device = self.device;
+        let x = self
+            .norm
+            .picked_frames_tensor::<B>(self.frames, picks, self.frame, device);
+        let pick = |v: &dyn Fn(usize) -> f32| -> Vec<f32> { picks.iter().map(|&i| v(i)).collect() };
+        let t1 = |v: Vec<f32>| Tensor::<B, 1>::from_floats(v.as_slice(), device);
+        let actions: Vec<f32> = picks.iter().flat_map(|&i| self.actions[i]).collect();
+        // [batch, 3]
+        let actions = Tensor::<B, 1>::from_floats(actions.as_slice(), device).reshape([batch, 3]);
+        let (mean, values) = model.forward(x);
+        let log_std = model.log_std.val();
+        let loss = ppo_loss(
+            LossInputs {
+                new_log_prob: gaussian_log_prob(mean, log_std.clone(), actions),
+                old_log_prob: t1(pick(&|i| self.log_probs[i])),
+                advantages: t1(advantages.to_vec()),
+                new_values: values,
+                old_values: t1(pick(&|i| self.records[i].value)),
+                returns: t1(pick(&|i| self.returns[i])),
+                entropy: gaussian_entropy(log_std),
+            },
+            self.ppo.epsilon,
+            self.ppo.clip_value_loss,
+            self.ppo.value_coef,
+            self.ppo.beta,
+        );
+        let (total, w) = match share {
+            Some(w) => (loss.total.mul_scalar(w), w),
+            None => (loss.total, 1.0),
+        };
+        let grads = GradientsParams::from_grads(total.backward(), model);
+        let stats = MinibatchStats {
+            policy_loss: loss.policy * w,
+            value_loss: loss.value * w,
+            entropy: loss.entropy * w,
+            approx_kl: loss.approx_kl * w,
+            clip_fraction: loss.clip_fraction * w,
+            grad_norm: 0.0,
+        };
+        (grads, stats)
+    }
 }
 
 impl<B: AutodiffBackend> Trainer<B> {
@@ -372,51 +445,54 @@ impl<B: AutodiffBackend> Trainer<B> {
     /// PPO loss, backward, global-norm clipping and an Adam step at `learning_rate`.
     pub fn minibatch_step(&mut self, picks: &[usize], learning_rate: f64) -> MinibatchStats {
         let batch = picks.len();
-        let device = self.device.clone();
-        let x = self
-            .norm
-            .picked_frames_tensor::<B>(&self.frames, picks, self.frame, &device);
-        let pick = |v: &dyn Fn(usize) -> f32| -> Vec<f32> { picks.iter().map(|&i| v(i)).collect() };
-        let mut adv = pick(&|i| self.advantages[i]);
+        let mut adv: Vec<f32> = picks.iter().map(|&i| self.advantages[i]).collect();
+        // Over the whole minibatch, before any split into shards.
         if self.ppo.normalize_advantages {
             let m = adv.iter().sum::<f32>() / batch as f32;
             let s = (adv.iter().map(|a| (a - m).powi(2)).sum::<f32>() / batch as f32).sqrt();
             adv.iter_mut().for_each(|a| *a = (*a - m) / (s + 1e-8));
         }
-        let t1 = |v: Vec<f32>| Tensor::<B, 1>::from_floats(v.as_slice(), &device);
-        let actions: Vec<f32> = picks.iter().flat_map(|&i| self.actions[i]).collect();
-        // [batch, 3]
-        let actions = Tensor::<B, 1>::from_floats(actions.as_slice(), &device).reshape([batch, 3]);
-        let (mean, values) = self.model.forward(x);
-        let log_std = self.model.log_std.val();
-        let loss = ppo_loss(
-            LossInputs {
-                new_log_prob: gaussian_log_prob(mean, log_std.clone(), actions),
-                old_log_prob: t1(pick(&|i| self.log_probs[i])),
-                advantages: t1(adv),
-                new_values: values,
-                old_values: t1(pick(&|i| self.records[i].value)),
-                returns: t1(pick(&|i| self.returns[i])),
-                entropy: gaussian_entropy(log_std),
-            },
-            self.ppo.epsilon,
-            self.ppo.clip_value_loss,
-            self.ppo.value_coef,
-            self.ppo.beta,
-        );
-        let mut grads = GradientsParams::from_grads(loss.total.backward(), &self.model);
-        let grad_norm = clip_global_norm(&self.model, &mut grads, self.ppo.max_grad_norm);
+        let rollout = RolloutView {
+            norm: &self.norm,
+            frames: &self.frames,
+            frame: self.frame,
+            actions: &self.actions,
+            log_probs: &self.log_probs,
+            records: &self.records,
+            returns: &self.returns,
+            ppo: &self.ppo,
+            device: &self.device,
+        };
+        let ranges = shard_ranges(batch, self.ppo.minibatch_shards.unwrap_or(1));
+        let (mut grads, mut stats) = if let [_] = ranges.as_slice() {
+            rollout.shard_gradients(&self.model, picks, &adv, None)
+        } else {
+            // The first shard on the network itself, the others on copies of its leaves
+            // (their own autodiff graphs); in parallel, summed in shard order.
+            let models: Vec<Policy<B>> = (0..ranges.len())
+                .map(|s| match s {
+                    0 => self.model.clone(),
+                    _ => Policy::from_inner(self.model.valid()),
+                })
+                .collect();
+            let parts: Vec<(GradientsParams, MinibatchStats)> = ranges
+                .into_par_iter()
+                .zip(models)
+                .map(|(range, model)| {
+                    let share = range.len() as f64 / batch as f64;
+                    rollout.shard_gradients(&model, &picks[range.clone()], &adv[range], Some(share))
+                })
+                .collect();
+            let mut stats = MinibatchStats::default();
+            parts.iter().for_each(|(_, part)| stats.add(part));
+            let grads = sum_gradients(&self.model, parts.into_iter().map(|(g, _)| g).collect());
+            (grads, stats)
+        };
+        stats.grad_norm = clip_global_norm(&self.model, &mut grads, self.ppo.max_grad_norm);
         self.model = self
             .optimizer
             .step(learning_rate, self.model.clone(), grads);
-        MinibatchStats {
-            policy_loss: loss.policy,
-            value_loss: loss.value,
-            entropy: loss.entropy,
-            approx_kl: loss.approx_kl,
-            clip_fraction: loss.clip_fraction,
-            grad_norm,
-        }
+        stats
     }
 
     /// One PPO iteration: a rollout of `buffer_size` decisions from `env`, then the update.
@@ -676,6 +752,67 @@ mod tests {
             stats.approx_kl
         );
         assert_eq!(stats.clip_fraction, 0.0);
+    }
+
+    #[test]
+    fn a_minibatch_in_two_shards_takes_the_whole_minibatchs_step() {
+        // One minibatch of the whole rollout: the same rollout (same seeds, same policy) is
+        // updated with the minibatch whole and in two shards; the losses, the gradient's norm
+        // and the parameters after Adam agree (to the order of floating-point sums), and two
+        // runs in shards agree bit for bit.
+        let run = |shards: usize| {
+            let mut env = cpu_env(4);
+            let ppo = PpoConfig::new()
+                .with_buffer_size(32)
+                .with_batch_size(32)
+                .with_num_epoch(1)
+                .with_minibatch_shards(Some(shards));
+            let frame = env.frame_size();
+            let mut trainer = Trainer::<Autodiff<NdArray>>::new(
+                PolicyConfig::new(ModelKind::SimpleNorm),
+                ppo,
+                4,
+                frame,
+                3,
+                &Default::default(),
+            )
+            .unwrap()
+            .with_norm_scope(NormScope::Local)
+            .unwrap();
+            let stats = trainer.iterate(&mut env).unwrap();
+            let weights: Vec<f32> = trainer.model.log_std.val().into_data().to_vec().unwrap();
+            (stats, weights, trainer.model)
+        };
+        let (whole, whole_log_std, whole_model) = run(1);
+        let (sharded, sharded_log_std, sharded_model) = run(2);
+        for (name, a, b) in [
+            ("policy loss", whole.policy_loss, sharded.policy_loss),
+            ("value loss", whole.value_loss, sharded.value_loss),
+            ("entropy", whole.entropy, sharded.entropy),
+            ("approx-KL", whole.approx_kl, sharded.approx_kl),
+            ("gradient norm", whole.grad_norm, sharded.grad_norm),
+        ] {
+            assert!(
+                (a - b).abs() <= 1e-4 * a.abs().max(1e-3),
+                "{name}: whole {a}, in shards {b}"
+            );
+        }
+        for (a, b) in whole_log_std.iter().zip(&sharded_log_std) {
+            assert!((a - b).abs() < 1e-6, "log-std {a} against {b}");
+        }
+        let features = |model: &Policy<Autodiff<NdArray>>| -> Vec<f32> {
+            let x = Tensor::<NdArray, 4>::ones([1, 1, 86, 155], &Default::default());
+            model.valid().forward(x).1.into_data().to_vec().unwrap()
+        };
+        let (a, b) = (features(&whole_model)[0], features(&sharded_model)[0]);
+        assert!(
+            (a - b).abs() <= 1e-4 * a.abs().max(1e-3),
+            "value {a} against {b}"
+        );
+        let (again, again_log_std, again_model) = run(2);
+        assert_eq!(again.grad_norm.to_bits(), sharded.grad_norm.to_bits());
+        assert_eq!(again_log_std, sharded_log_std);
+        assert_eq!(features(&again_model), features(&sharded_model));
     }
 
     /// `arenas` arenas of the default task on the CPU renderer.

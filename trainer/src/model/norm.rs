@@ -6,6 +6,7 @@
 use std::cell::RefCell;
 
 use burn::prelude::*;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Added to the standard deviation (the seed's ε).
@@ -108,20 +109,24 @@ impl ObsNorm {
     /// Writes `frames` (u8, frames of `h·w` pixels each) as normalised f32 into `out`: the
     /// one pass over the pixels (two under [`NormScope::Frame`]: the frame's sums first;
     /// under [`NormScope::Local`] a pass for the neighbourhood sums, another to standardise).
+    /// Frames are converted in parallel on rayon's pool: each frame's pixels depend on that
+    /// frame alone, so the result is the same bits however the frames are shared out.
     pub fn convert(&self, frames: &[u8], [h, w]: [usize; 2], out: &mut [f32]) {
         let pixels = h * w;
-        for (out, frame) in out
-            .chunks_exact_mut(pixels)
-            .zip(frames.chunks_exact(pixels))
-        {
-            if self.enabled && self.scope == NormScope::Local {
-                standardise_locally(frame, [h, w], out);
-                continue;
-            }
-            let (a, b) = self.frame_affine(|| pixel_stats(frame));
-            for (o, &p) in out.iter_mut().zip(frame) {
-                *o = a * p as f32 + b;
-            }
+        out.par_chunks_exact_mut(pixels)
+            .zip(frames.par_chunks_exact(pixels))
+            .for_each(|(out, frame)| self.convert_frame(frame, [h, w], out));
+    }
+
+    /// [`Self::convert`] of one frame.
+    fn convert_frame(&self, frame: &[u8], [h, w]: [usize; 2], out: &mut [f32]) {
+        if self.enabled && self.scope == NormScope::Local {
+            standardise_locally(frame, [h, w], out);
+            return;
+        }
+        let (a, b) = self.frame_affine(|| pixel_stats(frame));
+        for (o, &p) in out.iter_mut().zip(frame) {
+            *o = a * p as f32 + b;
         }
     }
 
@@ -211,9 +216,11 @@ impl ObsNorm {
     ) -> Tensor<B, 4> {
         let pixels = h * w;
         let mut data = vec![0.0f32; picks.len() * pixels];
-        for (out, &i) in data.chunks_exact_mut(pixels).zip(picks) {
-            self.convert(&store[i * pixels..(i + 1) * pixels], [h, w], out);
-        }
+        data.par_chunks_exact_mut(pixels)
+            .zip(picks.par_iter())
+            .for_each(|(out, &i)| {
+                self.convert_frame(&store[i * pixels..(i + 1) * pixels], [h, w], out)
+            });
         Tensor::from_data(TensorData::new(data, [picks.len(), 1, h, w]), device)
     }
 }

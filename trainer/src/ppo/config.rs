@@ -109,6 +109,12 @@ pub struct PpoConfig {
     /// The share of training frames that get [`Self::impulse_noise`], each frame drawing
     /// whether it does; in (0, 1]. Default none: every frame.
     pub impulse_noise_share: Option<f64>,
+    /// Parts each minibatch is split into for its gradient ([`super::shards`]): computed side
+    /// by side on separate autodiff graphs and summed, each loss weighted by its share of the
+    /// samples; from 1 to `batch_size`. The gradient is the whole minibatch's; only the
+    /// order of floating-point sums changes, so a run with 2 differs in its bits (not in its
+    /// statistics) from one with 1. Default none: 1, the whole minibatch on one graph.
+    pub minibatch_shards: Option<usize>,
 }
 
 impl PpoConfig {
@@ -228,6 +234,15 @@ impl PpoConfig {
                 self.batch_size, self.buffer_size
             ));
         }
+        if let Some(shards) = self.minibatch_shards {
+            if !(1..=self.batch_size).contains(&shards) {
+                return Err(format!(
+                    "minibatch_shards = {shards}: expected a whole number from 1 to batch_size \
+                     ({})",
+                    self.batch_size
+                ));
+            }
+        }
         Ok(())
     }
 }
@@ -253,18 +268,21 @@ mod tests {
             PpoConfig::new()
                 .with_pixel_noise(Some(5.0))
                 .with_random_shift(Some(3))
-                .with_impulse_noise(Some(0.1)),
+                .with_impulse_noise(Some(0.1))
+                .with_minibatch_shards(Some(2)),
         )
         .unwrap();
         assert_eq!(json["pixel_noise"], 5.0);
         assert_eq!(json["random_shift"], 3);
         assert_eq!(json["impulse_noise"], 0.1);
+        assert_eq!(json["minibatch_shards"], 2);
         for key in [
             "pixel_noise",
             "pixel_noise_share",
             "random_shift",
             "impulse_noise",
             "impulse_noise_share",
+            "minibatch_shards",
         ] {
             json.as_object_mut().unwrap().remove(key);
         }
@@ -274,6 +292,7 @@ mod tests {
         assert_eq!(old.random_shift, None);
         assert_eq!(old.impulse_noise, None);
         assert_eq!(old.impulse_noise_share, None);
+        assert_eq!(old.minibatch_shards, None);
         assert_eq!(old.learning_rate, 9e-5);
     }
 
@@ -349,5 +368,18 @@ mod tests {
             .with_impulse_noise_share(Some(0.5))
             .validate(64)
             .is_ok());
+        for shards in [0, 129] {
+            let e = PpoConfig::new()
+                .with_minibatch_shards(Some(shards))
+                .validate(64)
+                .unwrap_err();
+            assert!(e.contains(&format!("minibatch_shards = {shards}")), "{e}");
+        }
+        for shards in [1, 2, 128] {
+            assert!(PpoConfig::new()
+                .with_minibatch_shards(Some(shards))
+                .validate(64)
+                .is_ok());
+        }
     }
 }

@@ -14,6 +14,7 @@ use forage_sim::BatchConfig;
 use forage_train::augment::{add_impulse_noise, add_pixel_noise, shift_randomly};
 use forage_train::env::InProcessEnv;
 use forage_train::model::{ModelKind, NormScope, ObsNorm, PolicyConfig};
+use forage_train::ppo::shards::DEFAULT_MINIBATCH_SHARDS;
 use forage_train::ppo::PpoConfig;
 use forage_train::train::Trainer;
 
@@ -30,7 +31,12 @@ pub struct BenchArgs {
     /// Timed repetitions of each measurement (after one untimed).
     #[arg(long, default_value_t = 5)]
     reps: usize,
-    /// Also time one PPO iteration end to end (16 arenas, buffer 1024, batch 128, 1 epoch).
+    /// Shard counts to time the train step with (`forage_minibatch_shards`: the minibatch's
+    /// gradient in that many parts side by side), comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "1,2")]
+    minibatch_shards: Vec<usize>,
+    /// Also time one PPO iteration end to end (16 arenas, buffer 1024, batch 128, 1 epoch,
+    /// `forage-train`'s default shards).
     #[arg(long)]
     e2e: bool,
     /// One JSON object per line (shared/DESIGN.md §6) and nothing else on stdout.
@@ -69,11 +75,19 @@ pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
     let [h, w] = [86, 155];
     let norm = ObsNorm::new(false);
     let frames = |n: usize| -> Vec<u8> { (0..n * h * w).map(|i| (i * 31 % 251) as u8).collect() };
+    if let Some(bad) = args
+        .minibatch_shards
+        .iter()
+        .find(|&&k| !(1..=128).contains(&k))
+    {
+        anyhow::bail!("--minibatch-shards {bad}: expected shard counts from 1 to 128 (the batch)");
+    }
     if !args.json {
-        println!(
-            "{:<16} {:>14} {:>16}",
-            "model", "forward 64 ms", "train step 128 ms"
-        );
+        print!("{:<16} {:>14}", "model", "forward 64 ms");
+        for shards in &args.minibatch_shards {
+            print!(" {:>24}", format!("train step 128 ms, {shards} sh."));
+        }
+        println!();
     }
     for &kind in &args.models {
         let model = PolicyConfig::new(kind).init::<B>(&device);
@@ -86,28 +100,41 @@ pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
         });
         // The minibatch step training takes (`Trainer::minibatch_step`: gather from the
         // rollout, advantage normalisation, loss, backward, clipping, Adam), on a rollout of
-        // 1,024 blank samples.
-        let ppo = PpoConfig::new().with_buffer_size(1024);
-        let learning_rate = ppo.learning_rate;
-        let mut trainer = Trainer::<B>::new(PolicyConfig::new(kind), ppo, 16, [h, w], 0, &device)?;
-        let picks: Vec<usize> = (0..128).map(|i| i * 7 % 1024).collect();
-        let mut losses_finite = true;
-        let train = median_ms(args.reps.clamp(1, 3), || {
-            let stats = trainer.minibatch_step(&picks, learning_rate);
-            losses_finite &= stats.policy_loss.is_finite();
-        });
-        anyhow::ensure!(losses_finite, "the bench's loss is not finite");
+        // 1,024 blank samples, once per shard count.
+        let mut trains = Vec::new();
+        for &shards in &args.minibatch_shards {
+            let ppo = PpoConfig::new()
+                .with_buffer_size(1024)
+                .with_minibatch_shards(Some(shards));
+            let learning_rate = ppo.learning_rate;
+            let mut trainer =
+                Trainer::<B>::new(PolicyConfig::new(kind), ppo, 16, [h, w], 0, &device)?;
+            let picks: Vec<usize> = (0..128).map(|i| i * 7 % 1024).collect();
+            let mut losses_finite = true;
+            let train = median_ms(args.reps.clamp(1, 10), || {
+                let stats = trainer.minibatch_step(&picks, learning_rate);
+                losses_finite &= stats.policy_loss.is_finite();
+            });
+            anyhow::ensure!(losses_finite, "the bench's loss is not finite");
+            trains.push((shards, train));
+        }
         if args.json {
             println!(
                 "{}",
                 serde_json::json!({"bench": "forward", "model": kind.name(), "batch": 64, "ms": fwd, "sps": 64e3 / fwd})
             );
-            println!(
-                "{}",
-                serde_json::json!({"bench": "train-step", "model": kind.name(), "batch": 128, "ms": train, "sps": 128e3 / train})
-            );
+            for (shards, train) in trains {
+                println!(
+                    "{}",
+                    serde_json::json!({"bench": "train-step", "model": kind.name(), "batch": 128, "minibatch_shards": shards, "ms": train, "sps": 128e3 / train})
+                );
+            }
         } else {
-            println!("{:<16} {:>14.1} {:>16.1}", kind.name(), fwd, train);
+            print!("{:<16} {:>14.1}", kind.name(), fwd);
+            for (_, train) in trains {
+                print!(" {train:>24.1}");
+            }
+            println!();
         }
     }
     // The u8 → f32 conversion of 64 frames under each normalisation scope: training does it
@@ -162,7 +189,8 @@ pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
         let ppo = PpoConfig::new()
             .with_buffer_size(1024)
             .with_num_epoch(1)
-            .with_max_steps(1 << 20);
+            .with_max_steps(1 << 20)
+            .with_minibatch_shards(Some(DEFAULT_MINIBATCH_SHARDS));
         let mut trainer = Trainer::<B>::new(PolicyConfig::new(kind), ppo, 16, [h, w], 0, &device)?;
         let s = trainer.iterate(&mut env)?;
         let collect = s.env_seconds + s.infer_seconds;

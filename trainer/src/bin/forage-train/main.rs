@@ -20,6 +20,7 @@ use forage_train::checkpoint;
 use forage_train::env::{InProcessEnv, IpcEnv, VecEnv};
 use forage_train::mlagents::{self, TrainerSettings};
 use forage_train::model::{GluStart, ModelKind, NormScope, PolicyConfig, POLICY_HEAD_GAIN};
+use forage_train::ppo::shards::DEFAULT_MINIBATCH_SHARDS;
 use forage_train::ppo::PpoConfig;
 use forage_train::session::{self, CheckpointSchedule, RunEnd, RunOptions};
 use forage_train::train::Trainer;
@@ -355,6 +356,13 @@ struct TrainArgs {
     /// Initial learning rate.
     #[arg(long)]
     learning_rate: Option<f64>,
+    /// Parts each minibatch's gradient is computed in side by side, summed (1: the whole
+    /// minibatch on one autodiff graph). The same gradient up to the order of floating-point
+    /// sums; 2 trains ~20% more decisions a second on 2 cores (README, "Speed of the train
+    /// step"). Over a config's `forage_minibatch_shards` when given; on `--resume`, replaces
+    /// the run's.
+    #[arg(long, default_value_t = DEFAULT_MINIBATCH_SHARDS)]
+    minibatch_shards: usize,
     /// Condition of the in-process arenas: normal, fog, clutter, contrast, rdk, a list taken
     /// in turn over the arenas (normal,fog: the Track 1 training pair), or mixed (all five).
     #[arg(long, default_value = "normal")]
@@ -496,6 +504,9 @@ fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
         std::env::set_var("LP_NUM_THREADS", "1");
         args.render_threads.get_or_insert(1);
     }
+    if args.minibatch_shards == 0 {
+        bail!("--minibatch-shards 0 is invalid: expected at least 1 part");
+    }
     if args.envs == 0 {
         bail!("--envs 0 is invalid: expected at least 1 arena");
     }
@@ -546,6 +557,14 @@ fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
                 );
                 trainer.ppo.max_steps = args.steps;
             }
+            if given("minibatch_shards") {
+                trainer.ppo.minibatch_shards =
+                    (args.minibatch_shards > 1).then_some(args.minibatch_shards);
+                trainer
+                    .ppo
+                    .validate(arenas)
+                    .map_err(|e| anyhow::anyhow!("--minibatch-shards: {e}"))?;
+            }
             trainer
         }
         None => {
@@ -569,6 +588,10 @@ fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
             }
             if let Some(lr) = args.learning_rate {
                 ppo.learning_rate = lr;
+            }
+            let from_config = settings.as_ref().and_then(|s| s.minibatch_shards);
+            if given("minibatch_shards") || from_config.is_none() {
+                ppo.minibatch_shards = (args.minibatch_shards > 1).then_some(args.minibatch_shards);
             }
             let mut trainer = Trainer::<Backend>::new(
                 PolicyConfig::new(args.model).with_hidden(
