@@ -383,13 +383,19 @@ fn an_ml_agents_config_sets_the_run_and_flags_win() {
         "the file beats the flag's default"
     );
 
-    let output = Command::new(binary("forage-train"))
-        .args(["--envs", "4", "--minibatch-shards", "0", "--out"])
-        .arg(&run)
-        .output()
-        .expect("forage-train runs");
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(!output.status.success());
+    // A refused run: its stderr, after checking the exit status.
+    let refused = |args: &[&std::ffi::OsStr]| -> String {
+        let output = Command::new(binary("forage-train"))
+            .args(["--envs", "4"])
+            .args(args)
+            .arg("--out")
+            .arg(&run)
+            .output()
+            .expect("forage-train runs");
+        assert!(!output.status.success());
+        String::from_utf8_lossy(&output.stderr).into_owned()
+    };
+    let stderr = refused(&["--minibatch-shards".as_ref(), "0".as_ref()]);
     assert!(
         stderr.contains("--minibatch-shards 0 is invalid"),
         "{stderr}"
@@ -400,15 +406,7 @@ fn an_ml_agents_config_sets_the_run_and_flags_win() {
         "behaviors:\n  Mouse:\n    trainer_type: ppo\n    max_steps: -5\n",
     )
     .unwrap();
-    let output = Command::new(binary("forage-train"))
-        .args(["--envs", "4", "--config"])
-        .arg(&config)
-        .arg("--out")
-        .arg(&run)
-        .output()
-        .expect("forage-train runs");
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(!output.status.success());
+    let stderr = refused(&["--config".as_ref(), config.as_os_str()]);
     assert!(
         stderr.contains("behaviors.Mouse.max_steps: -5 is invalid"),
         "{stderr}"

@@ -135,7 +135,7 @@ impl TrainerSettings {
             ppo.impulse_noise_share = (share < 1.0).then_some(share);
         }
         if let Some(shards) = self.minibatch_shards {
-            ppo.minibatch_shards = (shards > 1).then_some(shards);
+            ppo.minibatch_shards = PpoConfig::shards_setting(shards);
         }
         ppo
     }

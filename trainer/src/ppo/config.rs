@@ -118,6 +118,11 @@ pub struct PpoConfig {
 }
 
 impl PpoConfig {
+    /// A shard count as [`Self::minibatch_shards`] holds it: 1, the default, as none.
+    pub fn shards_setting(shards: usize) -> Option<usize> {
+        (shards > 1).then_some(shards)
+    }
+
     /// The learning rate after `step` decisions.
     pub fn learning_rate_at(&self, step: u64) -> f64 {
         match self.lr_schedule {

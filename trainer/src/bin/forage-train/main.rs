@@ -558,8 +558,7 @@ fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
                 trainer.ppo.max_steps = args.steps;
             }
             if given("minibatch_shards") {
-                trainer.ppo.minibatch_shards =
-                    (args.minibatch_shards > 1).then_some(args.minibatch_shards);
+                trainer.ppo.minibatch_shards = PpoConfig::shards_setting(args.minibatch_shards);
                 trainer
                     .ppo
                     .validate(arenas)
@@ -591,7 +590,7 @@ fn train(mut args: TrainArgs, given: &dyn Fn(&str) -> bool) -> Result<()> {
             }
             let from_config = settings.as_ref().and_then(|s| s.minibatch_shards);
             if given("minibatch_shards") || from_config.is_none() {
-                ppo.minibatch_shards = (args.minibatch_shards > 1).then_some(args.minibatch_shards);
+                ppo.minibatch_shards = PpoConfig::shards_setting(args.minibatch_shards);
             }
             let mut trainer = Trainer::<Backend>::new(
                 PolicyConfig::new(args.model).with_hidden(
