@@ -1,8 +1,10 @@
 //! Training-time frame augmentation, off unless a run asks for it: additive Gaussian pixel
 //! noise ([`crate::ppo::PpoConfig::pixel_noise`]), impulse noise
-//! ([`crate::ppo::PpoConfig::impulse_noise`]) and random shifts
-//! ([`crate::ppo::PpoConfig::random_shift`]), the sensor-noise and pad-and-crop augmentations
-//! of image-based RL (RAD, DrQ) and image corruption benchmarks (ImageNet-C's impulse noise).
+//! ([`crate::ppo::PpoConfig::impulse_noise`]), random shifts
+//! ([`crate::ppo::PpoConfig::random_shift`]) and gain jitter
+//! ([`crate::ppo::PpoConfig::gain_jitter`]), the sensor-noise, pad-and-crop and colour-jitter
+//! augmentations of image-based RL (RAD, DrQ) and image corruption benchmarks (ImageNet-C's
+//! impulse noise).
 //!
 //! Noise: each frame of a rollout draws its own strength σ uniformly in `[0, max_sigma]` grey
 //! levels (so the policy sees clean frames as well as noisy ones), and each pixel an
@@ -15,13 +17,22 @@
 //! Shift: each frame moves by its own whole-pixel offset in x and y, each uniform in
 //! `[-max_shift, max_shift]`, the edge rows and columns repeated into the gap (DrQ's
 //! replicate padding and random crop, without the resize).
+//! Gain jitter: each frame draws a gain `g` uniformly in `[1 - q, 1]` and an offset `b`
+//! uniformly in `[0, (1 - g)·255]`, and every pixel becomes `round(g·x + b)`: the whole
+//! frame squeezed into a random sub-interval of the grey range, one affine map for the frame,
+//! as a camera's exposure and black level would move it (RAD's and torchvision's brightness
+//! and contrast jitter, kept inside the range instead of clipped).
 //! All draw from the trainer's own RNG, anew at every decision, and use none of the
 //! generators of [`HELD_OUT_GENERATORS`], so Track 1's protocol holds (impulse noise is the
 //! nearest to one of them, RDK's dots, and differs from it in what the dots are: single
 //! pixels at i.i.d. positions redrawn every decision, against 3×3-pixel cells on a fixed
-//! lattice at one density, half of them drifting together). Standardised frames
-//! (`frame`, `local`) cancel any brightness or contrast jitter, which is why these two are the
-//! transformations offered.
+//! lattice at one density, half of them drifting together; gain jitter is the nearest to
+//! contrast's post-process, and differs from it in having no modulation field: one gain and
+//! one offset for the whole frame, no cells, no flicker, the scene as rendered, ground
+//! included). Standardised frames (`frame`, `local`) would cancel a gain jitter on real
+//! numbers; on 8-bit frames they do not (the variance floor and the rounding of a squeezed
+//! frame: README, "What in the contrast look defeats the agent"), which is what the jitter
+//! trains for.
 
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -70,6 +81,33 @@ pub fn add_impulse_noise(
         let count = (max_share * rng.random::<f64>() * pixels as f64).round() as usize;
         for _ in 0..count {
             frame[rng.random_range(0..pixels)] = if rng.random::<bool>() { 255 } else { 0 };
+        }
+    }
+}
+
+/// Squeezes `frames` (`[frames, pixels]` u8, frame-major) in place: each frame with
+/// probability `share` (as [`add_pixel_noise`]), then per frame g ~ U(1 − `max_loss`, 1) and
+/// b ~ U(0, (1 − g)·255), per pixel `round(g·x + b)`, through one 256-entry table per frame.
+pub fn add_gain_jitter(
+    frames: &mut [u8],
+    pixels: usize,
+    max_loss: f64,
+    share: f64,
+    rng: &mut impl Rng,
+) {
+    let mut table = [0u8; 256];
+    for frame in frames.chunks_exact_mut(pixels) {
+        if !drawn(share, rng) {
+            continue;
+        }
+        let gain = 1.0 - max_loss * rng.random::<f64>();
+        let offset = (1.0 - gain) * 255.0 * rng.random::<f64>();
+        for (x, out) in table.iter_mut().enumerate() {
+            // g·255 + b ≤ 255 by the offset's bound, so no clamp is needed beyond rounding.
+            *out = (gain * x as f64 + offset).round().min(255.0) as u8;
+        }
+        for g in frame {
+            *g = table[*g as usize];
         }
     }
 }
@@ -285,6 +323,57 @@ mod tests {
     }
 
     /// A frame whose every pixel tells where it is: 16·y + x.
+    #[test]
+    fn gain_jitter_maps_each_frame_affinely_into_the_range_and_spares_the_rest() {
+        // Each frame a ramp 0..=255, so its image under the map shows the gain and offset.
+        let ramp: Vec<u8> = (0..=255).collect();
+        let jittered = |max_loss: f64, share: f64, seed: u64| {
+            let mut frames = ramp.repeat(200);
+            add_gain_jitter(
+                &mut frames,
+                256,
+                max_loss,
+                share,
+                &mut Pcg64Mcg::seed_from_u64(seed),
+            );
+            frames
+        };
+        let frames = jittered(0.6, 1.0, 3);
+        let mut widths = Vec::new();
+        for frame in frames.chunks_exact(256) {
+            // Monotone (an affine map of positive gain), within [0, 255] by construction,
+            // and squeezed by at most 60% of the range.
+            assert!(frame.windows(2).all(|p| p[0] <= p[1]), "{frame:?}");
+            let width = (frame[255] - frame[0]) as f64;
+            assert!((0.4 * 255.0 - 1.0..=255.0).contains(&width), "{width}");
+            // Affine: the middle lies halfway between the ends, to rounding.
+            let mid = (frame[0] as f64 + frame[255] as f64) / 2.0;
+            assert!((frame[128] as f64 - mid).abs() <= 1.5, "{frame:?}");
+            widths.push(width);
+        }
+        // Each frame draws its own gain, across the whole allowed interval.
+        let (lo, hi) = widths
+            .iter()
+            .fold((255.0f64, 0.0f64), |(a, b), &w| (a.min(w), b.max(w)));
+        assert!(lo < 0.45 * 255.0 && hi > 0.95 * 255.0, "{lo} {hi}");
+        // Offsets spread too: some frames start well above black, some at it.
+        let starts: Vec<u8> = frames.chunks_exact(256).map(|f| f[0]).collect();
+        assert!(
+            starts.iter().any(|&s| s > 60) && starts.contains(&0),
+            "{starts:?}"
+        );
+        // The RNG fixes it; another seed gives other frames.
+        assert_eq!(frames, jittered(0.6, 1.0, 3));
+        assert_ne!(frames, jittered(0.6, 1.0, 4));
+        // With a share, the frames not drawn stay as rendered, the drawn ones do not.
+        let some = jittered(0.6, 0.3, 5);
+        let untouched = some.chunks_exact(256).filter(|f| *f == &ramp[..]).count();
+        assert!(
+            (30..=100).contains(&(200 - untouched)),
+            "{untouched} of 200 untouched"
+        );
+    }
+
     fn ramp([h, w]: [usize; 2]) -> Vec<u8> {
         (0..h * w).map(|i| (16 * (i / w) + i % w) as u8).collect()
     }

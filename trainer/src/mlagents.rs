@@ -10,6 +10,7 @@
 //!                       forage_pixel_noise,   # ours: largest σ of training frames' noise, 0 = off
 //!                       forage_random_shift,  # ours: largest shift of training frames, pixels, 0 = off
 //!                       forage_impulse_noise, # ours: largest share of pixels set black or white, 0 = off
+//!                       forage_gain_jitter,   # ours: largest share of the grey range a frame loses, 0 = off
 //!                       forage_minibatch_shards} # ours: a minibatch's gradient in that many parts side by side
 //!     network_settings: {normalize, hidden_units, num_layers, vis_encode_type,
 //!                        forage_model,      # forage_model: ours, picks any forage model
@@ -27,8 +28,8 @@ use serde_yaml_ng::{Mapping, Value};
 
 use crate::model::{ModelKind, NormScope};
 use crate::ppo::{
-    is_frame_share, LrSchedule, PpoConfig, FRAME_SHARE_EXPECTED, MAX_IMPULSE_NOISE,
-    MAX_PIXEL_NOISE, MAX_RANDOM_SHIFT,
+    is_frame_share, LrSchedule, PpoConfig, FRAME_SHARE_EXPECTED, MAX_GAIN_JITTER,
+    MAX_IMPULSE_NOISE, MAX_PIXEL_NOISE, MAX_RANDOM_SHIFT,
 };
 
 /// Why a config was refused.
@@ -91,6 +92,10 @@ pub struct TrainerSettings {
     pub impulse_noise: Option<f64>,
     /// Share of the training frames that get the impulse noise, in (0, 1].
     pub impulse_noise_share: Option<f64>,
+    /// Largest share of the grey range a training frame's gain jitter takes (0: none).
+    pub gain_jitter: Option<f64>,
+    /// Share of the training frames that get the gain jitter, in (0, 1].
+    pub gain_jitter_share: Option<f64>,
     /// Parts a minibatch's gradient is computed in side by side (1: the whole on one graph).
     pub minibatch_shards: Option<usize>,
     /// Decisions to train for.
@@ -108,7 +113,7 @@ pub struct TrainerSettings {
 impl TrainerSettings {
     /// `ppo` with the settings that have no `forage-train` flag of their own: the
     /// learning-rate schedule, β, ε, λ, γ, the reward scale, the time horizon, the
-    /// augmentations (pixel noise, random shift, impulse noise) and the minibatch's shards.
+    /// augmentations (pixel noise, random shift, impulse noise, gain jitter) and the minibatch's shards.
     pub fn apply_unflagged(&self, mut ppo: PpoConfig) -> PpoConfig {
         if let Some(v) = self.lr_schedule {
             ppo.lr_schedule = v;
@@ -133,6 +138,12 @@ impl TrainerSettings {
         }
         if let Some(share) = self.impulse_noise_share {
             ppo.impulse_noise_share = (share < 1.0).then_some(share);
+        }
+        if let Some(loss) = self.gain_jitter {
+            ppo.gain_jitter = (loss > 0.0).then_some(loss);
+        }
+        if let Some(share) = self.gain_jitter_share {
+            ppo.gain_jitter_share = (share < 1.0).then_some(share);
         }
         if let Some(shards) = self.minibatch_shards {
             ppo.minibatch_shards = PpoConfig::shards_setting(shards);
@@ -211,6 +222,8 @@ struct Hyperparameters {
     forage_random_shift: Option<ShiftPixels>,
     forage_impulse_noise: Option<PixelShare>,
     forage_impulse_noise_share: Option<Share>,
+    forage_gain_jitter: Option<RangeShare>,
+    forage_gain_jitter_share: Option<Share>,
     forage_minibatch_shards: Option<Count>,
     beta_schedule: Option<Value>,
     epsilon_schedule: Option<Value>,
@@ -362,6 +375,17 @@ impl TryFrom<Value> for PixelShare {
     type Error = Invalid;
     fn try_from(v: Value) -> Result<Self, Invalid> {
         number_in(&v, 0.0, MAX_IMPULSE_NOISE).map(PixelShare)
+    }
+}
+
+/// A share of the grey range, in [0, MAX_GAIN_JITTER] (0: none).
+#[derive(Deserialize)]
+#[serde(try_from = "Value")]
+struct RangeShare(f64);
+impl TryFrom<Value> for RangeShare {
+    type Error = Invalid;
+    fn try_from(v: Value) -> Result<Self, Invalid> {
+        number_in(&v, 0.0, MAX_GAIN_JITTER).map(RangeShare)
     }
 }
 
@@ -545,6 +569,8 @@ pub fn parse(text: &str) -> Result<TrainerSettings, ConfigError> {
     out.random_shift = h.forage_random_shift.map(|p| p.0);
     out.impulse_noise = h.forage_impulse_noise.map(|s| s.0);
     out.impulse_noise_share = h.forage_impulse_noise_share.map(|s| s.0);
+    out.gain_jitter = h.forage_gain_jitter.map(|s| s.0);
+    out.gain_jitter_share = h.forage_gain_jitter_share.map(|s| s.0);
     out.minibatch_shards = h.forage_minibatch_shards.map(|c| c.0);
     for (key, set) in [
         ("beta_schedule", h.beta_schedule.is_some()),
@@ -897,6 +923,36 @@ torch_settings:
                 "{err}"
             );
         }
+    }
+
+    #[test]
+    fn forage_gain_jitter_and_its_share_set_the_training_jitter_and_zero_turns_it_off() {
+        let with = |key: &str, value: &str| starter_kit_with("lambd: 0.95", key, value);
+        let jitter = |value: &str| {
+            let settings = parse(&with("forage_gain_jitter", value)).unwrap();
+            let about_it = settings.warnings.iter().any(|w| w.contains("gain"));
+            assert!(!about_it, "{:?}", settings.warnings);
+            settings
+                .apply_unflagged(PpoConfig::new().with_gain_jitter(Some(0.3)))
+                .gain_jitter
+        };
+        assert_eq!(jitter("0.5"), Some(0.5));
+        assert_eq!(jitter("0"), None);
+        let err = parse(&with("forage_gain_jitter", "0.95"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("forage_gain_jitter") && err.contains("0.95") && err.contains("[0, 0.9]"),
+            "{err}"
+        );
+        let share = |value: &str| {
+            parse(&with("forage_gain_jitter_share", value))
+                .unwrap()
+                .apply_unflagged(PpoConfig::new().with_gain_jitter_share(Some(0.9)))
+                .gain_jitter_share
+        };
+        assert_eq!(share("0.5"), Some(0.5));
+        assert_eq!(share("1"), None);
     }
 
     #[test]

@@ -1011,7 +1011,27 @@ impl Track1Report {
                 None => format!("up to {} of the pixels", pct(q)),
             })
         });
+        let squeezed = per_phase(&|ppo| {
+            ppo.gain_jitter.map(|q| {
+                // 1 − 0.7 is 0.30000000000000004 in f64: the report rounds it.
+                let lowest = ((1.0 - q) * 1000.0).round() / 1000.0;
+                match ppo.gain_jitter_share {
+                    Some(share) => {
+                        format!("a gain down to {lowest} on {} of the frames", pct(share))
+                    }
+                    None => format!("a gain down to {lowest}"),
+                }
+            })
+        });
         let mut kinds = Vec::new();
+        if !squeezed.is_empty() {
+            kinds.push(format!(
+                "gain jitter ({}; each frame draws its gain uniformly from that to 1 and an \
+                 offset that keeps it within [0, 255], one affine map for the whole frame: no \
+                 modulation field, cells or flicker, the scene and its ground as rendered)",
+                squeezed.join(", ")
+            ));
+        }
         if !shifted.is_empty() {
             kinds.push(format!(
                 "random shifts ({}; each frame moves by its own whole-pixel offset in x and y, \

@@ -14,7 +14,7 @@ use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::augment::{add_impulse_noise, add_pixel_noise, shift_randomly};
+use crate::augment::{add_gain_jitter, add_impulse_noise, add_pixel_noise, shift_randomly};
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
 use crate::env::{EnvError, VecEnv};
 use crate::model::{GluStart, NormScope, ObsNorm, Policy, PolicyConfig};
@@ -526,6 +526,11 @@ impl<B: AutodiffBackend> Trainer<B> {
                     &mut self.rng,
                 );
             }
+            // The gain before the noises: exposure acts on the light, sensor noise after it.
+            if let Some(max_loss) = self.ppo.gain_jitter {
+                let share = self.ppo.gain_jitter_share.unwrap_or(1.0);
+                add_gain_jitter(frames, pixels, max_loss, share, &mut self.rng);
+            }
             if let Some(sigma) = self.ppo.pixel_noise {
                 let share = self.ppo.pixel_noise_share.unwrap_or(1.0);
                 add_pixel_noise(frames, pixels, sigma as f32, share, &mut self.rng);
@@ -923,6 +928,33 @@ mod tests {
                 .with_impulse_noise_share(Some(1e-9)),
         );
         assert_eq!(rendered, trained, "frames impulsive at a share of 1e-9");
+    }
+
+    #[test]
+    fn gain_jitter_reaches_the_rollout_and_only_when_asked() {
+        let (rendered, trained) =
+            first_rollout_frames(PpoConfig::new().with_gain_jitter(Some(0.8)));
+        // One affine map per frame keeps the order of its pixels; both arenas' frames change.
+        let pixels = rendered.len() / 2;
+        let mut changed_frames = 0;
+        for (a, b) in rendered
+            .chunks_exact(pixels)
+            .zip(trained.chunks_exact(pixels))
+        {
+            changed_frames += usize::from(a != b);
+            for (i, j) in [(0, pixels / 2), (pixels / 3, pixels - 1)] {
+                if a[i] < a[j] {
+                    assert!(b[i] <= b[j], "a gain jitter reordered two pixels");
+                }
+            }
+        }
+        assert_eq!(changed_frames, 2, "{changed_frames} of 2 frames jittered");
+        let (rendered, trained) = first_rollout_frames(
+            PpoConfig::new()
+                .with_gain_jitter(Some(0.8))
+                .with_gain_jitter_share(Some(1e-9)),
+        );
+        assert_eq!(rendered, trained, "frames jittered at a share of 1e-9");
     }
 
     #[test]

@@ -25,8 +25,12 @@ pub const MAX_RANDOM_SHIFT: u32 = 16;
 /// pixels the frame is more noise than picture.
 pub const MAX_IMPULSE_NOISE: f64 = 0.5;
 
+/// The largest gain jitter a run may ask for (the share of the grey range a frame may lose):
+/// past 0.9 a frame could be squeezed into 26 grey levels, more quantisation than picture.
+pub const MAX_GAIN_JITTER: f64 = 0.9;
+
 /// What a share of the frames ([`PpoConfig::pixel_noise_share`],
-/// [`PpoConfig::impulse_noise_share`]) must be, in the words of an error message.
+/// [`PpoConfig::impulse_noise_share`], [`PpoConfig::gain_jitter_share`]) must be, in the words of an error message.
 pub const FRAME_SHARE_EXPECTED: &str = "a share above 0 and at most 1";
 
 /// Whether `share` is a valid share of the frames: above 0 (a share of 0 is no noise, said by
@@ -109,6 +113,14 @@ pub struct PpoConfig {
     /// The share of training frames that get [`Self::impulse_noise`], each frame drawing
     /// whether it does; in (0, 1]. Default none: every frame.
     pub impulse_noise_share: Option<f64>,
+    /// Training frames' gain jitter ([`crate::augment`]): the largest share `q` of the grey
+    /// range a frame's intensities lose, each frame drawing its gain `g` uniformly in
+    /// `[1 - q, 1]` and its offset so that `g·x + b` stays in [0, 255]; in (0,
+    /// [`MAX_GAIN_JITTER`]]. Default none (an `Option`, as `pixel_noise`).
+    pub gain_jitter: Option<f64>,
+    /// The share of training frames that get [`Self::gain_jitter`], each frame drawing
+    /// whether it does; in (0, 1]. Default none: every frame.
+    pub gain_jitter_share: Option<f64>,
     /// Parts each minibatch is split into for its gradient ([`super::shards`]): computed side
     /// by side on separate autodiff graphs and summed, each loss weighted by its share of the
     /// samples; from 1 to `batch_size`. The gradient is the whole minibatch's; only the
@@ -165,7 +177,7 @@ impl PpoConfig {
                 return Err(format!("{name} = {v}: expected a number of 0 or more"));
             }
         }
-        // The two noises: a strength within its bound, and a share of the frames only
+        // The noises and the gain jitter: a strength within its bound, and a share of the frames only
         // beside a strength.
         for (name, strength, max, unit) in [
             (
@@ -179,6 +191,12 @@ impl PpoConfig {
                 self.impulse_noise,
                 MAX_IMPULSE_NOISE,
                 "a share of the pixels",
+            ),
+            (
+                "gain_jitter",
+                self.gain_jitter,
+                MAX_GAIN_JITTER,
+                "a share of the grey range",
             ),
         ] {
             if let Some(v) = strength {
@@ -203,6 +221,13 @@ impl PpoConfig {
                 "impulse_noise",
                 self.impulse_noise.is_some(),
                 "a share of the pixels",
+            ),
+            (
+                "gain_jitter_share",
+                self.gain_jitter_share,
+                "gain_jitter",
+                self.gain_jitter.is_some(),
+                "a share of the grey range",
             ),
         ] {
             if let Some(share) = share {
@@ -274,9 +299,11 @@ mod tests {
                 .with_pixel_noise(Some(5.0))
                 .with_random_shift(Some(3))
                 .with_impulse_noise(Some(0.1))
+                .with_gain_jitter(Some(0.4))
                 .with_minibatch_shards(Some(2)),
         )
         .unwrap();
+        assert_eq!(json["gain_jitter"], 0.4);
         assert_eq!(json["pixel_noise"], 5.0);
         assert_eq!(json["random_shift"], 3);
         assert_eq!(json["impulse_noise"], 0.1);
@@ -287,6 +314,8 @@ mod tests {
             "random_shift",
             "impulse_noise",
             "impulse_noise_share",
+            "gain_jitter",
+            "gain_jitter_share",
             "minibatch_shards",
         ] {
             json.as_object_mut().unwrap().remove(key);
@@ -297,6 +326,8 @@ mod tests {
         assert_eq!(old.random_shift, None);
         assert_eq!(old.impulse_noise, None);
         assert_eq!(old.impulse_noise_share, None);
+        assert_eq!(old.gain_jitter, None);
+        assert_eq!(old.gain_jitter_share, None);
         assert_eq!(old.minibatch_shards, None);
         assert_eq!(old.learning_rate, 9e-5);
     }
@@ -371,6 +402,26 @@ mod tests {
         assert!(PpoConfig::new()
             .with_impulse_noise(Some(0.5))
             .with_impulse_noise_share(Some(0.5))
+            .validate(64)
+            .is_ok());
+        for q in [0.0, 0.95, f64::NAN] {
+            let e = PpoConfig::new()
+                .with_gain_jitter(Some(q))
+                .validate(64)
+                .unwrap_err();
+            assert!(
+                e.contains(&format!("gain_jitter = {q}")) && e.contains("0.9"),
+                "{e}"
+            );
+        }
+        let e = PpoConfig::new()
+            .with_gain_jitter_share(Some(0.5))
+            .validate(64)
+            .unwrap_err();
+        assert!(e.contains("without gain_jitter"), "{e}");
+        assert!(PpoConfig::new()
+            .with_gain_jitter(Some(0.9))
+            .with_gain_jitter_share(Some(0.5))
             .validate(64)
             .is_ok());
         for shards in [0, 129] {
