@@ -991,36 +991,34 @@ impl Track1Report {
                 .filter_map(|p| what(&p.ppo).map(|w| format!("phase {} {w}", p.phase)))
                 .collect()
         };
+        // A frame-share augmentation's strength, and the share of frames it reaches when that
+        // is not all of them.
+        let on_share = |strength: String, share: Option<f64>| match share {
+            Some(share) => format!("{strength} on {} of the frames", pct(share)),
+            None => strength,
+        };
         let noisy = per_phase(&|ppo| {
-            ppo.pixel_noise.map(|sigma| match ppo.pixel_noise_share {
-                Some(share) => format!(
-                    "up to σ = {sigma} grey levels on {} of the frames",
-                    pct(share)
-                ),
-                None => format!("up to σ = {sigma} grey levels"),
+            ppo.pixel_noise.map(|sigma| {
+                on_share(
+                    format!("up to σ = {sigma} grey levels"),
+                    ppo.pixel_noise_share,
+                )
             })
         });
         let shifted = per_phase(&|ppo| ppo.random_shift.map(|px| format!("up to {px} pixels")));
         let impulsive = per_phase(&|ppo| {
-            ppo.impulse_noise.map(|q| match ppo.impulse_noise_share {
-                Some(share) => format!(
-                    "up to {} of the pixels on {} of the frames",
-                    pct(q),
-                    pct(share)
-                ),
-                None => format!("up to {} of the pixels", pct(q)),
+            ppo.impulse_noise.map(|q| {
+                on_share(
+                    format!("up to {} of the pixels", pct(q)),
+                    ppo.impulse_noise_share,
+                )
             })
         });
         let squeezed = per_phase(&|ppo| {
             ppo.gain_jitter.map(|q| {
                 // 1 − 0.7 is 0.30000000000000004 in f64: the report rounds it.
                 let lowest = ((1.0 - q) * 1000.0).round() / 1000.0;
-                match ppo.gain_jitter_share {
-                    Some(share) => {
-                        format!("a gain down to {lowest} on {} of the frames", pct(share))
-                    }
-                    None => format!("a gain down to {lowest}"),
-                }
+                on_share(format!("a gain down to {lowest}"), ppo.gain_jitter_share)
             })
         });
         let mut kinds = Vec::new();
