@@ -854,167 +854,119 @@ torch_settings:
         assert!(err.contains("pixel") && err.contains("frame"), "{err}");
     }
 
-    #[test]
-    fn forage_pixel_noise_sets_the_training_noise_and_zero_turns_it_off() {
-        let with = |value: &str| starter_kit_with("lambd: 0.95", "forage_pixel_noise", value);
-        let noise = |value: &str| {
-            let settings = parse(&with(value)).unwrap();
-            let about_it = settings.warnings.iter().any(|w| w.contains("pixel"));
-            assert!(!about_it, "{:?}", settings.warnings);
-            settings
-                .apply_unflagged(PpoConfig::new().with_pixel_noise(Some(3.0)))
-                .pixel_noise
-        };
-        assert_eq!(noise("8"), Some(8.0));
-        assert_eq!(noise("0"), None);
-        assert_eq!(
-            parse(STARTER_KIT)
-                .unwrap()
-                .apply_unflagged(PpoConfig::new())
-                .pixel_noise,
-            None
-        );
-        let err = parse(&with("70")).unwrap_err().to_string();
-        assert!(
-            err.contains("forage_pixel_noise") && err.contains("70") && err.contains("[0, 64]"),
-            "{err}"
-        );
+    /// One of forage's own hyperparameter keys: a value it takes (and what that sets), the
+    /// value that leaves the setting off, values it refuses and the words the refusal names.
+    struct KeyCase {
+        key: &'static str,
+        takes: (&'static str, f64),
+        off: &'static str,
+        refuses: &'static [&'static str],
+        expected: &'static str,
+        /// A config with the setting already on, so `off` must clear it.
+        on: fn() -> PpoConfig,
+        read: fn(&PpoConfig) -> Option<f64>,
     }
 
+    const KEYS: &[KeyCase] = &[
+        KeyCase {
+            key: "forage_pixel_noise",
+            takes: ("8", 8.0),
+            off: "0",
+            refuses: &["70", "-1"],
+            expected: "[0, 64]",
+            on: || PpoConfig::new().with_pixel_noise(Some(3.0)),
+            read: |c| c.pixel_noise,
+        },
+        KeyCase {
+            key: "forage_pixel_noise_share",
+            takes: ("0.5", 0.5),
+            off: "1",
+            refuses: &["0", "1.5", "-0.2", "half"],
+            expected: "above 0 and at most 1",
+            on: || PpoConfig::new().with_pixel_noise_share(Some(0.9)),
+            read: |c| c.pixel_noise_share,
+        },
+        KeyCase {
+            key: "forage_random_shift",
+            takes: ("4", 4.0),
+            off: "0",
+            refuses: &["17", "2.5", "-1"],
+            expected: "[0, 16]",
+            on: || PpoConfig::new().with_random_shift(Some(2)),
+            read: |c| c.random_shift.map(f64::from),
+        },
+        KeyCase {
+            key: "forage_impulse_noise",
+            takes: ("0.1", 0.1),
+            off: "0",
+            refuses: &["0.7"],
+            expected: "[0, 0.5]",
+            on: || PpoConfig::new().with_impulse_noise(Some(0.3)),
+            read: |c| c.impulse_noise,
+        },
+        KeyCase {
+            key: "forage_impulse_noise_share",
+            takes: ("0.5", 0.5),
+            off: "1",
+            refuses: &["0", "1.5"],
+            expected: "above 0 and at most 1",
+            on: || PpoConfig::new().with_impulse_noise_share(Some(0.9)),
+            read: |c| c.impulse_noise_share,
+        },
+        KeyCase {
+            key: "forage_gain_jitter",
+            takes: ("0.5", 0.5),
+            off: "0",
+            refuses: &["0.95", "-0.1"],
+            expected: "[0, 0.9]",
+            on: || PpoConfig::new().with_gain_jitter(Some(0.3)),
+            read: |c| c.gain_jitter,
+        },
+        KeyCase {
+            key: "forage_gain_jitter_share",
+            takes: ("0.5", 0.5),
+            off: "1",
+            refuses: &["0", "1.5"],
+            expected: "above 0 and at most 1",
+            on: || PpoConfig::new().with_gain_jitter_share(Some(0.9)),
+            read: |c| c.gain_jitter_share,
+        },
+        KeyCase {
+            key: "forage_minibatch_shards",
+            takes: ("2", 2.0),
+            off: "1",
+            refuses: &["0", "1.5"],
+            expected: "at least 1",
+            on: || PpoConfig::new().with_minibatch_shards(Some(4)),
+            read: |c| c.minibatch_shards.map(|n| n as f64),
+        },
+    ];
+
     #[test]
-    fn forage_pixel_noise_share_sets_the_noisy_share_and_one_means_every_frame() {
-        let with = |value: &str| starter_kit_with("lambd: 0.95", "forage_pixel_noise_share", value);
-        let share = |value: &str| {
-            parse(&with(value))
+    fn each_forage_key_sets_its_setting_its_off_value_clears_it_and_bad_values_name_the_range() {
+        for case in KEYS {
+            let with = |value: &str| starter_kit_with("lambd: 0.95", case.key, value);
+            let set = |value: &str| {
+                let settings = parse(&with(value)).unwrap();
+                let about_it = settings.warnings.iter().any(|w| w.contains(case.key));
+                assert!(!about_it, "{}: {:?}", case.key, settings.warnings);
+                (case.read)(&settings.apply_unflagged((case.on)()))
+            };
+            let (value, setting) = case.takes;
+            assert_eq!(set(value), Some(setting), "{} = {value}", case.key);
+            assert_eq!(set(case.off), None, "{} = {}", case.key, case.off);
+            let without = parse(STARTER_KIT)
                 .unwrap()
-                .apply_unflagged(PpoConfig::new().with_pixel_noise_share(Some(0.9)))
-                .pixel_noise_share
-        };
-        assert_eq!(share("0.5"), Some(0.5));
-        assert_eq!(share("1"), None);
-        for bad in ["0", "1.5", "-0.2", "half"] {
-            let err = parse(&with(bad)).unwrap_err().to_string();
-            assert!(
-                err.contains("forage_pixel_noise_share")
-                    && err.contains(bad)
-                    && err.contains("above 0 and at most 1"),
-                "{err}"
-            );
+                .apply_unflagged(PpoConfig::new());
+            assert_eq!((case.read)(&without), None, "{} unset", case.key);
+            for bad in case.refuses {
+                let err = parse(&with(bad)).unwrap_err().to_string();
+                assert!(
+                    err.contains(case.key) && err.contains(bad) && err.contains(case.expected),
+                    "{} = {bad}: {err}",
+                    case.key
+                );
+            }
         }
-    }
-
-    #[test]
-    fn forage_random_shift_sets_the_training_shift_and_zero_turns_it_off() {
-        let with = |value: &str| starter_kit_with("lambd: 0.95", "forage_random_shift", value);
-        let shift = |value: &str| {
-            let settings = parse(&with(value)).unwrap();
-            let about_it = settings.warnings.iter().any(|w| w.contains("shift"));
-            assert!(!about_it, "{:?}", settings.warnings);
-            settings
-                .apply_unflagged(PpoConfig::new().with_random_shift(Some(2)))
-                .random_shift
-        };
-        assert_eq!(shift("4"), Some(4));
-        assert_eq!(shift("0"), None);
-        for bad in ["17", "2.5", "-1"] {
-            let err = parse(&with(bad)).unwrap_err().to_string();
-            assert!(
-                err.contains("forage_random_shift") && err.contains(bad) && err.contains("[0, 16]"),
-                "{err}"
-            );
-        }
-    }
-
-    #[test]
-    fn forage_gain_jitter_and_its_share_set_the_training_jitter_and_zero_turns_it_off() {
-        let with = |key: &str, value: &str| starter_kit_with("lambd: 0.95", key, value);
-        let jitter = |value: &str| {
-            let settings = parse(&with("forage_gain_jitter", value)).unwrap();
-            let about_it = settings.warnings.iter().any(|w| w.contains("gain"));
-            assert!(!about_it, "{:?}", settings.warnings);
-            settings
-                .apply_unflagged(PpoConfig::new().with_gain_jitter(Some(0.3)))
-                .gain_jitter
-        };
-        assert_eq!(jitter("0.5"), Some(0.5));
-        assert_eq!(jitter("0"), None);
-        let err = parse(&with("forage_gain_jitter", "0.95"))
-            .unwrap_err()
-            .to_string();
-        assert!(
-            err.contains("forage_gain_jitter") && err.contains("0.95") && err.contains("[0, 0.9]"),
-            "{err}"
-        );
-        let share = |value: &str| {
-            parse(&with("forage_gain_jitter_share", value))
-                .unwrap()
-                .apply_unflagged(PpoConfig::new().with_gain_jitter_share(Some(0.9)))
-                .gain_jitter_share
-        };
-        assert_eq!(share("0.5"), Some(0.5));
-        assert_eq!(share("1"), None);
-    }
-
-    #[test]
-    fn forage_impulse_noise_and_its_share_set_the_training_impulses_and_zero_turns_them_off() {
-        let with = |key: &str, value: &str| starter_kit_with("lambd: 0.95", key, value);
-        let noise = |value: &str| {
-            let settings = parse(&with("forage_impulse_noise", value)).unwrap();
-            let about_it = settings.warnings.iter().any(|w| w.contains("impulse"));
-            assert!(!about_it, "{:?}", settings.warnings);
-            settings
-                .apply_unflagged(PpoConfig::new().with_impulse_noise(Some(0.3)))
-                .impulse_noise
-        };
-        assert_eq!(noise("0.1"), Some(0.1));
-        assert_eq!(noise("0"), None);
-        assert_eq!(
-            parse(STARTER_KIT)
-                .unwrap()
-                .apply_unflagged(PpoConfig::new())
-                .impulse_noise,
-            None
-        );
-        let err = parse(&with("forage_impulse_noise", "0.7"))
-            .unwrap_err()
-            .to_string();
-        assert!(
-            err.contains("forage_impulse_noise") && err.contains("0.7") && err.contains("[0, 0.5]"),
-            "{err}"
-        );
-        let share = |value: &str| {
-            parse(&with("forage_impulse_noise_share", value))
-                .unwrap()
-                .apply_unflagged(PpoConfig::new().with_impulse_noise_share(Some(0.9)))
-                .impulse_noise_share
-        };
-        assert_eq!(share("0.5"), Some(0.5));
-        assert_eq!(share("1"), None);
-        let err = parse(&with("forage_impulse_noise_share", "0"))
-            .unwrap_err()
-            .to_string();
-        assert!(
-            err.contains("forage_impulse_noise_share") && err.contains("above 0 and at most 1"),
-            "{err}"
-        );
-    }
-
-    #[test]
-    fn forage_minibatch_shards_sets_the_shards_and_one_is_the_default() {
-        let shards = |value: &str| {
-            let yaml = starter_kit_with("lambd: 0.95", "forage_minibatch_shards", value);
-            parse(&yaml)
-                .unwrap()
-                .apply_unflagged(PpoConfig::new().with_minibatch_shards(Some(4)))
-                .minibatch_shards
-        };
-        assert_eq!(shards("2"), Some(2));
-        assert_eq!(shards("1"), None);
-        let yaml = starter_kit_with("lambd: 0.95", "forage_minibatch_shards", "0");
-        let err = parse(&yaml).unwrap_err().to_string();
-        assert!(
-            err.contains("forage_minibatch_shards") && err.contains("at least 1"),
-            "{err}"
-        );
     }
 }

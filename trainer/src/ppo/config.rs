@@ -339,103 +339,104 @@ mod tests {
         assert!(c.validate(60).unwrap_err().contains("buffer_size = 4096"));
         let e = PpoConfig::new().with_gamma(1.5).validate(64).unwrap_err();
         assert!(e.contains("gamma = 1.5"), "{e}");
-        for sigma in [0.0, -2.0, 65.0, f64::NAN] {
-            let e = PpoConfig::new()
-                .with_pixel_noise(Some(sigma))
-                .validate(64)
-                .unwrap_err();
-            assert!(e.contains(&format!("pixel_noise = {sigma}")), "{e}");
+        for case in BOUNDED {
+            for &value in case.refused {
+                let e = (case.set)(value).validate(64).unwrap_err();
+                assert!(e.contains(&format!("{} = {value}", case.field)), "{e}");
+            }
+            for &value in case.taken {
+                let config = (case.set)(value);
+                assert!(config.validate(64).is_ok(), "{} = {value}", case.field);
+            }
         }
-        assert!(PpoConfig::new()
-            .with_pixel_noise(Some(8.0))
-            .validate(64)
-            .is_ok());
-        for share in [0.0, 1.5, f64::NAN] {
-            let e = PpoConfig::new()
-                .with_pixel_noise(Some(8.0))
-                .with_pixel_noise_share(Some(share))
-                .validate(64)
-                .unwrap_err();
-            assert!(e.contains(&format!("pixel_noise_share = {share}")), "{e}");
-        }
-        let e = PpoConfig::new()
-            .with_pixel_noise_share(Some(0.5))
-            .validate(64)
-            .unwrap_err();
-        assert!(e.contains("without pixel_noise"), "{e}");
-        assert!(PpoConfig::new()
-            .with_pixel_noise(Some(8.0))
-            .with_pixel_noise_share(Some(0.5))
-            .validate(64)
-            .is_ok());
-        for shift in [0, 17] {
-            let e = PpoConfig::new()
-                .with_random_shift(Some(shift))
-                .validate(64)
-                .unwrap_err();
-            assert!(e.contains(&format!("random_shift = {shift}")), "{e}");
-        }
-        assert!(PpoConfig::new()
-            .with_random_shift(Some(16))
-            .validate(64)
-            .is_ok());
-        for share in [0.0, 0.6, f64::NAN] {
-            let e = PpoConfig::new()
-                .with_impulse_noise(Some(share))
-                .validate(64)
-                .unwrap_err();
-            assert!(e.contains(&format!("impulse_noise = {share}")), "{e}");
-        }
-        for share in [0.0, 1.5] {
-            let e = PpoConfig::new()
-                .with_impulse_noise(Some(0.1))
-                .with_impulse_noise_share(Some(share))
-                .validate(64)
-                .unwrap_err();
-            assert!(e.contains(&format!("impulse_noise_share = {share}")), "{e}");
-        }
-        let e = PpoConfig::new()
-            .with_impulse_noise_share(Some(0.5))
-            .validate(64)
-            .unwrap_err();
-        assert!(e.contains("without impulse_noise"), "{e}");
-        assert!(PpoConfig::new()
-            .with_impulse_noise(Some(0.5))
-            .with_impulse_noise_share(Some(0.5))
-            .validate(64)
-            .is_ok());
-        for q in [0.0, 0.95, f64::NAN] {
-            let e = PpoConfig::new()
-                .with_gain_jitter(Some(q))
-                .validate(64)
-                .unwrap_err();
-            assert!(
-                e.contains(&format!("gain_jitter = {q}")) && e.contains("0.9"),
-                "{e}"
-            );
-        }
-        let e = PpoConfig::new()
-            .with_gain_jitter_share(Some(0.5))
-            .validate(64)
-            .unwrap_err();
-        assert!(e.contains("without gain_jitter"), "{e}");
-        assert!(PpoConfig::new()
-            .with_gain_jitter(Some(0.9))
-            .with_gain_jitter_share(Some(0.5))
-            .validate(64)
-            .is_ok());
-        for shards in [0, 129] {
-            let e = PpoConfig::new()
-                .with_minibatch_shards(Some(shards))
-                .validate(64)
-                .unwrap_err();
-            assert!(e.contains(&format!("minibatch_shards = {shards}")), "{e}");
-        }
-        for shards in [1, 2, 128] {
-            assert!(PpoConfig::new()
-                .with_minibatch_shards(Some(shards))
-                .validate(64)
-                .is_ok());
+        for (share, base) in [
+            (
+                PpoConfig::new().with_pixel_noise_share(Some(0.5)),
+                "pixel_noise",
+            ),
+            (
+                PpoConfig::new().with_impulse_noise_share(Some(0.5)),
+                "impulse_noise",
+            ),
+            (
+                PpoConfig::new().with_gain_jitter_share(Some(0.5)),
+                "gain_jitter",
+            ),
+        ] {
+            let e = share.validate(64).unwrap_err();
+            assert!(e.contains(&format!("without {base}")), "{e}");
         }
     }
+
+    /// A setting with bounds: the values `validate` refuses (naming `field = value`) and
+    /// some it takes. `set` turns on what a share needs beside it.
+    struct Bounded {
+        field: &'static str,
+        set: fn(f64) -> PpoConfig,
+        refused: &'static [f64],
+        taken: &'static [f64],
+    }
+
+    const BOUNDED: &[Bounded] = &[
+        Bounded {
+            field: "pixel_noise",
+            set: |v| PpoConfig::new().with_pixel_noise(Some(v)),
+            refused: &[0.0, -2.0, 65.0, f64::NAN],
+            taken: &[8.0, 64.0],
+        },
+        Bounded {
+            field: "pixel_noise_share",
+            set: |v| {
+                PpoConfig::new()
+                    .with_pixel_noise(Some(8.0))
+                    .with_pixel_noise_share(Some(v))
+            },
+            refused: &[0.0, 1.5, f64::NAN],
+            taken: &[0.5, 1.0],
+        },
+        Bounded {
+            field: "random_shift",
+            set: |v| PpoConfig::new().with_random_shift(Some(v as u32)),
+            refused: &[0.0, 17.0],
+            taken: &[1.0, 16.0],
+        },
+        Bounded {
+            field: "impulse_noise",
+            set: |v| PpoConfig::new().with_impulse_noise(Some(v)),
+            refused: &[0.0, 0.6, f64::NAN],
+            taken: &[0.1, 0.5],
+        },
+        Bounded {
+            field: "impulse_noise_share",
+            set: |v| {
+                PpoConfig::new()
+                    .with_impulse_noise(Some(0.1))
+                    .with_impulse_noise_share(Some(v))
+            },
+            refused: &[0.0, 1.5],
+            taken: &[0.5],
+        },
+        Bounded {
+            field: "gain_jitter",
+            set: |v| PpoConfig::new().with_gain_jitter(Some(v)),
+            refused: &[0.0, 0.95, f64::NAN],
+            taken: &[0.3, 0.9],
+        },
+        Bounded {
+            field: "gain_jitter_share",
+            set: |v| {
+                PpoConfig::new()
+                    .with_gain_jitter(Some(0.9))
+                    .with_gain_jitter_share(Some(v))
+            },
+            refused: &[0.0, 1.5],
+            taken: &[0.5],
+        },
+        Bounded {
+            field: "minibatch_shards",
+            set: |v| PpoConfig::new().with_minibatch_shards(Some(v as usize)),
+            refused: &[0.0, 129.0],
+            taken: &[1.0, 2.0, 128.0],
+        },
+    ];
 }
