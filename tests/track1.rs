@@ -165,6 +165,10 @@ fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
     );
 
     // The budget is time: each phase's learning rate falls to near 0 at its deadline.
+    assert!(
+        phases.iter().all(|p| p["ended"] == "deadline"),
+        "{phases:#?}"
+    );
     for phase in ["phase1", "phase2"] {
         let lr = learning_rates(&out.join(phase).join("progress.csv"));
         assert!(lr.len() >= 4, "{phase}: {} updates", lr.len());
@@ -269,16 +273,37 @@ fn checkpoint_state(path: &Path) -> (String, Vec<Vec<f32>>) {
 }
 
 #[test]
-fn a_decision_budget_gives_the_same_run_twice() {
+fn a_decision_budget_gives_the_same_run_twice_and_a_time_budget_capped_at_its_counts_again() {
     let dir = recipe_folder("decisions", SMALL);
-    let run = |out: &str| {
-        let output = track1_run(&dir, out, &["--decisions", "1600"]);
+    let run = |dir: &Path, out: &str, budget: &[&str]| {
+        let output = track1_run(dir, out, budget);
         let stderr = String::from_utf8_lossy(&output.stderr);
         assert!(output.status.success(), "{stderr}");
         read_report(&dir.join(out))
     };
-    let (first, second) = (run("first"), run("second"));
+    let (first, second) = (
+        run(&dir, "first", &["--decisions", "1600"]),
+        run(&dir, "second", &["--decisions", "1600"]),
+    );
     assert_eq!(first["budget"]["decisions"], 1600);
+    // Three minutes, its phases capped at the counts the first run's phases were given
+    // (1,000 and 600): each ends at its cap long before its deadline, with its learning rate
+    // aimed at the cap from the first update, so the clock touches nothing here either.
+    let capped_dir = recipe_folder(
+        "capped",
+        &format!("{SMALL}phase1_decisions: 1000\nphase2_decisions: 600\n"),
+    );
+    let capped = run(&capped_dir, "out", &["--minutes", "3"]);
+    let ended = |report: &serde_json::Value| {
+        report["phases"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["ended"].as_str().unwrap().to_string())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(ended(&capped), ["done", "done"], "{capped:#}");
+    assert_eq!(ended(&first), ["done", "done"], "{first:#}");
 
     // Phase 1 gets 0.5 / (0.5 + 0.3) of the decisions and phase 2 the rest, each to the
     // end of the update that reaches its count (rollouts of 64 here).
@@ -305,23 +330,36 @@ fn a_decision_budget_gives_the_same_run_twice() {
             .collect::<Vec<_>>()
     };
     assert_eq!(rows(&first), rows(&second));
+    assert_eq!(rows(&first), rows(&capped), "the capped time budget");
     assert_eq!(rows(&first).len(), 4, "two checkpoints a phase");
     for phase in ["phase1", "phase2"] {
-        let states = |out: &str| {
-            forage_train::checkpoint::list(&dir.join(out).join(phase))
+        let states = |out: &Path| {
+            forage_train::checkpoint::list(&out.join(phase))
                 .iter()
                 .map(|f| checkpoint_state(f))
                 .collect::<Vec<_>>()
         };
+        let first = states(&dir.join("first"));
         assert!(
-            states("first") == states("second"),
+            first == states(&dir.join("second")),
             "{phase}'s checkpoints differ"
+        );
+        assert!(
+            first == states(&capped_dir.join("out")),
+            "{phase}'s checkpoints differ under the capped time budget"
         );
     }
     let md = std::fs::read_to_string(dir.join("first").join("report.md")).unwrap();
     assert!(md.contains("track1 --decisions 1600 --seed 5"), "{md}");
     assert!(md.contains("at the phase's share of the decisions"), "{md}");
+    let md = std::fs::read_to_string(capped_dir.join("out").join("report.md")).unwrap();
+    assert!(
+        md.contains("at the phase's cap of decisions or its deadline, whichever"),
+        "{md}"
+    );
+    assert!(md.contains("| 1024 | its decisions |"), "{md}");
     let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&capped_dir);
 }
 
 #[test]

@@ -42,6 +42,12 @@ pub struct RunOptions {
     /// the time left, so a linear schedule falls to 0 at the deadline whatever the
     /// machine's speed. Default none.
     pub deadline: Option<Instant>,
+    /// End the run once it has trained this many decisions (counted as `trainer.step`, so a
+    /// resumed run counts its earlier ones), also before a deadline: whichever comes first
+    /// ends it. The learning rate's schedule is aimed at the earlier of the two, and
+    /// [`CheckpointSchedule::Evenly`] follows whichever is further along. Without a deadline
+    /// it caps `max_steps`. Default none.
+    pub decision_cap: Option<u64>,
     /// Over IPC: the run name and how long to wait for a new simulator when the one serving
     /// dies or shuts down. Default none: the loss ends the run with its error.
     pub reconnect: Option<(String, Duration)>,
@@ -61,6 +67,7 @@ impl RunOptions {
             checkpoints: CheckpointSchedule::Every(20_000),
             keep_checkpoints: 5,
             deadline: None,
+            decision_cap: None,
             reconnect: None,
             append: false,
             quiet: false,
@@ -70,9 +77,10 @@ impl RunOptions {
 }
 
 /// How a run ended.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum RunEnd {
-    /// It reached `max_steps`.
+    /// It reached `max_steps` (or its decision cap).
     Done,
     /// Its deadline came.
     Deadline,
@@ -173,6 +181,8 @@ struct Due {
     schedule: CheckpointSchedule,
     started: Instant,
     first_step: u64,
+    /// Towards a deadline, the decision count that also ends the run, if any.
+    cap: Option<u64>,
     next: u64,
 }
 
@@ -182,7 +192,7 @@ fn next_multiple(step: u64, every: u64) -> u64 {
 }
 
 impl Due {
-    fn new(schedule: CheckpointSchedule, step: u64, started: Instant) -> Due {
+    fn new(schedule: CheckpointSchedule, step: u64, started: Instant, cap: Option<u64>) -> Due {
         let next = match schedule {
             CheckpointSchedule::Every(every) => next_multiple(step, every),
             CheckpointSchedule::Evenly(_) => 1,
@@ -191,6 +201,7 @@ impl Due {
             schedule,
             started,
             first_step: step,
+            cap,
             next,
         }
     }
@@ -207,16 +218,21 @@ impl Due {
                 reached
             }
             CheckpointSchedule::Evenly(n) => {
+                let by_decisions = |end: u64| {
+                    let whole = end.saturating_sub(self.first_step).max(1);
+                    step.saturating_sub(self.first_step) as f64 / whole as f64
+                };
                 let done = match deadline {
                     Some(deadline) => {
                         let whole = deadline.saturating_duration_since(self.started);
-                        now.saturating_duration_since(self.started).as_secs_f64()
-                            / whole.as_secs_f64().max(1e-9)
+                        let by_time = now.saturating_duration_since(self.started).as_secs_f64()
+                            / whole.as_secs_f64().max(1e-9);
+                        // The run ends at whichever comes first, so its marks follow
+                        // whichever is further along.
+                        self.cap
+                            .map_or(by_time, |cap| by_time.max(by_decisions(cap)))
                     }
-                    None => {
-                        let whole = max_steps.saturating_sub(self.first_step).max(1);
-                        (step - self.first_step) as f64 / whole as f64
-                    }
+                    None => by_decisions(max_steps),
                 };
                 let marks = done * f64::from(n);
                 let reached = marks >= self.next as f64;
@@ -263,9 +279,13 @@ pub fn run<B: AutodiffBackend>(
     let mut logs = Logs::open(out, options.append)?;
     let started = Instant::now();
     let first_step = trainer.step;
+    let cap = options.decision_cap;
     if deadline.is_some() {
-        // Until the first update has measured the speed, the schedule stands at its start.
-        trainer.ppo.max_steps = u64::MAX / 2;
+        // Until the first update has measured the speed, the schedule is aimed at the cap,
+        // or stands at its start.
+        trainer.ppo.max_steps = cap.unwrap_or(u64::MAX / 2);
+    } else if let Some(cap) = cap {
+        trainer.ppo.max_steps = trainer.ppo.max_steps.min(cap);
     }
     let quiet = options.quiet || !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let bar = if quiet {
@@ -278,7 +298,7 @@ pub fn run<B: AutodiffBackend>(
             .expect("a valid template"),
     );
     bar.set_position(trainer.step);
-    let mut due = Due::new(options.checkpoints, trainer.step, started);
+    let mut due = Due::new(options.checkpoints, trainer.step, started, cap);
     if trainer.step >= trainer.ppo.max_steps {
         return Ok(RunEnd::Done);
     }
@@ -343,7 +363,7 @@ pub fn run<B: AutodiffBackend>(
                 .as_secs_f64();
             let reachable = (rate * left) as u64;
             out_of_time = reachable < trainer.ppo.buffer_size as u64;
-            trainer.ppo.max_steps = trainer.step + reachable;
+            trainer.ppo.max_steps = (trainer.step + reachable).min(cap.unwrap_or(u64::MAX));
             bar.set_length(trainer.ppo.max_steps);
         }
         let line = progress_line(&stats);
@@ -391,7 +411,7 @@ mod tests {
     #[test]
     fn every_n_decisions_keeps_the_grid_from_step_zero() {
         let t = Instant::now();
-        let mut due = Due::new(CheckpointSchedule::Every(100), 250, t);
+        let mut due = Due::new(CheckpointSchedule::Every(100), 250, t, None);
         assert!(!due.now(290, 1000, None, t));
         assert!(due.now(300, 1000, None, t));
         assert!(!due.now(364, 1000, None, t));
@@ -402,7 +422,7 @@ mod tests {
     #[test]
     fn evenly_over_decisions_marks_each_nth_of_the_run() {
         let t = Instant::now();
-        let mut due = Due::new(CheckpointSchedule::Evenly(4), 0, t);
+        let mut due = Due::new(CheckpointSchedule::Evenly(4), 0, t, None);
         let marks: Vec<u64> = (1..=20)
             .map(|i| i * 50)
             .filter(|&s| due.now(s, 1000, None, t))
@@ -410,7 +430,7 @@ mod tests {
         assert_eq!(marks, [250, 500, 750, 1000]);
         // An update that spans two marks writes one checkpoint, and the next waits for
         // the next mark.
-        let mut due = Due::new(CheckpointSchedule::Evenly(4), 0, t);
+        let mut due = Due::new(CheckpointSchedule::Evenly(4), 0, t, None);
         assert!(due.now(600, 1000, None, t));
         assert!(!due.now(700, 1000, None, t));
         assert!(due.now(750, 1000, None, t));
@@ -420,7 +440,7 @@ mod tests {
     fn evenly_towards_a_deadline_counts_time() {
         let t = Instant::now();
         let deadline = t + Duration::from_secs(200);
-        let mut due = Due::new(CheckpointSchedule::Evenly(2), 0, t);
+        let mut due = Due::new(CheckpointSchedule::Evenly(2), 0, t, None);
         let at = |s: u64| t + Duration::from_secs(s);
         assert!(
             !due.now(1_000_000, 10, Some(deadline), at(99)),
@@ -429,5 +449,30 @@ mod tests {
         assert!(due.now(1, 10, Some(deadline), at(100)));
         assert!(!due.now(2, 10, Some(deadline), at(150)));
         assert!(due.now(3, 10, Some(deadline), at(200)));
+    }
+
+    #[test]
+    fn evenly_towards_a_deadline_and_a_cap_follows_whichever_is_further_along() {
+        let t = Instant::now();
+        let deadline = t + Duration::from_secs(200);
+        let at = |s: u64| t + Duration::from_secs(s);
+        // Counted from the run's first step, 1,000 here, to the cap of 2,000.
+        let mut due = Due::new(CheckpointSchedule::Evenly(4), 1_000, t, Some(2_000));
+        assert!(
+            !due.now(1_200, 10, Some(deadline), at(10)),
+            "a fifth, in decisions"
+        );
+        assert!(
+            due.now(1_250, 10, Some(deadline), at(11)),
+            "a quarter, in decisions"
+        );
+        // The run slows down: time overtakes the decisions.
+        assert!(!due.now(1_300, 10, Some(deadline), at(99)));
+        assert!(due.now(1_310, 10, Some(deadline), at(100)), "half the time");
+        assert!(
+            due.now(1_750, 10, Some(deadline), at(101)),
+            "three quarters, in decisions"
+        );
+        assert!(due.now(2_000, 10, Some(deadline), at(102)), "the cap");
     }
 }

@@ -48,6 +48,15 @@ pub struct Recipe {
     /// is evaluation (an evaluation of 100 episodes per condition took 8–9 s on 2 cores: 14
     /// of them, under 3% of an hour).
     pub phase2_share: f64,
+    /// The most decisions phase 1 trains, under either budget: under a time budget the
+    /// phase ends at this count or at its deadline, whichever comes first, and its learning
+    /// rate falls to 0 at the earlier (the held-out conditions peak at a count of decisions,
+    /// not at a share of the hour: a faster machine would only fit the pair for longer);
+    /// under `--decisions` the phase gets the smaller of this and its share. Default none:
+    /// its share of the budget alone.
+    pub phase1_decisions: Option<u64>,
+    /// Phase 2's, likewise. Default none.
+    pub phase2_decisions: Option<u64>,
     /// Arenas trained on, in this process. Default 16 (the seed's 8-16 Unity instances: each
     /// arena keeps its own curriculum, which needs 80 × 15 trials of its own to reach d = 5,
     /// so 64 arenas held phase 1 at d = 2.9 for a 30-minute run where 16 reached 5).
@@ -82,6 +91,8 @@ impl Default for Recipe {
             phase2: "track1-phase2.yaml".into(),
             phase1_share: 0.6,
             phase2_share: 0.33,
+            phase1_decisions: None,
+            phase2_decisions: None,
             arenas: 16,
             conditions: "normal,fog".into(),
             checkpoints_per_phase: 5,
@@ -215,6 +226,16 @@ impl Recipe {
                  below 1",
                 self.phase1_share, self.phase2_share
             ));
+        }
+        for (name, cap) in [
+            ("phase1_decisions", self.phase1_decisions),
+            ("phase2_decisions", self.phase2_decisions),
+        ] {
+            if cap == Some(0) {
+                return Err(format!(
+                    "{name}: 0 is invalid: expected at least 1 decision, or null for no cap"
+                ));
+            }
         }
         for (name, v) in [
             ("arenas", self.arenas),
@@ -428,11 +449,15 @@ fn budget_read<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Budget, D::Erro
 
 /// Each phase's decisions under a budget of `total` training decisions: phase 1 gets
 /// `phase1_share / (phase1_share + phase2_share)` of them, phase 2 the rest (none in a
-/// one-phase recipe).
+/// one-phase recipe), each at most its cap (`phase1_decisions`, `phase2_decisions`).
 pub fn phase_decisions(total: u64, recipe: &Recipe) -> [u64; 2] {
     let whole = recipe.phase1_share + recipe.phase2_share;
     let first = ((total as f64 * recipe.phase1_share / whole).round() as u64).clamp(1, total);
-    [first, total - first]
+    let capped = |n: u64, cap: Option<u64>| cap.map_or(n, |cap| n.min(cap));
+    [
+        capped(first, recipe.phase1_decisions),
+        capped(total - first, recipe.phase2_decisions),
+    ]
 }
 
 /// What the command was asked.
@@ -472,6 +497,10 @@ pub struct PhaseRun {
     pub seconds: f64,
     /// Decisions trained.
     pub decisions: u64,
+    /// What ended it: `done` at its count of decisions, `deadline` at its time (reports
+    /// written before the phases had a cap say nothing).
+    #[serde(default)]
+    pub ended: Option<RunEnd>,
 }
 
 /// A model's name read back (a saved report's) as [`ModelKind::name`] spells it.
@@ -628,6 +657,7 @@ pub fn run<B: AutodiffBackend>(
     for (index, (settings, model)) in phases.iter().enumerate() {
         let phase = index as u8 + 1;
         let phase_start = Instant::now();
+        let cap = [recipe.phase1_decisions, recipe.phase2_decisions][index];
         // Either a time to train for or a count of decisions.
         let (train_time, decisions) = match (options.budget, deadline) {
             (Budget::Decisions(total), _) => match phase_decisions(total, recipe)[index] {
@@ -710,9 +740,13 @@ pub fn run<B: AutodiffBackend>(
             model.name(),
             recipe.arenas,
             recipe.conditions,
-            match train_time {
-                Some(time) => format!("{:.1} minutes", time.as_secs_f64() / 60.0),
-                None => format!("{} decisions", ppo.max_steps),
+            match (train_time, cap) {
+                (Some(time), None) => format!("{:.1} minutes", time.as_secs_f64() / 60.0),
+                (Some(time), Some(cap)) => format!(
+                    "{cap} decisions or {:.1} minutes, whichever comes first",
+                    time.as_secs_f64() / 60.0
+                ),
+                (None, _) => format!("{} decisions", ppo.max_steps),
             },
             out.display()
         );
@@ -720,11 +754,13 @@ pub fn run<B: AutodiffBackend>(
             checkpoints: CheckpointSchedule::Evenly(recipe.checkpoints_per_phase),
             keep_checkpoints: 0,
             deadline: train_time.map(|time| Instant::now() + time),
+            decision_cap: cap,
             quiet: options.quiet,
             label: format!("track1 phase {phase}"),
             ..RunOptions::new(&out)
         };
-        if session::run(&mut trainer, &mut env, &run_options)? == RunEnd::Stopped {
+        let ended = session::run(&mut trainer, &mut env, &run_options)?;
+        if ended == RunEnd::Stopped {
             return Err(Track1Error::Phase1(format!(
                 "phase {phase} was stopped by a signal at step {}",
                 trainer.step
@@ -738,6 +774,7 @@ pub fn run<B: AutodiffBackend>(
             init_from,
             seconds: phase_start.elapsed().as_secs_f64(),
             decisions: trainer.step,
+            ended: Some(ended),
         });
         for path in checkpoint::list(&out) {
             let eval_start = Instant::now();
@@ -900,11 +937,11 @@ impl Track1Report {
                 row.report.training_rate.map_or("–".into(), pct)
             );
         }
-        s += "\n## Phases\n\n| phase | model | frames standardised by | from | minutes | decisions | decisions/s | learning rate | buffer | batch | epochs | minibatch shards |\n";
-        s += "| ---: | --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n";
+        s += "\n## Phases\n\n| phase | model | frames standardised by | from | minutes | decisions | ended at | decisions/s | learning rate | buffer | batch | epochs | minibatch shards |\n";
+        s += "| ---: | --- | --- | --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |\n";
         for p in &self.phases {
             s += &format!(
-                "| {} | {} | {} | {} | {:.1} | {} | {:.0} | {:e} → 0 ({:?}) | {} | {} | {} | {} |\n",
+                "| {} | {} | {} | {} | {:.1} | {} | {} | {:.0} | {:e} → 0 ({:?}) | {} | {} | {} | {} |\n",
                 p.phase,
                 p.model,
                 match p.obs_norm {
@@ -917,6 +954,12 @@ impl Track1Report {
                     .map_or("fresh weights".into(), |f| f.display().to_string()),
                 p.seconds / 60.0,
                 p.decisions,
+                match p.ended {
+                    Some(RunEnd::Done) => "its decisions",
+                    Some(RunEnd::Deadline) => "its deadline",
+                    Some(RunEnd::Stopped) => "a signal",
+                    None => "–",
+                },
                 p.decisions as f64 / p.seconds.max(1e-9),
                 p.ppo.learning_rate,
                 p.ppo.lr_schedule,
@@ -959,11 +1002,19 @@ impl Track1Report {
             } else {
                 ""
             },
-            match self.budget {
-                Budget::Minutes(_) =>
+            match (
+                self.budget,
+                self.recipe
+                    .phase1_decisions
+                    .or(self.recipe.phase2_decisions)
+            ) {
+                (Budget::Minutes(_), None) =>
                     "at the phase's deadline (re-aimed after every update \
                                        from the phase's speed so far)",
-                Budget::Decisions(_) => "at the phase's share of the decisions",
+                (Budget::Minutes(_), Some(_)) =>
+                    "at the phase's cap of decisions or its deadline, whichever the phase's \
+                     speed so far says comes first (re-aimed after every update)",
+                (Budget::Decisions(_), _) => "at the phase's share of the decisions",
             },
             100.0 * self.recipe.pair_tolerance,
             if self.phases.len() > 1 {
@@ -1173,6 +1224,18 @@ mod tests {
             [1, 0],
             "phase 1 trains at least one"
         );
+        let capped = |phase1_decisions, phase2_decisions| Recipe {
+            phase1_decisions,
+            phase2_decisions,
+            ..Recipe::default()
+        };
+        assert_eq!(phase_decisions(930, &capped(Some(500), None)), [500, 330]);
+        assert_eq!(phase_decisions(930, &capped(None, Some(30))), [600, 30]);
+        assert_eq!(
+            phase_decisions(930, &capped(Some(700), Some(400))),
+            [600, 330],
+            "a cap above the share changes nothing"
+        );
     }
 
     #[test]
@@ -1230,6 +1293,14 @@ mod tests {
         recipe.phase2_share = 0.3;
         recipe.pair_tolerance = f64::NAN;
         assert!(recipe.check().unwrap_err().contains("pair_tolerance: NaN"));
+        recipe.pair_tolerance = 0.01;
+        recipe.phase2_decisions = Some(1);
+        assert_eq!(recipe.check(), Ok(()), "a cap of one decision");
+        recipe.phase2_decisions = Some(0);
+        assert!(recipe.check().unwrap_err().contains("phase2_decisions: 0"));
+        recipe.phase2_decisions = None;
+        recipe.phase1_decisions = Some(0);
+        assert!(recipe.check().unwrap_err().contains("phase1_decisions: 0"));
     }
 
     #[test]
