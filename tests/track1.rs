@@ -286,14 +286,15 @@ fn a_decision_budget_gives_the_same_run_twice_and_a_time_budget_capped_at_its_co
         run(&dir, "second", &["--decisions", "1600"]),
     );
     assert_eq!(first["budget"]["decisions"], 1600);
-    // Three minutes, its phases capped at the counts the first run's phases were given
-    // (1,000 and 600): each ends at its cap long before its deadline, with its learning rate
-    // aimed at the cap from the first update, so the clock touches nothing here either.
+    // Ten minutes, its phases capped at the counts the first run's phases were given (1,000
+    // and 600): each ends at its cap long before its deadline (at any speed above about 4
+    // decisions/s), with its learning rate aimed at the cap from the first update, so the
+    // clock touches nothing here either.
     let capped_dir = recipe_folder(
         "capped",
         &format!("{SMALL}phase1_decisions: 1000\nphase2_decisions: 600\n"),
     );
-    let capped = run(&capped_dir, "out", &["--minutes", "3"]);
+    let capped = run(&capped_dir, "out", &["--minutes", "10"]);
     let ended = |report: &serde_json::Value| {
         report["phases"]
             .as_array()

@@ -14,7 +14,7 @@ behaviors:
       beta: 0.005
       epsilon: 0.2
       lambd: 0.95
-      num_epoch: 3
+      num_epoch: 6                # six passes per buffer (the seed's 3; README: "six epochs, capped")
       forage_pixel_noise: 16      # training frames get Gaussian noise, σ uniform in [0, 16] grey levels (README: seeds 1-3)
       forage_pixel_noise_share: 0.5   # ...on half of them, the rest as rendered (README: seeds 1-3, (a) 0.606 -> 0.882)
       forage_minibatch_shards: 2      # each minibatch's gradient in two halves side by side: ~20% more decisions/s on 2 cores

@@ -1,15 +1,20 @@
-# forage-train track1: the seed's two-phase Track 1 recipe within a time budget.
+# forage-train track1: the Track 1 recipe within a time budget.
 #   forage-train track1 --minutes 60 --seed 1 --out runs/track1-seed1
-# Phase 1 trains the seed's backbone (simple-norm) for phase1_share of the budget, phase 2
-# the GLU model (simple-glu-norm) from phase 1's checkpoint chosen on normal + fog for at
-# most phase2_share; the rest evaluates every checkpoint (d = 5, all five conditions,
-# sampled actions) and the two chosen ones under the harsh look. The phases' PPO settings
-# are the two ML-Agents files below; their max_steps is replaced by the time budget (the
-# learning rate falls linearly to 0 at each phase's deadline).
+# Phase 1 trains the seed's backbone (simple-norm) until phase1_decisions or phase1_share
+# of the budget, whichever comes first (the learning rate falls linearly to 0 at the
+# earlier); the rest evaluates every checkpoint (d = 5, all five conditions, sampled
+# actions) and the two chosen ones under the harsh look. phase2_share above 0 adds the
+# seed's phase 2, the GLU model (simple-glu-norm) from phase 1's checkpoint chosen on
+# normal + fog, for at most that share (the seed's split: phase1_share 0.6, phase2_share
+# 0.33; README: with the shards phase 2 raised the best score on none of seeds 1-3). The
+# phases' PPO settings are the two ML-Agents files below; their max_steps is replaced by
+# the budget.
 phase1: track1-phase1.yaml
 phase2: track1-phase2.yaml
-phase1_share: 0.6
-phase2_share: 0.33          # the rest (7%) evaluates: 8-9 s per checkpoint on 2 cores
+phase1_share: 0.9            # a deadline for machines slower than ~195 decisions/s; the rest evaluates (8-9 s per checkpoint on 2 cores)
+phase2_share: 0              # phase 1 alone (README: "six epochs, capped")
+phase1_decisions: 629032     # six epochs' held-out peak comes at a count of decisions (README: seeds 1-3, (a) 0.878)
+phase2_decisions: null       # with phase2_share > 0: none, its share alone
 arenas: 16                    # the seed's 8-16: each arena's curriculum reaches d = 5 in time
 conditions: normal,fog        # the training pair only: clutter, contrast, RDK are held out
 checkpoints_per_phase: 5

@@ -777,24 +777,27 @@ torch_settings:
 
     #[test]
     fn the_shipped_configs_read_cleanly() {
-        for (text, model, buffer, lr) in [
+        for (text, model, buffer, lr, epochs) in [
             (
                 include_str!("../configs/track1-phase1.yaml"),
                 ModelKind::SimpleNorm,
                 4096,
                 9e-5,
+                6,
             ),
             (
                 include_str!("../configs/track1-phase2.yaml"),
                 ModelKind::SimpleGluNorm,
                 4096,
                 9e-5,
+                3,
             ),
             (
                 include_str!("../configs/track2.yaml"),
                 ModelKind::ResnetGlu,
                 1024,
                 9e-6,
+                3,
             ),
         ] {
             let s = parse(text).unwrap();
@@ -805,7 +808,8 @@ torch_settings:
             );
             assert_eq!(
                 (s.batch_size, s.num_epoch, s.time_horizon),
-                (Some(128), Some(3), Some(64))
+                (Some(128), Some(epochs), Some(64)),
+                "{model:?}"
             );
         }
     }

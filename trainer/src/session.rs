@@ -23,7 +23,8 @@ pub enum CheckpointSchedule {
     /// its grid).
     Every(u64),
     /// This many over the run, at least 1, evenly: in time towards the deadline when there
-    /// is one, in decisions towards `max_steps` otherwise.
+    /// is one (or in decisions towards the run's decision cap, when that is further
+    /// along), in decisions towards `max_steps` otherwise.
     Evenly(u32),
 }
 
@@ -42,9 +43,9 @@ pub struct RunOptions {
     /// the time left, so a linear schedule falls to 0 at the deadline whatever the
     /// machine's speed. Default none.
     pub deadline: Option<Instant>,
-    /// End the run once it has trained this many decisions (counted as `trainer.step`, so a
-    /// resumed run counts its earlier ones), also before a deadline: whichever comes first
-    /// ends it. The learning rate's schedule is aimed at the earlier of the two, and
+    /// End the run after the update that reaches this many decisions (counted as
+    /// `trainer.step`, so a resumed run counts its earlier ones), also before a deadline:
+    /// whichever comes first ends it. The learning rate's schedule is aimed at the earlier of the two, and
     /// [`CheckpointSchedule::Evenly`] follows whichever is further along. Without a deadline
     /// it caps `max_steps`. Default none.
     pub decision_cap: Option<u64>,
@@ -372,8 +373,11 @@ pub fn run<B: AutodiffBackend>(
         if quiet {
             eprintln!("{label}: step {} {line}", stats.step);
         }
+        // A run that reaches its cap with the deadline also near ended at its cap.
         let end = if env.stop_requested() {
             Some(RunEnd::Stopped)
+        } else if cap.is_some_and(|cap| trainer.step >= cap) {
+            Some(RunEnd::Done)
         } else if out_of_time {
             Some(RunEnd::Deadline)
         } else if trainer.step >= trainer.ppo.max_steps {

@@ -48,9 +48,9 @@ pub struct Recipe {
     /// is evaluation (an evaluation of 100 episodes per condition took 8–9 s on 2 cores: 14
     /// of them, under 3% of an hour).
     pub phase2_share: f64,
-    /// The most decisions phase 1 trains, under either budget: under a time budget the
-    /// phase ends at this count or at its deadline, whichever comes first, and its learning
-    /// rate falls to 0 at the earlier (the held-out conditions peak at a count of decisions,
+    /// The decisions phase 1 trains at most (to the end of the update that reaches them),
+    /// under either budget: under a time budget the phase ends at this count or at its
+    /// deadline, whichever comes first, and its learning rate falls to 0 at the earlier (the held-out conditions peak at a count of decisions,
     /// not at a share of the hour: a faster machine would only fit the pair for longer);
     /// under `--decisions` the phase gets the smaller of this and its share. Default none:
     /// its share of the budget alone.
@@ -260,6 +260,14 @@ impl Recipe {
         Ok(())
     }
 
+    /// Phase 1's or phase 2's decision cap.
+    fn cap(&self, phase: u8) -> Option<u64> {
+        match phase {
+            1 => self.phase1_decisions,
+            _ => self.phase2_decisions,
+        }
+    }
+
     /// The evaluation arenas' seeds, `[first, end)` (saturating at u64::MAX).
     fn eval_seeds(&self) -> [u64; 2] {
         let arenas = eval_config(self, PerturbationProfile::Calibrated).arenas() as u64;
@@ -402,8 +410,9 @@ pub fn phase2_time(
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Budget {
-    /// Wall-clock minutes, training and evaluation: each phase trains until its deadline,
-    /// its learning rate re-aimed at it, so how many decisions a phase gets (and so its
+    /// Wall-clock minutes, training and evaluation: each phase trains until its deadline
+    /// (or its decision cap, `phase1_decisions`, if that comes first), its learning rate
+    /// re-aimed at the earlier, so without a cap how many decisions a phase gets (and so its
     /// checkpoints) follows the machine's speed; phase 2 gets what phase 1's evaluations
     /// leave of its share.
     Minutes(f64),
@@ -453,11 +462,8 @@ fn budget_read<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Budget, D::Erro
 pub fn phase_decisions(total: u64, recipe: &Recipe) -> [u64; 2] {
     let whole = recipe.phase1_share + recipe.phase2_share;
     let first = ((total as f64 * recipe.phase1_share / whole).round() as u64).clamp(1, total);
-    let capped = |n: u64, cap: Option<u64>| cap.map_or(n, |cap| n.min(cap));
-    [
-        capped(first, recipe.phase1_decisions),
-        capped(total - first, recipe.phase2_decisions),
-    ]
+    let capped = |n: u64, phase: u8| recipe.cap(phase).map_or(n, |cap| n.min(cap));
+    [capped(first, 1), capped(total - first, 2)]
 }
 
 /// What the command was asked.
@@ -657,7 +663,7 @@ pub fn run<B: AutodiffBackend>(
     for (index, (settings, model)) in phases.iter().enumerate() {
         let phase = index as u8 + 1;
         let phase_start = Instant::now();
-        let cap = [recipe.phase1_decisions, recipe.phase2_decisions][index];
+        let cap = recipe.cap(phase);
         // Either a time to train for or a count of decisions.
         let (train_time, decisions) = match (options.budget, deadline) {
             (Budget::Decisions(total), _) => match phase_decisions(total, recipe)[index] {
@@ -1004,14 +1010,14 @@ impl Track1Report {
             },
             match (
                 self.budget,
-                self.recipe
-                    .phase1_decisions
-                    .or(self.recipe.phase2_decisions)
+                self.phases
+                    .iter()
+                    .any(|p| self.recipe.cap(p.phase).is_some())
             ) {
-                (Budget::Minutes(_), None) =>
+                (Budget::Minutes(_), false) =>
                     "at the phase's deadline (re-aimed after every update \
                                        from the phase's speed so far)",
-                (Budget::Minutes(_), Some(_)) =>
+                (Budget::Minutes(_), true) =>
                     "at the phase's cap of decisions or its deadline, whichever the phase's \
                      speed so far says comes first (re-aimed after every update)",
                 (Budget::Decisions(_), _) => "at the phase's share of the decisions",
