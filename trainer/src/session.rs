@@ -45,9 +45,9 @@ pub struct RunOptions {
     pub deadline: Option<Instant>,
     /// End the run after the update that reaches this many decisions (counted as
     /// `trainer.step`, so a resumed run counts its earlier ones), also before a deadline:
-    /// whichever comes first ends it. The learning rate's schedule is aimed at the earlier of the two, and
-    /// [`CheckpointSchedule::Evenly`] follows whichever is further along. Without a deadline
-    /// it caps `max_steps`. Default none.
+    /// whichever comes first ends it. The learning rate's schedule is aimed at the earlier
+    /// of the two, and [`CheckpointSchedule::Evenly`] follows whichever is further along.
+    /// Without a deadline it caps `max_steps`. Default none.
     pub decision_cap: Option<u64>,
     /// Over IPC: the run name and how long to wait for a new simulator when the one serving
     /// dies or shuts down. Default none: the loss ends the run with its error.

@@ -50,10 +50,10 @@ pub struct Recipe {
     pub phase2_share: f64,
     /// The decisions phase 1 trains at most (to the end of the update that reaches them),
     /// under either budget: under a time budget the phase ends at this count or at its
-    /// deadline, whichever comes first, and its learning rate falls to 0 at the earlier (the held-out conditions peak at a count of decisions,
-    /// not at a share of the hour: a faster machine would only fit the pair for longer);
-    /// under `--decisions` the phase gets the smaller of this and its share. Default none:
-    /// its share of the budget alone.
+    /// deadline, whichever comes first, and its learning rate falls to 0 at the earlier
+    /// (the held-out conditions peak at a count of decisions, not at a share of the hour: a
+    /// faster machine would only fit the pair for longer); under `--decisions` the phase
+    /// gets the smaller of this and its share. Default none: its share of the budget alone.
     pub phase1_decisions: Option<u64>,
     /// Phase 2's, likewise. Default none.
     pub phase2_decisions: Option<u64>,
@@ -227,13 +227,11 @@ impl Recipe {
                 self.phase1_share, self.phase2_share
             ));
         }
-        for (name, cap) in [
-            ("phase1_decisions", self.phase1_decisions),
-            ("phase2_decisions", self.phase2_decisions),
-        ] {
-            if cap == Some(0) {
+        for phase in [1, 2] {
+            if self.cap(phase) == Some(0) {
                 return Err(format!(
-                    "{name}: 0 is invalid: expected at least 1 decision, or null for no cap"
+                    "phase{phase}_decisions: 0 is invalid: expected at least 1 decision, or \
+                     null for no cap"
                 ));
             }
         }
