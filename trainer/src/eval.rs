@@ -23,6 +23,7 @@ use rand_distr::StandardNormal;
 use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
+use crate::augment;
 use crate::env::{EnvError, InProcessEnv, VecEnv};
 use crate::model::{ObsNorm, Policy};
 
@@ -47,6 +48,8 @@ pub struct EvalConfig {
     /// Failed episodes kept frame by frame, per condition: the first to end among the
     /// counted ones ([`EvalReport::failures`]). Default 0 (the loop then keeps nothing).
     pub record_failures: usize,
+    /// A corruption of every frame the policy sees. Default `None` (the frames as rendered).
+    pub stress: Option<FrameStress>,
 }
 
 impl Default for EvalConfig {
@@ -60,6 +63,7 @@ impl Default for EvalConfig {
             actions: ActionMode::Sampled,
             render: RenderConfig::default(),
             record_failures: 0,
+            stress: None,
         }
     }
 }
@@ -70,6 +74,73 @@ impl EvalConfig {
         self.conditions.len() * self.arenas_per_condition
     }
 }
+
+/// A corruption of every frame a policy sees in an evaluation, made by one of the
+/// training-time augmentations ([`crate::augment`]) on every frame, its strength drawn per
+/// frame from zero to `max` as in training: a stress test of the training conditions (normal,
+/// fog) that uses none of the held-out generators
+/// ([`crate::augment::HELD_OUT_GENERATORS`]), so a competitor who holds the held-out set out
+/// can run it. Written `pixel-noise:32`, `impulse-noise:0.05` or `gain-jitter:0.5`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind", content = "max")]
+pub enum FrameStress {
+    /// Gaussian pixel noise, σ ~ U(0, max) grey levels ([`crate::augment::add_pixel_noise`]).
+    PixelNoise(f32),
+    /// Impulse noise on a share ~ U(0, max) of the pixels
+    /// ([`crate::augment::add_impulse_noise`]).
+    ImpulseNoise(f64),
+    /// Gain jitter, a gain ~ U(1 − max, 1) ([`crate::augment::add_gain_jitter`]).
+    GainJitter(f64),
+}
+
+impl FrameStress {
+    /// What [`FrameStress::from_str`] reads back.
+    pub fn name(&self) -> String {
+        match self {
+            FrameStress::PixelNoise(max) => format!("pixel-noise:{max}"),
+            FrameStress::ImpulseNoise(max) => format!("impulse-noise:{max}"),
+            FrameStress::GainJitter(max) => format!("gain-jitter:{max}"),
+        }
+    }
+
+    /// Corrupts `frames` (`[frames, pixels]` u8, frame-major) in place.
+    pub fn apply(&self, frames: &mut [u8], pixels: usize, rng: &mut impl Rng) {
+        match *self {
+            FrameStress::PixelNoise(max) => augment::add_pixel_noise(frames, pixels, max, 1.0, rng),
+            FrameStress::ImpulseNoise(max) => {
+                augment::add_impulse_noise(frames, pixels, max, 1.0, rng)
+            }
+            FrameStress::GainJitter(max) => augment::add_gain_jitter(frames, pixels, max, 1.0, rng),
+        }
+    }
+}
+
+impl std::str::FromStr for FrameStress {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<Self, String> {
+        const EXPECTED: &str = "expected pixel-noise:SIGMA (grey levels in (0, 255]), \
+            impulse-noise:SHARE (in (0, 1]) or gain-jitter:LOSS (in (0, 1))";
+        let (kind, max) = text
+            .split_once(':')
+            .ok_or_else(|| format!("stress {text:?}: {EXPECTED}"))?;
+        let max: f64 = max
+            .trim()
+            .parse()
+            .map_err(|_| format!("stress {text:?}: {max:?} is not a number; {EXPECTED}"))?;
+        let stress = match kind.trim() {
+            "pixel-noise" if max > 0.0 && max <= 255.0 => FrameStress::PixelNoise(max as f32),
+            "impulse-noise" if max > 0.0 && max <= 1.0 => FrameStress::ImpulseNoise(max),
+            "gain-jitter" if max > 0.0 && max < 1.0 => FrameStress::GainJitter(max),
+            _ => return Err(format!("stress {text:?}: {EXPECTED}")),
+        };
+        Ok(stress)
+    }
+}
+
+/// Added to an evaluation's seed for its stress's generator, so a stress leaves the arenas
+/// and the sampled actions of the same seed as they were.
+const STRESS_STREAM: u64 = 0x5752_e55e_d000_0001;
 
 /// How an evaluation turns the policy's Gaussian into actions.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -360,14 +431,25 @@ struct PolicyActor<'a, B: Backend> {
     mode: ActionMode,
     std: Vec<f32>,
     rng: Pcg64Mcg,
+    /// The stress with its own generator, and the frames it corrupts (a copy: the arenas'
+    /// own frames stay as rendered, for the recordings).
+    stress: Option<(FrameStress, Pcg64Mcg, Vec<u8>)>,
     device: &'a B::Device,
 }
 
 impl<B: Backend> Actor for PolicyActor<'_, B> {
     fn act(&mut self, env: &InProcessEnv, actions: &mut [[f32; 3]]) -> Result<(), EvalError> {
-        let x = self
-            .norm
-            .frames_tensor::<B>(env.observe().frames, env.frame_size(), self.device);
+        let [h, w] = env.frame_size();
+        let frames = match &mut self.stress {
+            None => env.observe().frames,
+            Some((stress, rng, copy)) => {
+                copy.clear();
+                copy.extend_from_slice(env.observe().frames);
+                stress.apply(copy, h * w, rng);
+                copy
+            }
+        };
+        let x = self.norm.frames_tensor::<B>(frames, [h, w], self.device);
         let (mean, _) = self.policy.forward(x);
         let mean: Vec<f32> = mean.into_data().to_vec().expect("f32 means");
         if mean.iter().any(|m| !m.is_finite()) {
@@ -387,6 +469,38 @@ impl<B: Backend> Actor for PolicyActor<'_, B> {
     }
 }
 
+impl<'a, B: Backend> PolicyActor<'a, B> {
+    /// The actor `config` asks for: its action mode, its seed's generators, its stress.
+    fn new(
+        policy: &'a Policy<B>,
+        norm: &'a ObsNorm,
+        config: &EvalConfig,
+        device: &'a B::Device,
+    ) -> Self {
+        let std: Vec<f32> = policy
+            .log_std
+            .val()
+            .into_data()
+            .to_vec::<f32>()
+            .expect("f32 log-std")
+            .iter()
+            .map(|l| l.exp())
+            .collect();
+        PolicyActor {
+            policy,
+            norm,
+            mode: config.actions,
+            std,
+            rng: Pcg64Mcg::seed_from_u64(config.seed),
+            stress: config.stress.map(|stress| {
+                let rng = Pcg64Mcg::seed_from_u64(config.seed.wrapping_add(STRESS_STREAM));
+                (stress, rng, Vec::new())
+            }),
+            device,
+        }
+    }
+}
+
 /// Runs `policy` (with its frozen statistics `norm`) as `config` says.
 pub fn evaluate<B: Backend>(
     policy: &Policy<B>,
@@ -394,24 +508,7 @@ pub fn evaluate<B: Backend>(
     config: &EvalConfig,
     device: &B::Device,
 ) -> Result<EvalReport, EvalError> {
-    let std: Vec<f32> = policy
-        .log_std
-        .val()
-        .into_data()
-        .to_vec::<f32>()
-        .expect("f32 log-std")
-        .iter()
-        .map(|l| l.exp())
-        .collect();
-    let mut actor = PolicyActor {
-        policy,
-        norm,
-        mode: config.actions,
-        std,
-        rng: Pcg64Mcg::seed_from_u64(config.seed),
-        device,
-    };
-    evaluate_with(&mut actor, config)
+    evaluate_with(&mut PolicyActor::new(policy, norm, config, device), config)
 }
 
 /// Runs `actor` as `config` says: the episode quotas, the tallies and the Track 1 score
@@ -600,6 +697,74 @@ mod tests {
             format!("{:?}", mean.conditions),
             "sampled actions behaved as the mean"
         );
+    }
+
+    #[test]
+    fn a_stress_changes_what_the_policy_sees_and_repeats_for_a_seed() {
+        // Mean actions, so only the frames the policy is given can move them; an untrained
+        // policy's episodes all time out alike, so its actions are compared, not its table.
+        let device = Default::default();
+        let policy = PolicyConfig::new(ModelKind::Simple).init::<NdArray>(&device);
+        let norm = ObsNorm::new(false);
+        let mut config = quick(4, vec![Condition::Normal]);
+        config.arenas_per_condition = 3;
+        config.actions = ActionMode::Mean;
+        let env = InProcessEnv::new(
+            BatchConfig {
+                num_arenas: 3,
+                seed: 4,
+                ..BatchConfig::default()
+            },
+            RenderConfig::default(),
+        )
+        .unwrap();
+        let rendered = env.observe().frames.to_vec();
+        let act = |config: &EvalConfig| {
+            let mut actions = vec![[0.0f32; 3]; 3];
+            PolicyActor::new(&policy, &norm, config, &device)
+                .act(&env, &mut actions)
+                .unwrap();
+            actions
+        };
+        let plain = act(&config);
+        config.stress = Some(FrameStress::PixelNoise(64.0));
+        let stressed = act(&config);
+        assert_eq!(stressed, act(&config), "the same seed stressed differently");
+        assert_ne!(
+            plain, stressed,
+            "the stressed frames acted as the plain ones"
+        );
+        assert_eq!(
+            env.observe().frames,
+            rendered,
+            "the stress wrote into the arenas' frames"
+        );
+    }
+
+    #[test]
+    fn stresses_read_back_their_names_and_refuse_what_is_out_of_range() {
+        for stress in [
+            FrameStress::PixelNoise(48.0),
+            FrameStress::ImpulseNoise(0.1),
+            FrameStress::GainJitter(0.8),
+        ] {
+            assert_eq!(stress.name().parse::<FrameStress>(), Ok(stress));
+        }
+        for bad in [
+            "pixel-noise",
+            "pixel-noise:0",
+            "pixel-noise:300",
+            "impulse-noise:1.5",
+            "gain-jitter:1",
+            "gain-jitter:x",
+            "blur:2",
+        ] {
+            let err = bad.parse::<FrameStress>().unwrap_err();
+            assert!(
+                err.contains(bad) && err.contains("expected"),
+                "{bad}: {err}"
+            );
+        }
     }
 
     #[test]

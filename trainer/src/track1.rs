@@ -573,6 +573,7 @@ fn eval_config(recipe: &Recipe, profile: PerturbationProfile) -> EvalConfig {
             ..RenderConfig::default()
         },
         record_failures: 0,
+        stress: None,
     }
 }
 

@@ -9,7 +9,7 @@ use forage_sim::render::{
 };
 use forage_sim::Condition;
 use forage_train::checkpoint;
-use forage_train::eval::{evaluate, ActionMode, EvalConfig, EvalReport};
+use forage_train::eval::{evaluate, ActionMode, EvalConfig, EvalReport, FrameStress};
 
 /// What `--all-checkpoints` ranks by.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -82,6 +82,11 @@ pub struct EvalArgs {
     /// Folder of the recorded failures.
     #[arg(long)]
     record_dir: Option<PathBuf>,
+    /// Corrupt every frame the policy sees with a training-time augmentation at this
+    /// maximum, drawn per frame: pixel-noise:SIGMA, impulse-noise:SHARE or gain-jitter:LOSS
+    /// (a stress test of normal and fog that uses no held-out generator).
+    #[arg(long)]
+    stress: Option<FrameStress>,
 }
 
 fn conditions(list: &str) -> Result<Vec<Condition>> {
@@ -119,6 +124,9 @@ fn json_line(
     value["checkpoint"] = path.display().to_string().into();
     value["step"] = step.into();
     value["perturbation_profile"] = args.perturbation_profile.name().into();
+    if let Some(stress) = &args.stress {
+        value["stress"] = stress.name().into();
+    }
     if let Some(look) = &args.look {
         // The settings themselves, so that rows of a sweep that rewrote one file differ.
         value["look_file"] = look.display().to_string().into();
@@ -161,6 +169,7 @@ pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
         actions: args.actions,
         render,
         record_failures: args.record_failures,
+        stress: args.stress,
     };
     if args.rank_by == RankBy::Training && config.conditions.iter().all(|c| c.is_held_out()) {
         bail!(
@@ -199,7 +208,7 @@ pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
         } else {
             println!(
                 "{} (step {step}), d = {}, {} episodes per condition, {} actions, seed {}, {} \
-                 perturbations{}:",
+                 perturbations{}{}:",
                 path.display(),
                 config.distance,
                 report.conditions.first().map_or(0, |c| c.episodes),
@@ -208,7 +217,11 @@ pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
                 args.perturbation_profile.name(),
                 args.look
                     .as_ref()
-                    .map_or(String::new(), |f| format!(" as changed by {}", f.display()))
+                    .map_or(String::new(), |f| format!(" as changed by {}", f.display())),
+                args.stress.map_or(String::new(), |s| format!(
+                    ", every frame under {}",
+                    s.name()
+                ))
             );
             print!("{}", report.table());
         }
