@@ -777,13 +777,14 @@ torch_settings:
 
     #[test]
     fn the_shipped_configs_read_cleanly() {
-        for (text, model, buffer, lr, epochs) in [
+        for (text, model, buffer, lr, epochs, noise_share) in [
             (
                 include_str!("../configs/track1-phase1.yaml"),
                 ModelKind::SimpleNorm,
                 4096,
                 9e-5,
                 6,
+                Some(0.5),
             ),
             (
                 include_str!("../configs/track1-phase2.yaml"),
@@ -791,6 +792,7 @@ torch_settings:
                 4096,
                 9e-5,
                 3,
+                Some(0.5),
             ),
             (
                 include_str!("../configs/track2.yaml"),
@@ -798,6 +800,7 @@ torch_settings:
                 1024,
                 9e-6,
                 3,
+                None,
             ),
         ] {
             let s = parse(text).unwrap();
@@ -811,6 +814,7 @@ torch_settings:
                 (Some(128), Some(epochs), Some(64)),
                 "{model:?}"
             );
+            assert_eq!(s.pixel_noise_share, noise_share, "{model:?}");
         }
     }
 
