@@ -423,19 +423,25 @@ pub trait Actor {
     fn act(&mut self, env: &InProcessEnv, actions: &mut [[f32; 3]]) -> Result<(), EvalError>;
 }
 
-/// A trained policy as [`evaluate`] runs it: its mean action, plus (sampled mode) its
-/// standard deviation times normal noise from a generator seeded by the evaluation's seed.
+/// A trained policy, or an ensemble of them, as [`evaluate`] runs it: the mean action (of
+/// one policy, or the average of several members' means), plus (sampled mode) the standard
+/// deviation (the members' average) times normal noise from a generator seeded by the
+/// evaluation's seed.
 struct PolicyActor<'a, B: Backend> {
-    policy: &'a Policy<B>,
-    norm: &'a ObsNorm,
+    members: &'a [Member<'a, B>],
     mode: ActionMode,
     std: Vec<f32>,
     rng: Pcg64Mcg,
     /// The stress with its own generator, and the frames it corrupts (a copy: the arenas'
     /// own frames stay as rendered, for the recordings).
     stress: Option<(FrameStress, Pcg64Mcg, Vec<u8>)>,
+    /// The members' summed means, reused every decision.
+    mean: Vec<f32>,
     device: &'a B::Device,
 }
+
+/// One policy of an ensemble, with its own frozen normalisation statistics.
+pub type Member<'a, B> = (&'a Policy<B>, &'a ObsNorm);
 
 impl<B: Backend> Actor for PolicyActor<'_, B> {
     fn act(&mut self, env: &InProcessEnv, actions: &mut [[f32; 3]]) -> Result<(), EvalError> {
@@ -449,10 +455,27 @@ impl<B: Backend> Actor for PolicyActor<'_, B> {
                 copy
             }
         };
-        let x = self.norm.frames_tensor::<B>(frames, [h, w], self.device);
-        let (mean, _) = self.policy.forward(x);
-        let mean: Vec<f32> = mean.into_data().to_vec().expect("f32 means");
-        if mean.iter().any(|m| !m.is_finite()) {
+        self.mean.clear();
+        for (policy, norm) in self.members {
+            let x = norm.frames_tensor::<B>(frames, [h, w], self.device);
+            let (mean, _) = policy.forward(x);
+            let mean = mean.into_data();
+            let mean = mean.as_slice::<f32>().expect("f32 means");
+            if self.mean.is_empty() {
+                self.mean.extend_from_slice(mean);
+            } else {
+                for (sum, m) in self.mean.iter_mut().zip(mean) {
+                    *sum += m;
+                }
+            }
+        }
+        // One member's mean is used as it is (no division), so that a single policy acts
+        // bit for bit as before ensembles existed.
+        if self.members.len() > 1 {
+            let n = self.members.len() as f32;
+            self.mean.iter_mut().for_each(|m| *m /= n);
+        }
+        if self.mean.iter().any(|m| !m.is_finite()) {
             return Err(EvalError::NonFinite);
         }
         for (i, a) in actions.iter_mut().enumerate() {
@@ -462,7 +485,7 @@ impl<B: Backend> Actor for PolicyActor<'_, B> {
                 } else {
                     0.0
                 };
-                a[d] = (mean[i * 3 + d] + noise).clamp(-1.0, 1.0);
+                a[d] = (self.mean[i * 3 + d] + noise).clamp(-1.0, 1.0);
             }
         }
         Ok(())
@@ -471,24 +494,24 @@ impl<B: Backend> Actor for PolicyActor<'_, B> {
 
 impl<'a, B: Backend> PolicyActor<'a, B> {
     /// The actor `config` asks for: its action mode, its seed's generators, its stress.
-    fn new(
-        policy: &'a Policy<B>,
-        norm: &'a ObsNorm,
-        config: &EvalConfig,
-        device: &'a B::Device,
-    ) -> Self {
-        let std: Vec<f32> = policy
-            .log_std
-            .val()
-            .into_data()
-            .to_vec::<f32>()
-            .expect("f32 log-std")
+    fn new(members: &'a [Member<'a, B>], config: &EvalConfig, device: &'a B::Device) -> Self {
+        let stds: Vec<Vec<f32>> = members
             .iter()
-            .map(|l| l.exp())
+            .map(|(policy, _)| {
+                let log_std = policy.log_std.val().into_data();
+                let log_std = log_std.as_slice::<f32>().expect("f32 log-std");
+                log_std.iter().map(|l| l.exp()).collect()
+            })
             .collect();
+        let std = if stds.len() == 1 {
+            stds[0].clone()
+        } else {
+            (0..stds[0].len())
+                .map(|d| stds.iter().map(|s| s[d]).sum::<f32>() / stds.len() as f32)
+                .collect()
+        };
         PolicyActor {
-            policy,
-            norm,
+            members,
             mode: config.actions,
             std,
             rng: Pcg64Mcg::seed_from_u64(config.seed),
@@ -496,6 +519,7 @@ impl<'a, B: Backend> PolicyActor<'a, B> {
                 let rng = Pcg64Mcg::seed_from_u64(config.seed.wrapping_add(STRESS_STREAM));
                 (stress, rng, Vec::new())
             }),
+            mean: Vec::new(),
             device,
         }
     }
@@ -508,7 +532,24 @@ pub fn evaluate<B: Backend>(
     config: &EvalConfig,
     device: &B::Device,
 ) -> Result<EvalReport, EvalError> {
-    evaluate_with(&mut PolicyActor::new(policy, norm, config, device), config)
+    evaluate_ensemble(&[(policy, norm)], config, device)
+}
+
+/// Runs an ensemble as `config` says: every decision each member sees the same frames
+/// through its own statistics, and the arenas act on the average of the members' means
+/// (sampled mode: plus the average of their standard deviations times one draw of noise).
+/// An empty list is refused.
+pub fn evaluate_ensemble<B: Backend>(
+    members: &[Member<'_, B>],
+    config: &EvalConfig,
+    device: &B::Device,
+) -> Result<EvalReport, EvalError> {
+    if members.is_empty() {
+        return Err(EvalError::Config(
+            "an ensemble of no policies: expected at least one".into(),
+        ));
+    }
+    evaluate_with(&mut PolicyActor::new(members, config, device), config)
 }
 
 /// Runs `actor` as `config` says: the episode quotas, the tallies and the Track 1 score
@@ -721,7 +762,7 @@ mod tests {
         let rendered = env.observe().frames.to_vec();
         let act = |config: &EvalConfig| {
             let mut actions = vec![[0.0f32; 3]; 3];
-            PolicyActor::new(&policy, &norm, config, &device)
+            PolicyActor::new(&[(&policy, &norm)], config, &device)
                 .act(&env, &mut actions)
                 .unwrap();
             actions
@@ -739,6 +780,61 @@ mod tests {
             rendered,
             "the stress wrote into the arenas' frames"
         );
+    }
+
+    #[test]
+    fn an_ensemble_acts_on_its_members_average_mean() {
+        // Mean actions: the ensemble's must be the average of what each member alone does on
+        // the same frames, and differ from both.
+        let device = Default::default();
+        let a = PolicyConfig::new(ModelKind::Simple).init::<NdArray>(&device);
+        let b = PolicyConfig::new(ModelKind::Simple)
+            .with_seed(1)
+            .init::<NdArray>(&device);
+        let norm = ObsNorm::new(false);
+        let mut config = quick(4, vec![Condition::Normal]);
+        config.arenas_per_condition = 3;
+        config.actions = ActionMode::Mean;
+        let env = InProcessEnv::new(
+            BatchConfig {
+                num_arenas: 3,
+                seed: 4,
+                ..BatchConfig::default()
+            },
+            RenderConfig::default(),
+        )
+        .unwrap();
+        let act = |members: &[Member<'_, NdArray>]| {
+            let mut actions = vec![[0.0f32; 3]; 3];
+            PolicyActor::new(members, &config, &device)
+                .act(&env, &mut actions)
+                .unwrap();
+            actions
+        };
+        let alone_a = act(&[(&a, &norm)]);
+        let alone_b = act(&[(&b, &norm)]);
+        let both = act(&[(&a, &norm), (&b, &norm)]);
+        assert_ne!(alone_a, alone_b, "two fresh policies acted alike");
+        for ((x, y), z) in alone_a
+            .iter()
+            .flatten()
+            .zip(alone_b.iter().flatten())
+            .zip(both.iter().flatten())
+        {
+            assert!(
+                ((x + y) / 2.0 - z).abs() < 1e-6,
+                "ensemble {z} against members {x} and {y}"
+            );
+        }
+        assert_eq!(
+            act(&[(&a, &norm), (&a, &norm)]),
+            alone_a,
+            "a policy twice is itself"
+        );
+        assert!(matches!(
+            evaluate_ensemble::<NdArray>(&[], &config, &device),
+            Err(EvalError::Config(_))
+        ));
     }
 
     #[test]

@@ -9,7 +9,7 @@ use forage_sim::render::{
 };
 use forage_sim::Condition;
 use forage_train::checkpoint;
-use forage_train::eval::{evaluate, ActionMode, EvalConfig, EvalReport, FrameStress};
+use forage_train::eval::{evaluate_ensemble, ActionMode, EvalConfig, EvalReport, FrameStress};
 
 /// What `--all-checkpoints` ranks by.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -87,6 +87,15 @@ pub struct EvalArgs {
     /// (a stress test of normal and fog that uses no held-out generator).
     #[arg(long)]
     stress: Option<FrameStress>,
+    /// Further checkpoints (files or run folders, repeatable) that act with --checkpoint as
+    /// one ensemble: each sees the same frames through its own statistics, and the arenas
+    /// act on the average of the members' means (and standard deviations).
+    #[arg(
+        long = "with",
+        value_name = "CHECKPOINT",
+        conflicts_with = "all_checkpoints"
+    )]
+    with: Vec<PathBuf>,
 }
 
 fn conditions(list: &str) -> Result<Vec<Condition>> {
@@ -105,10 +114,25 @@ fn conditions(list: &str) -> Result<Vec<Condition>> {
         .collect()
 }
 
-fn one<B: AutodiffBackend>(path: &Path, config: &EvalConfig) -> Result<(u64, EvalReport)> {
+/// `path`'s step and report, acting alone or as an ensemble with `with`.
+fn one<B: AutodiffBackend>(
+    path: &Path,
+    with: &[PathBuf],
+    config: &EvalConfig,
+) -> Result<(u64, EvalReport)> {
     let device = B::Device::default();
     let (policy, meta) = checkpoint::load_policy::<B>(path, &device)?;
-    let report = evaluate(&policy, &meta.norm, config, &device)
+    let others = with
+        .iter()
+        .map(|other| {
+            let other = checkpoint::resolve(other)?;
+            Ok(checkpoint::load_policy::<B>(&other, &device)?)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let members: Vec<_> = std::iter::once((&policy, &meta.norm))
+        .chain(others.iter().map(|(p, m)| (p, &m.norm)))
+        .collect();
+    let report = evaluate_ensemble(&members, config, &device)
         .with_context(|| format!("evaluating {}", path.display()))?;
     Ok((meta.step, report))
 }
@@ -123,6 +147,14 @@ fn json_line(
     let mut value = serde_json::to_value(report)?;
     value["checkpoint"] = path.display().to_string().into();
     value["step"] = step.into();
+    if !args.with.is_empty() {
+        value["ensemble_with"] = args
+            .with
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .into();
+    }
     value["perturbation_profile"] = args.perturbation_profile.name().into();
     if let Some(stress) = &args.stress {
         value["stress"] = stress.name().into();
@@ -195,7 +227,7 @@ pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
     let mut best: Option<(f64, PathBuf, u64, EvalReport)> = None;
     for path in &paths {
         let started = std::time::Instant::now();
-        let (step, report) = one::<B>(path, &config)?;
+        let (step, report) = one::<B>(path, &args.with, &config)?;
         let score = rank_score(&report, args.rank_by)?;
         if args.json {
             println!("{}", json_line(path, step, &report, args, &config.render)?);
@@ -207,9 +239,13 @@ pub fn run<B: AutodiffBackend>(args: &EvalArgs) -> Result<()> {
             );
         } else {
             println!(
-                "{} (step {step}), d = {}, {} episodes per condition, {} actions, seed {}, {} \
+                "{}{} (step {step}), d = {}, {} episodes per condition, {} actions, seed {}, {} \
                  perturbations{}{}:",
                 path.display(),
+                args.with
+                    .iter()
+                    .map(|p| format!(" + {}", p.display()))
+                    .collect::<String>(),
                 config.distance,
                 report.conditions.first().map_or(0, |c| c.episodes),
                 config.actions.name(),
