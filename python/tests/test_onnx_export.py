@@ -153,3 +153,36 @@ def test_a_truncated_checkpoint_is_refused(train, checkpoints, tmp_path):
     done = subprocess.run([train, "export", "--checkpoint", str(cut), "--out", str(tmp_path / "a.onnx")],
                           capture_output=True, text=True)
     assert done.returncode != 0 and "truncated or corrupt" in done.stderr, done.stderr
+
+
+@pytest.fixture(scope="module")
+def ensemble(train, checkpoints, tmp_path_factory):
+    """`export --with`: two members of other models and normalisations in one file."""
+    folder = tmp_path_factory.mktemp("ensemble")
+    onnx_path, probe = folder / "ensemble.onnx", folder / "ensemble.npz"
+    run(train, "export", "--checkpoint", str(checkpoints["simple-norm"]),
+        "--with", str(checkpoints["simple-glu-norm+local"]), "--out", str(onnx_path),
+        "--probe", str(probe), "--probe-frames", "64")
+    return onnx_path, np.load(probe)
+
+
+def test_an_ensemble_file_acts_on_its_members_average_mean(exported, ensemble):
+    path, probe = ensemble
+    m = onnx.load(path)
+    onnx.checker.check_model(m, full_check=True)
+    assert [o.name for o in m.graph.output] == OUTPUTS
+    names = [i.name for i in m.graph.initializer]
+    assert len(names) == len(set(names)), "two members' weights share a name"
+    assert any(n.startswith("ensemble.1.") for n in names)
+    # The probe's frames are the members' own probes' (same seed): its mean is their average.
+    a, b = exported["simple-norm"][1], exported["simple-glu-norm+local"][1]
+    assert (probe["frames"] == a["frames"]).all() and (probe["frames"] == b["frames"]).all()
+    np.testing.assert_allclose(probe["mean"], (a["mean"] + b["mean"]) / 2, atol=1e-6, rtol=0)
+    assert np.abs(a["mean"] - b["mean"]).max() > 0.05, "the members act alike: no test"
+    np.testing.assert_allclose(
+        np.exp(probe["log_std"]), (np.exp(a["log_std"]) + np.exp(b["log_std"])) / 2, rtol=1e-6)
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    outs = dict(zip(OUTPUTS, session.run(OUTPUTS, {"obs_0": probe["frames"].astype(np.float32) / 255})))
+    np.testing.assert_allclose(outs["deterministic_continuous_actions"], np.clip(probe["mean"], -1, 1),
+                               atol=1e-3, rtol=0)
+    assert outs["continuous_actions"].shape == (64, 3)

@@ -455,37 +455,18 @@ impl<B: Backend> Actor for PolicyActor<'_, B> {
                 copy
             }
         };
-        self.mean.clear();
-        for (policy, norm) in self.members {
-            let x = norm.frames_tensor::<B>(frames, [h, w], self.device);
-            let (mean, _) = policy.forward(x);
-            let mean = mean.into_data();
-            let mean = mean.as_slice::<f32>().expect("f32 means");
-            if self.mean.is_empty() {
-                self.mean.extend_from_slice(mean);
-            } else {
-                for (sum, m) in self.mean.iter_mut().zip(mean) {
-                    *sum += m;
-                }
-            }
-        }
-        // One member's mean is used as it is (no division), so that a single policy acts
-        // bit for bit as before ensembles existed.
-        if self.members.len() > 1 {
-            let n = self.members.len() as f32;
-            self.mean.iter_mut().for_each(|m| *m /= n);
-        }
+        ensemble_mean(self.members, frames, [h, w], self.device, &mut self.mean);
         if self.mean.iter().any(|m| !m.is_finite()) {
             return Err(EvalError::NonFinite);
         }
-        for (i, a) in actions.iter_mut().enumerate() {
-            for d in 0..3 {
+        for (a, mean) in actions.iter_mut().zip(self.mean.chunks_exact(3)) {
+            for ((a, mean), std) in a.iter_mut().zip(mean).zip(&self.std) {
                 let noise = if self.mode == ActionMode::Sampled {
-                    self.std[d] * self.rng.sample::<f32, _>(StandardNormal)
+                    std * self.rng.sample::<f32, _>(StandardNormal)
                 } else {
                     0.0
                 };
-                a[d] = (self.mean[i * 3 + d] + noise).clamp(-1.0, 1.0);
+                *a = (mean + noise).clamp(-1.0, 1.0);
             }
         }
         Ok(())
@@ -495,21 +476,8 @@ impl<B: Backend> Actor for PolicyActor<'_, B> {
 impl<'a, B: Backend> PolicyActor<'a, B> {
     /// The actor `config` asks for: its action mode, its seed's generators, its stress.
     fn new(members: &'a [Member<'a, B>], config: &EvalConfig, device: &'a B::Device) -> Self {
-        let stds: Vec<Vec<f32>> = members
-            .iter()
-            .map(|(policy, _)| {
-                let log_std = policy.log_std.val().into_data();
-                let log_std = log_std.as_slice::<f32>().expect("f32 log-std");
-                log_std.iter().map(|l| l.exp()).collect()
-            })
-            .collect();
-        let std = if stds.len() == 1 {
-            stds[0].clone()
-        } else {
-            (0..stds[0].len())
-                .map(|d| stds.iter().map(|s| s[d]).sum::<f32>() / stds.len() as f32)
-                .collect()
-        };
+        let policies: Vec<_> = members.iter().map(|(p, _)| *p).collect();
+        let std = ensemble_std(&policies);
         PolicyActor {
             members,
             mode: config.actions,
@@ -522,6 +490,55 @@ impl<'a, B: Backend> PolicyActor<'a, B> {
             mean: Vec::new(),
             device,
         }
+    }
+}
+
+/// The average of the members' action means on `frames` (`size` each), `[arena · 3]`, into
+/// `mean` (reused). One member's mean is used as it is (no division), so that a single
+/// policy acts bit for bit as before ensembles existed.
+pub fn ensemble_mean<B: Backend>(
+    members: &[Member<'_, B>],
+    frames: &[u8],
+    size: [usize; 2],
+    device: &B::Device,
+    mean: &mut Vec<f32>,
+) {
+    mean.clear();
+    for (policy, norm) in members {
+        let x = norm.frames_tensor::<B>(frames, size, device);
+        let (member, _) = policy.forward(x);
+        let member = member.into_data();
+        let member = member.as_slice::<f32>().expect("f32 means");
+        if mean.is_empty() {
+            mean.extend_from_slice(member);
+        } else {
+            for (sum, m) in mean.iter_mut().zip(member) {
+                *sum += m;
+            }
+        }
+    }
+    if members.len() > 1 {
+        let n = members.len() as f32;
+        mean.iter_mut().for_each(|m| *m /= n);
+    }
+}
+
+/// The average of `policies`' standard deviations, per action dimension: the spread an
+/// ensemble samples with (one policy's own, exactly).
+pub fn ensemble_std<B: Backend>(policies: &[&Policy<B>]) -> Vec<f32> {
+    let stds: Vec<Vec<f32>> = policies
+        .iter()
+        .map(|policy| {
+            let log_std = policy.log_std.val().into_data();
+            let log_std = log_std.as_slice::<f32>().expect("f32 log-std");
+            log_std.iter().map(|l| l.exp()).collect()
+        })
+        .collect();
+    match stds.as_slice() {
+        [one] => one.clone(),
+        _ => (0..stds.first().map_or(0, Vec::len))
+            .map(|d| stds.iter().map(|s| s[d]).sum::<f32>() / stds.len() as f32)
+            .collect(),
     }
 }
 

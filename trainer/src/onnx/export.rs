@@ -101,9 +101,13 @@ pub fn export<B: Backend>(
     norm: &ObsNorm,
     metadata: &[(&str, String)],
 ) -> ModelProto {
-    let mut g = Graph::default();
-    let root = Scope::root();
+    export_ensemble(&[(policy, config, norm)], metadata)
+}
 
+/// One member's part of the graph: its normalisation of `obs_0` and its network, up to the
+/// action mean (`[batch, 3]`, the returned name).
+fn member_mean<B: Backend>(g: &mut Graph, policy: &Policy<B>, norm: &ObsNorm) -> String {
+    let root = Scope::root();
     // obs_0 is pixel / 255; forage's networks see a·pixel + b.
     let normalizer = root
         .child("network_body")
@@ -125,7 +129,7 @@ pub fn export<B: Backend>(
             let centred = g.op(&normalizer, "Sub", &["obs_0", &mean], vec![]);
             let squares = g.op(&normalizer, "Mul", &[&centred, &centred], vec![]);
             let var = g.op(&normalizer, "GlobalAveragePool", &[&squares], vec![]);
-            divide_by_deviation(&mut g, &normalizer, &centred, &var)
+            divide_by_deviation(g, &normalizer, &centred, &var)
         }
         (true, NormScope::Local) => {
             // (x - mean) / sqrt(var + floor) over each pixel's LOCAL_WINDOW² neighbourhood,
@@ -147,15 +151,67 @@ pub fn export<B: Backend>(
             // E[x²] - E[x]² can fall a rounding below 0 on a flat patch.
             let var = g.op(&normalizer, "Relu", &[&var], vec![]);
             let centred = g.op(&normalizer, "Sub", &["obs_0", &mean], vec![]);
-            divide_by_deviation(&mut g, &normalizer, &centred, &var)
+            divide_by_deviation(g, &normalizer, &centred, &var)
         }
     };
 
-    let mean = policy.onnx_mean(&mut g, &x); // [batch, 3]
+    policy.onnx_mean(g, &x) // [batch, 3]
+}
+
+/// The ONNX model of an ensemble (`eval --with`): each member's normalisation and network
+/// on the same `obs_0`, the action mean the average of theirs and the log-std the log of
+/// their standard deviations' average, as [`crate::eval::evaluate_ensemble`] acts. The
+/// first member keeps ML-Agents' names; member i after it is written under
+/// `ensemble.<i>.`. One member is [`export`]'s file, bit for bit. The members must share
+/// the first one's frame size and action count (panics otherwise: the callers check).
+pub fn export_ensemble<B: Backend>(
+    members: &[(&Policy<B>, &PolicyConfig, &ObsNorm)],
+    metadata: &[(&str, String)],
+) -> ModelProto {
+    let (first, _, _) = members[0];
+    let config = members[0].1;
+    let mut g = Graph::default();
+    let root = Scope::root();
+    let mut means = Vec::with_capacity(members.len());
+    for (i, (policy, member, norm)) in members.iter().enumerate() {
+        assert_eq!(
+            (member.height, member.width, member.action_dims),
+            (config.height, config.width, config.action_dims),
+            "ensemble member {i}: another frame size or action count than the first's"
+        );
+        g.prefix = if i == 0 {
+            String::new()
+        } else {
+            format!("ensemble.{i}.")
+        };
+        means.push(member_mean(&mut g, policy, norm));
+    }
+    g.prefix = String::new();
+    let ensemble = root.child("ensemble");
+    let mean = match means.as_slice() {
+        [one] => one.clone(),
+        [first_mean, rest @ ..] => {
+            let sum = rest.iter().fold(first_mean.clone(), |sum, m| {
+                g.op(&ensemble, "Add", &[&sum, m], vec![])
+            });
+            let share = g.constant(ensemble.param("share"), &[1], &[1.0 / members.len() as f32]);
+            g.op(&ensemble, "Mul", &[&sum, &share], vec![])
+        }
+        [] => panic!("an ensemble of no policies"),
+    }; // [batch, 3]
     let dist = root.child("action_model").child("_continuous_distribution");
     let dims = config.action_dims;
-    let log_std = policy.log_std.val().reshape([1, dims]);
-    let log_sigma = g.weight(&dist, "log_sigma", log_std);
+    let log_sigma = if members.len() == 1 {
+        let log_std = first.log_std.val().reshape([1, dims]);
+        g.weight(&dist, "log_sigma", log_std)
+    } else {
+        let policies: Vec<_> = members.iter().map(|(p, _, _)| *p).collect();
+        let log_std: Vec<f32> = crate::eval::ensemble_std(&policies)
+            .iter()
+            .map(|s| s.ln())
+            .collect();
+        g.constant(dist.param("log_sigma"), &[1, dims], &log_std)
+    };
     // ML-Agents broadcasts the log-std to the batch as mu · 0 + log_sigma.
     let zero = g.constant(dist.param("zero"), &[1], &[0.0]);
     let zeros = g.op(&dist, "Mul", &[&mean, &zero], vec![]);
@@ -207,8 +263,9 @@ pub fn export<B: Backend>(
             .map(|name| tensor_info(name, &output_dims(name)))
             .collect(),
     };
+    let kinds: Vec<&str> = members.iter().map(|(_, c, _)| c.kind.name()).collect();
     let mut props = vec![
-        ("forage.model", config.kind.name().to_string()),
+        ("forage.model", kinds.join(" + ")),
         ("forage.action_transform", ACTION_TRANSFORM.to_string()),
         ("forage.observation", "obs_0 = pixel / 255".to_string()),
     ];
@@ -223,7 +280,7 @@ pub fn export<B: Backend>(
         producer_version: env!("CARGO_PKG_VERSION").into(),
         doc_string: format!(
             "forage {} policy in ML-Agents 2.0's actor interface; actions {ACTION_TRANSFORM}",
-            config.kind.name()
+            kinds.join(" + ")
         ),
         graph: Some(graph),
         metadata_props: props

@@ -67,6 +67,9 @@ pub struct Graph {
     pub(super) nodes: Vec<NodeProto>,
     pub(super) initializers: Vec<TensorProto>,
     node_names: HashSet<String>,
+    /// Put before every initializer's and node's name: an ensemble's later members are
+    /// written under `ensemble.<i>.` so that their weights do not collide with the first's.
+    pub(super) prefix: String,
 }
 
 /// The shape and row-major elements of a tensor.
@@ -118,6 +121,7 @@ impl Graph {
             values.len(),
             "{name}: shape"
         );
+        let name = format!("{}{name}", self.prefix);
         self.initializers.push(TensorProto {
             dims: dims.iter().map(|&d| d as i64).collect(),
             data_type: FLOAT,
@@ -129,6 +133,7 @@ impl Graph {
 
     /// An int64 initializer named `name` (a `Reshape` target).
     pub fn constant_i64(&mut self, name: String, values: &[i64]) -> String {
+        let name = format!("{}{name}", self.prefix);
         self.initializers.push(TensorProto {
             dims: vec![values.len() as i64],
             data_type: INT64,
@@ -182,7 +187,7 @@ impl Graph {
         attribute: Vec<AttributeProto>,
         output: Option<&str>,
     ) -> String {
-        let base = format!("{}/{op}", scope.node);
+        let base = format!("{}{}/{op}", self.prefix, scope.node);
         let mut name = base.clone();
         let mut n = 0;
         while !self.node_names.insert(name.clone()) {

@@ -10,6 +10,8 @@ mod graph;
 mod probe;
 pub mod proto;
 
-pub use export::{export, write, ExportError, ACTION_TRANSFORM, IR_VERSION, OPSET, OUTPUTS};
+pub use export::{
+    export, export_ensemble, write, ExportError, ACTION_TRANSFORM, IR_VERSION, OPSET, OUTPUTS,
+};
 pub use graph::{attr_float, attr_int, attr_ints, Graph, Scope};
 pub use probe::{write_probe, ProbeError};

@@ -12,7 +12,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
 use crate::env::{EnvError, InProcessEnv, VecEnv};
-use crate::model::{ObsNorm, Policy};
+use crate::eval::{ensemble_mean, ensemble_std, Member};
 
 /// Decisions of random walking before the probe's frames are taken (so they show the arena
 /// from many places, not only the start).
@@ -36,11 +36,12 @@ pub enum ProbeError {
 
 /// Writes `path` (`.npz`): `frames` u8 `[n, 1, h, w]` rendered by forage in `n` arenas of all
 /// five conditions after a seeded random walk, the policy's action `mean` f32 `[n, 3]` on
-/// them (before any clipping) and its `log_std` f32 `[3]`.
+/// them (before any clipping) and its `log_std` f32 `[3]`; for an ensemble of `members`,
+/// the average of their means and the log of their deviations' average, as `eval --with`
+/// acts.
 pub fn write_probe<B: Backend>(
     path: &Path,
-    policy: &Policy<B>,
-    norm: &ObsNorm,
+    members: &[Member<'_, B>],
     n: usize,
     seed: u64,
     render: RenderConfig,
@@ -65,14 +66,14 @@ pub fn write_probe<B: Backend>(
     }
     let [h, w] = env.frame_size();
     let frames = env.observe().frames.to_vec();
-    let (mean, _) = policy.forward(norm.frames_tensor::<B>(&frames, [h, w], device));
-    let mean: Vec<f32> = mean.into_data().to_vec().expect("f32 means");
-    let log_std: Vec<f32> = policy
-        .log_std
-        .val()
-        .into_data()
-        .to_vec()
-        .expect("f32 log-std");
+    let mut mean = Vec::new();
+    ensemble_mean(members, &frames, [h, w], device, &mut mean);
+    let policies: Vec<_> = members.iter().map(|(p, _)| *p).collect();
+    let log_std: Vec<f32> = match policies.as_slice() {
+        // One policy's own log-std, bit for bit (the file's initializer).
+        [one] => one.log_std.val().into_data().to_vec().expect("f32 log-std"),
+        _ => ensemble_std(&policies).iter().map(|s| s.ln()).collect(),
+    };
 
     let failed = |reason: String| ProbeError::Write {
         path: path.to_path_buf(),

@@ -24,6 +24,10 @@ pub struct ExportArgs {
     /// Seed of the --untrained network's weights.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Further checkpoints (repeatable) exported with --checkpoint as one ensemble, which
+    /// acts as `eval --checkpoint C --with C2` does: the average of the members' means.
+    #[arg(long = "with", value_name = "CHECKPOINT", requires = "checkpoint")]
+    with: Vec<PathBuf>,
     /// The ONNX file.
     #[arg(long, default_value = "agent.onnx")]
     out: PathBuf,
@@ -64,17 +68,43 @@ pub fn run<B: AutodiffBackend>(args: &ExportArgs) -> Result<()> {
         }
         (None, None) => unreachable!("clap requires --checkpoint or --untrained"),
     };
-    let model = onnx::export(
-        &policy,
-        &config,
-        &norm,
-        &[("forage.source", source.clone())],
-    );
+    let mut others = Vec::with_capacity(args.with.len());
+    let mut sources = vec![source];
+    for given in &args.with {
+        let path = checkpoint::resolve(given)?;
+        let (other, meta) = checkpoint::load_policy::<B>(&path, &device)?;
+        let (mine, theirs) = (
+            (config.height, config.width, config.action_dims),
+            (meta.model.height, meta.model.width, meta.model.action_dims),
+        );
+        anyhow::ensure!(
+            mine == theirs,
+            "--with {}: frames {}×{} and {} actions, expected those of --checkpoint ({}×{}, {})",
+            path.display(),
+            theirs.1,
+            theirs.0,
+            theirs.2,
+            mine.1,
+            mine.0,
+            mine.2
+        );
+        sources.push(format!("{} at step {}", path.display(), meta.step));
+        others.push((other, meta.model, meta.norm));
+    }
+    let source = sources.join(" + ");
+    let members: Vec<_> = std::iter::once((&policy, &config, &norm))
+        .chain(others.iter().map(|(p, c, n)| (p, c, n)))
+        .collect();
+    let model = onnx::export_ensemble(&members, &[("forage.source", source.clone())]);
     onnx::write(&model, &args.out)?;
     println!(
         "{}: {} ({source}), actions {}, opset {}",
         args.out.display(),
-        config.kind.name(),
+        members
+            .iter()
+            .map(|(_, c, _)| c.kind.name())
+            .collect::<Vec<_>>()
+            .join(" + "),
         onnx::ACTION_TRANSFORM,
         onnx::OPSET
     );
@@ -87,10 +117,10 @@ pub fn run<B: AutodiffBackend>(args: &ExportArgs) -> Result<()> {
             renderer: args.renderer,
             ..RenderConfig::default()
         };
+        let members: Vec<_> = members.iter().map(|(p, _, n)| (*p, *n)).collect();
         onnx::write_probe(
             probe,
-            &policy,
-            &norm,
+            &members,
             args.probe_frames,
             args.probe_seed,
             render,
