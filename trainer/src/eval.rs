@@ -542,6 +542,15 @@ pub fn ensemble_std<B: Backend>(policies: &[&Policy<B>]) -> Vec<f32> {
     }
 }
 
+/// The log of [`ensemble_std`]: one policy's own log-std, bit for bit (what an export
+/// writes for it), several members' the log of their deviations' average.
+pub fn ensemble_log_std<B: Backend>(policies: &[&Policy<B>]) -> Vec<f32> {
+    match policies {
+        [one] => one.log_std.val().into_data().to_vec().expect("f32 log-std"),
+        _ => ensemble_std(policies).iter().map(|s| s.ln()).collect(),
+    }
+}
+
 /// Runs `policy` (with its frozen statistics `norm`) as `config` says.
 pub fn evaluate<B: Backend>(
     policy: &Policy<B>,
@@ -757,13 +766,9 @@ mod tests {
         );
     }
 
-    #[test]
-    fn a_stress_changes_what_the_policy_sees_and_repeats_for_a_seed() {
-        // Mean actions, so only the frames the policy is given can move them; an untrained
-        // policy's episodes all time out alike, so its actions are compared, not its table.
-        let device = Default::default();
-        let policy = PolicyConfig::new(ModelKind::Simple).init::<NdArray>(&device);
-        let norm = ObsNorm::new(false);
+    /// Mean actions on three normal arenas, and those arenas: one decision's actions depend
+    /// on the frames and the policy alone.
+    fn three_arenas_mean_actions() -> (EvalConfig, InProcessEnv) {
         let mut config = quick(4, vec![Condition::Normal]);
         config.arenas_per_condition = 3;
         config.actions = ActionMode::Mean;
@@ -776,6 +781,17 @@ mod tests {
             RenderConfig::default(),
         )
         .unwrap();
+        (config, env)
+    }
+
+    #[test]
+    fn a_stress_changes_what_the_policy_sees_and_repeats_for_a_seed() {
+        // Mean actions, so only the frames the policy is given can move them; an untrained
+        // policy's episodes all time out alike, so its actions are compared, not its table.
+        let device = Default::default();
+        let policy = PolicyConfig::new(ModelKind::Simple).init::<NdArray>(&device);
+        let norm = ObsNorm::new(false);
+        let (mut config, env) = three_arenas_mean_actions();
         let rendered = env.observe().frames.to_vec();
         let act = |config: &EvalConfig| {
             let mut actions = vec![[0.0f32; 3]; 3];
@@ -809,18 +825,7 @@ mod tests {
             .with_seed(1)
             .init::<NdArray>(&device);
         let norm = ObsNorm::new(false);
-        let mut config = quick(4, vec![Condition::Normal]);
-        config.arenas_per_condition = 3;
-        config.actions = ActionMode::Mean;
-        let env = InProcessEnv::new(
-            BatchConfig {
-                num_arenas: 3,
-                seed: 4,
-                ..BatchConfig::default()
-            },
-            RenderConfig::default(),
-        )
-        .unwrap();
+        let (config, env) = three_arenas_mean_actions();
         let act = |members: &[Member<'_, NdArray>]| {
             let mut actions = vec![[0.0f32; 3]; 3];
             PolicyActor::new(members, &config, &device)

@@ -168,7 +168,6 @@ pub fn export_ensemble<B: Backend>(
     members: &[(&Policy<B>, &PolicyConfig, &ObsNorm)],
     metadata: &[(&str, String)],
 ) -> ModelProto {
-    let (first, _, _) = members[0];
     let config = members[0].1;
     let mut g = Graph::default();
     let root = Scope::root();
@@ -188,30 +187,20 @@ pub fn export_ensemble<B: Backend>(
     }
     g.prefix = String::new();
     let ensemble = root.child("ensemble");
-    let mean = match means.as_slice() {
-        [one] => one.clone(),
-        [first_mean, rest @ ..] => {
-            let sum = rest.iter().fold(first_mean.clone(), |sum, m| {
-                g.op(&ensemble, "Add", &[&sum, m], vec![])
-            });
-            let share = g.constant(ensemble.param("share"), &[1], &[1.0 / members.len() as f32]);
-            g.op(&ensemble, "Mul", &[&sum, &share], vec![])
-        }
-        [] => panic!("an ensemble of no policies"),
+    let sum = means[1..].iter().fold(means[0].clone(), |sum, m| {
+        g.op(&ensemble, "Add", &[&sum, m], vec![])
+    });
+    let mean = if means.len() == 1 {
+        sum
+    } else {
+        let share = g.constant(ensemble.param("share"), &[1], &[1.0 / means.len() as f32]);
+        g.op(&ensemble, "Mul", &[&sum, &share], vec![])
     }; // [batch, 3]
     let dist = root.child("action_model").child("_continuous_distribution");
     let dims = config.action_dims;
-    let log_sigma = if members.len() == 1 {
-        let log_std = first.log_std.val().reshape([1, dims]);
-        g.weight(&dist, "log_sigma", log_std)
-    } else {
-        let policies: Vec<_> = members.iter().map(|(p, _, _)| *p).collect();
-        let log_std: Vec<f32> = crate::eval::ensemble_std(&policies)
-            .iter()
-            .map(|s| s.ln())
-            .collect();
-        g.constant(dist.param("log_sigma"), &[1, dims], &log_std)
-    };
+    let policies: Vec<_> = members.iter().map(|(p, _, _)| *p).collect();
+    let log_std = crate::eval::ensemble_log_std(&policies);
+    let log_sigma = g.constant(dist.param("log_sigma"), &[1, dims], &log_std);
     // ML-Agents broadcasts the log-std to the batch as mu · 0 + log_sigma.
     let zero = g.constant(dist.param("zero"), &[1], &[0.0]);
     let zeros = g.op(&dist, "Mul", &[&mean, &zero], vec![]);

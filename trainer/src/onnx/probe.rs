@@ -12,7 +12,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
 use crate::env::{EnvError, InProcessEnv, VecEnv};
-use crate::eval::{ensemble_mean, ensemble_std, Member};
+use crate::eval::{ensemble_log_std, ensemble_mean, Member};
 
 /// Decisions of random walking before the probe's frames are taken (so they show the arena
 /// from many places, not only the start).
@@ -69,11 +69,7 @@ pub fn write_probe<B: Backend>(
     let mut mean = Vec::new();
     ensemble_mean(members, &frames, [h, w], device, &mut mean);
     let policies: Vec<_> = members.iter().map(|(p, _)| *p).collect();
-    let log_std: Vec<f32> = match policies.as_slice() {
-        // One policy's own log-std, bit for bit (the file's initializer).
-        [one] => one.log_std.val().into_data().to_vec().expect("f32 log-std"),
-        _ => ensemble_std(&policies).iter().map(|s| s.ln()).collect(),
-    };
+    let log_std = ensemble_log_std(&policies);
 
     let failed = |reason: String| ProbeError::Write {
         path: path.to_path_buf(),
