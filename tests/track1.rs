@@ -3,7 +3,9 @@
 //! phase's learning rate fall to near 0 at its deadline, passes the recipe's normalisation
 //! and GLU start to the phases and writes the report, which `track1-summary` reads back and
 //! whose checkpoints `average` averages; a budget of decisions gives the same run twice, bit
-//! for bit; bad recipes and budgets are refused by name.
+//! for bit; two members train one after another, the second the one-member run of the next
+//! seed bit for bit, and the protocols choose among their ensembles; bad recipes and budgets
+//! are refused by name.
 
 mod common;
 
@@ -75,6 +77,21 @@ fn assert_phase_1_alone(out: &Path, why: &str) -> (serde_json::Value, String) {
         "{text}"
     );
     (report, text)
+}
+
+/// `forage-train track1-summary OUT`'s table; the command must succeed.
+fn track1_summary(out: &Path) -> String {
+    let summary = Command::new(binary("forage-train"))
+        .arg("track1-summary")
+        .arg(out)
+        .output()
+        .expect("forage-train runs");
+    assert!(
+        summary.status.success(),
+        "{}",
+        String::from_utf8_lossy(&summary.stderr)
+    );
+    String::from_utf8_lossy(&summary.stdout).into_owned()
 }
 
 /// A run folder's report.json.
@@ -196,17 +213,7 @@ fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
     }
 
     // track1-summary reads the real report.json back and re-chooses as the run chose.
-    let summary = Command::new(binary("forage-train"))
-        .arg("track1-summary")
-        .arg(&out)
-        .output()
-        .expect("forage-train runs");
-    let text = String::from_utf8_lossy(&summary.stdout);
-    assert!(
-        summary.status.success(),
-        "{}",
-        String::from_utf8_lossy(&summary.stderr)
-    );
+    let text = track1_summary(&out);
     assert!(text.contains("Score over 1 runs"), "{text}");
     assert!(!text.contains("under an older rule"), "{text}");
 
@@ -447,4 +454,122 @@ fn a_one_phase_recipe_trains_and_reports_phase_1_alone() {
     assert_eq!(phases[0]["ppo"]["impulse_noise"], 0.12, "{phases:#?}");
     assert_eq!(phases[0]["ppo"]["gain_jitter"], 0.7, "{phases:#?}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn two_members_train_one_after_another_and_the_protocols_choose_among_their_ensembles() {
+    let members = "phase1: one.yaml\narenas: 4\ncheckpoints_per_phase: 2\neval_episodes: 2\n\
+                   eval_arenas_per_condition: 1\nphase1_share: 0.8\nphase2_share: 0\n";
+    let dir = recipe_folder("members", &format!("{members}members: 2\n"));
+    let output = track1_run(&dir, "out", &["--decisions", "1600"]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    let out = dir.join("out");
+    let report = read_report(&out);
+
+    // Phase 1 twice, member 2 with the next seed, each with half the decisions (800, to the
+    // end of the update that reaches them: rollouts of 64).
+    let phases = report["phases"].as_array().unwrap();
+    let who: Vec<_> = phases
+        .iter()
+        .map(|p| {
+            (
+                p["phase"].as_u64().unwrap(),
+                p["member"].as_u64().unwrap(),
+                p["seed"].as_u64().unwrap(),
+                p["decisions"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(who, [(1, 1, 5, 832), (1, 2, 6, 832)], "{phases:#?}");
+
+    // Each member's checkpoints alone; the candidates are each position's ensemble.
+    let alone = report["member_checkpoints"].as_array().unwrap();
+    assert_eq!(alone.len(), 2);
+    let candidates = report["checkpoints"].as_array().unwrap();
+    assert_eq!(candidates.len(), 2, "two positions");
+    for (i, ensemble) in candidates.iter().enumerate() {
+        let (first, second) = (&alone[0][i], &alone[1][i]);
+        assert_eq!(ensemble["path"], first["path"]);
+        assert_eq!(ensemble["with"], serde_json::json!([second["path"]]));
+        assert!(
+            second["path"].as_str().unwrap().contains("phase1-member2"),
+            "{second:#}"
+        );
+        assert_ne!(
+            ensemble["report"], first["report"],
+            "position {i}: the ensemble acts as its first member alone"
+        );
+        assert_ne!(
+            ensemble["report"], second["report"],
+            "position {i}: the ensemble acts as its second member alone"
+        );
+    }
+
+    // Member 2 is the one-member run of seed 6, bit for bit: its weights and its scores.
+    let single_dir = recipe_folder("member-alone", &format!("{members}members: 1\n"));
+    let single = Command::new(binary("forage-train"))
+        .args(["track1", "--decisions", "800", "--seed", "6", "--quiet"])
+        .arg("--recipe")
+        .arg(single_dir.join("recipe.yaml"))
+        .arg("--out")
+        .arg(single_dir.join("out"))
+        .output()
+        .expect("forage-train runs");
+    assert!(
+        single.status.success(),
+        "{}",
+        String::from_utf8_lossy(&single.stderr)
+    );
+    let single_report = read_report(&single_dir.join("out"));
+    assert!(single_report.get("member_checkpoints").is_none());
+    let scores = |rows: &serde_json::Value| {
+        rows.as_array()
+            .unwrap()
+            .iter()
+            .map(|r| (r["step"].clone(), r["report"].clone()))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(scores(&alone[1]), scores(&single_report["checkpoints"]));
+    let states = |folder: &Path| {
+        forage_train::checkpoint::list(folder)
+            .iter()
+            .map(|f| checkpoint_state(f))
+            .collect::<Vec<_>>()
+    };
+    assert!(
+        states(&out.join("phase1-member2")) == states(&single_dir.join("out").join("phase1")),
+        "member 2's checkpoints differ from seed 6's run"
+    );
+
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for needle in [
+        "## Every ensemble: the i-th checkpoint of each of the 2 members",
+        "## Each member alone",
+        "the ensemble of 2 members at phase 1 step",
+        " --with ",
+        "Members: 2 runs of phase 1",
+        "| 1 (member 2, seed 6) |",
+        "phase1-member2/curves.png",
+    ] {
+        assert!(md.contains(needle), "report.md lacks {needle:?}:\n{md}");
+    }
+    assert!(out.join("phase1-member2").join("curves.png").exists());
+
+    // track1-summary reads it back and names the ensembles.
+    let text = track1_summary(&out);
+    assert!(text.contains("ensemble of 2, phase 1 step"), "{text}");
+
+    // Two members with a phase 2 are refused by name.
+    let both = recipe_folder("members-phase2", &format!("{SMALL}members: 2\n"));
+    let refused = track1(&both, "1");
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(
+        stderr.contains("members: 2 with phase2_share 0.3"),
+        "{stderr}"
+    );
+    for dir in [dir, single_dir, both] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
 }

@@ -20,7 +20,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::{self, CheckpointError};
 use crate::env::{EnvError, InProcessEnv, VecEnv};
-use crate::eval::{evaluate, ActionMode, EvalConfig, EvalError, EvalReport, StaticName};
+use crate::eval::{
+    evaluate_ensemble, ActionMode, EvalConfig, EvalError, EvalReport, Member, StaticName,
+};
 use crate::mlagents::{self, ConfigError, TrainerSettings};
 use crate::model::{GluStart, ModelKind, NormScope, PolicyConfig};
 use crate::ppo::PpoConfig;
@@ -82,6 +84,15 @@ pub struct Recipe {
     /// 10% while the pair stayed at 100%). 0 takes the earliest of the best. Default 0.01
     /// (2 episodes in 200).
     pub pair_tolerance: f64,
+    /// Independent phase-1 runs, trained one after another: member k (from 1) takes seed
+    /// S + k − 1 for its weights, its sampling and its arenas, so it is the one-member run
+    /// of `--seed S+k-1`. Their checkpoints at the same position (the i-th of each) act as
+    /// one agent, the average of their means (`eval --with`, `export --with`), and the
+    /// protocols choose among those ensembles; each member's own checkpoints are reported
+    /// beside them. Each member gets `1 / members` of phase 1's time (`phase1_share`) or of
+    /// a `--decisions` budget. Above 1 only with `phase2_share: 0`. Default 1 (README: two
+    /// members of seeds 3-7 raised (a) from 0.821 to 0.877 over ten pairs).
+    pub members: u32,
 }
 
 impl Default for Recipe {
@@ -101,6 +112,7 @@ impl Default for Recipe {
             eval_seed: 1_000_000,
             glu_start: GluStart::NearIdentity,
             pair_tolerance: 0.01,
+            members: 1,
         }
     }
 }
@@ -227,6 +239,16 @@ impl Recipe {
                 self.phase1_share, self.phase2_share
             ));
         }
+        if self.members == 0 {
+            return Err("members: 0 is invalid: expected at least 1 run of phase 1".into());
+        }
+        if self.members > 1 && self.phase2_share > 0.0 {
+            return Err(format!(
+                "members: {} with phase2_share {}: an ensemble of phase-1 runs has no phase 2 \
+                 (which member would it start from?): expected members: 1 or phase2_share: 0",
+                self.members, self.phase2_share
+            ));
+        }
         for phase in [1, 2] {
             if self.cap(phase) == Some(0) {
                 return Err(format!(
@@ -272,9 +294,11 @@ impl Recipe {
         [self.eval_seed, self.eval_seed.saturating_add(arenas)]
     }
 
-    /// The training arenas' seeds for `seed`, `[first, end)` (saturating at u64::MAX).
+    /// The training arenas' seeds for `seed`, every member's, `[first, end)` (saturating at
+    /// u64::MAX).
     fn train_seeds(&self, seed: u64) -> [u64; 2] {
-        [seed, seed.saturating_add(self.arenas as u64)]
+        let last_member = seed.saturating_add(u64::from(self.members) - 1);
+        [seed, last_member.saturating_add(self.arenas as u64)]
     }
 }
 
@@ -326,14 +350,37 @@ impl Protocol {
 pub struct Evaluated {
     /// 1 or 2.
     pub phase: u8,
-    /// The file.
+    /// The file (an ensemble's first member's).
     pub path: PathBuf,
-    /// Its decisions within its phase.
+    /// The other members' checkpoints at the same position, where this row is an ensemble
+    /// of several (`eval --checkpoint PATH --with ...`); empty for one checkpoint.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub with: Vec<PathBuf>,
+    /// Its decisions within its phase (an ensemble's first member's).
     pub step: u64,
-    /// Minutes from the recipe's start to the checkpoint's writing.
+    /// Minutes from the recipe's start to the checkpoint's writing (an ensemble's: to its
+    /// last member's).
     pub minutes: f64,
     /// Its Track 1 evaluation (calibrated look, sampled actions).
     pub report: EvalReport,
+}
+
+impl Evaluated {
+    /// Its checkpoints: `path`, then `with`.
+    pub fn files(&self) -> Vec<&Path> {
+        std::iter::once(self.path.as_path())
+            .chain(self.with.iter().map(PathBuf::as_path))
+            .collect()
+    }
+
+    /// How `forage-train eval` and `export` name it: `--checkpoint PATH [--with P2]...`.
+    pub fn flags(&self) -> String {
+        let mut flags = format!("--checkpoint {}", self.path.display());
+        for other in &self.with {
+            flags += &format!(" --with {}", other.display());
+        }
+        flags
+    }
 }
 
 /// The index of the checkpoint `protocol` chooses among `rows` (in time order);
@@ -454,10 +501,12 @@ fn budget_read<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Budget, D::Erro
     })
 }
 
-/// Each phase's decisions under a budget of `total` training decisions: phase 1 gets
+/// Each phase's decisions (each member's, where the recipe has several) under a budget of
+/// `total` training decisions: the members share them equally; phase 1 gets
 /// `phase1_share / (phase1_share + phase2_share)` of them, phase 2 the rest (none in a
 /// one-phase recipe), each at most its cap (`phase1_decisions`, `phase2_decisions`).
 pub fn phase_decisions(total: u64, recipe: &Recipe) -> [u64; 2] {
+    let total = (total / u64::from(recipe.members.max(1))).max(1);
     let whole = recipe.phase1_share + recipe.phase2_share;
     let first = ((total as f64 * recipe.phase1_share / whole).round() as u64).clamp(1, total);
     let capped = |n: u64, phase: u8| recipe.cap(phase).map_or(n, |cap| n.min(cap));
@@ -486,6 +535,14 @@ pub struct Track1Options {
 pub struct PhaseRun {
     /// 1 or 2.
     pub phase: u8,
+    /// Which of the recipe's members it trained (from 1; reports before members say
+    /// nothing: 1).
+    #[serde(default = "first_member")]
+    pub member: u32,
+    /// Its seed: the run's `--seed` + member − 1 (reports before members say nothing: the
+    /// run's).
+    #[serde(default)]
+    pub seed: Option<u64>,
     /// The network.
     #[serde(deserialize_with = "model_name")]
     pub model: StaticName,
@@ -505,6 +562,27 @@ pub struct PhaseRun {
     /// written before the phases had a cap say nothing).
     #[serde(default)]
     pub ended: Option<RunEnd>,
+}
+
+fn first_member() -> u32 {
+    1
+}
+
+/// How the log and the report name a phase's run: `phase 1`, or `phase 1 member 2` in a
+/// recipe of several members.
+fn stage_name(phase: u8, member: u32, members: u32) -> String {
+    match members {
+        1 => format!("phase {phase}"),
+        _ => format!("phase {phase} member {member}"),
+    }
+}
+
+/// The folder a phase's run (of one member) writes: `phase1`, `phase2`, `phase1-member2`...
+pub fn phase_folder(phase: u8, member: u32) -> String {
+    match member {
+        1 => format!("phase{phase}"),
+        _ => format!("phase{phase}-member{member}"),
+    }
 }
 
 /// A model's name read back (a saved report's) as [`ModelKind::name`] spells it.
@@ -531,8 +609,14 @@ pub struct Track1Report {
     pub phases: Vec<PhaseRun>,
     /// Why phase 2 did not run, if it did not.
     pub phase2_skipped: Option<String>,
-    /// Every checkpoint's evaluation, in time order.
+    /// Every candidate's evaluation, in time order: each checkpoint's, or where the recipe
+    /// has several members each position's ensemble (the i-th checkpoint of every member).
+    /// The protocols choose among these.
     pub checkpoints: Vec<Evaluated>,
+    /// Where the recipe has several members, each member's checkpoints evaluated alone
+    /// (`member_checkpoints[k]` is member k + 1's); empty otherwise.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub member_checkpoints: Vec<Vec<Evaluated>>,
     /// Seconds one evaluation took, on average.
     pub eval_seconds: f64,
     /// Protocol (a)'s choice: index into `checkpoints`, and its evaluation under the harsh
@@ -577,18 +661,27 @@ fn eval_config(recipe: &Recipe, profile: PerturbationProfile) -> EvalConfig {
     }
 }
 
-fn evaluate_file<B: AutodiffBackend>(
-    path: &Path,
+/// Evaluates one checkpoint, or several as one ensemble (`eval --with`); returns the
+/// first's step.
+fn evaluate_files<B: AutodiffBackend>(
+    paths: &[&Path],
     config: &EvalConfig,
     device: &B::Device,
 ) -> Result<(u64, EvalReport), Track1Error> {
-    let (policy, meta) = checkpoint::load_policy::<B>(path, device)?;
+    let loaded = paths
+        .iter()
+        .map(|path| checkpoint::load_policy::<B>(path, device))
+        .collect::<Result<Vec<_>, _>>()?;
+    let members: Vec<Member<'_, B::InnerBackend>> = loaded
+        .iter()
+        .map(|(policy, meta)| (policy, &meta.norm))
+        .collect();
     let report =
-        evaluate(&policy, &meta.norm, config, device).map_err(|source| Track1Error::Eval {
-            path: path.to_path_buf(),
+        evaluate_ensemble(&members, config, device).map_err(|source| Track1Error::Eval {
+            path: paths.first().map_or_else(PathBuf::new, |p| p.to_path_buf()),
             source,
         })?;
-    Ok((meta.step, report))
+    Ok((loaded.first().map_or(0, |(_, meta)| meta.step), report))
 }
 
 /// Minutes from `start` to the file's last change.
@@ -598,6 +691,18 @@ fn minutes_since(start: SystemTime, path: &Path) -> f64 {
         .ok()
         .and_then(|t| t.duration_since(start).ok())
         .map_or(f64::NAN, |d| d.as_secs_f64() / 60.0)
+}
+
+/// The training runs in order, as (phase, member): phase 1 of every member, or phase 1
+/// then phase 2 of the one member.
+fn stages(recipe: &Recipe) -> Vec<(u8, u32)> {
+    if recipe.members > 1 {
+        (1..=recipe.members).map(|member| (1, member)).collect()
+    } else if recipe.phase2_share > 0.0 {
+        vec![(1, 1), (2, 1)]
+    } else {
+        vec![(1, 1)]
+    }
 }
 
 /// Runs the recipe and writes its report; returns what the report says.
@@ -634,54 +739,53 @@ pub fn run<B: AutodiffBackend>(
         move |source| Track1Error::Io { path, source }
     };
     std::fs::create_dir_all(&options.out).map_err(io(&options.out))?;
-    for phase in ["phase1", "phase2"] {
-        let folder = options.out.join(phase);
+    let stages = stages(recipe);
+    for &(phase, member) in &stages {
+        let folder = options.out.join(phase_folder(phase, member));
         if !checkpoint::list(&folder).is_empty() {
             return Err(Track1Error::NotEmpty(folder));
         }
     }
 
-    let mut env: Box<dyn VecEnv> = Box::new(InProcessEnv::new(
-        BatchConfig {
-            num_arenas: recipe.arenas,
-            seed: options.seed,
-            conditions: ConditionSchedule::parse(&recipe.conditions)
-                .expect("checked with the recipe"),
-            curriculum: CurriculumMode::default(),
-            ..BatchConfig::default()
-        },
-        RenderConfig::default(),
-    )?);
-    let frame = env.frame_size();
     let calibrated = eval_config(recipe, PerturbationProfile::Calibrated);
-    let mut rows: Vec<Evaluated> = Vec::new();
+    let members = recipe.members as usize;
+    // Each member's checkpoints evaluated alone, in time order.
+    let mut member_rows: Vec<Vec<Evaluated>> = vec![Vec::new(); members];
     let mut runs: Vec<PhaseRun> = Vec::new();
     let mut eval_seconds_total = 0.0;
+    let mut evaluations = 0usize;
     let mut phase2_skipped = (phases.len() == 1).then(|| ONE_PHASE.to_string());
+    // The arenas of the member training now: phase 2 goes on in phase 1's arenas (their
+    // curricula where phase 1 left them), a new member starts its own.
+    let mut env: Option<(u32, Box<dyn VecEnv>)> = None;
 
-    for (index, (settings, model)) in phases.iter().enumerate() {
-        let phase = index as u8 + 1;
+    for &(phase, member) in &stages {
+        let (settings, model) = &phases[usize::from(phase) - 1];
+        let seed = options.seed.saturating_add(u64::from(member) - 1);
         let phase_start = Instant::now();
         let cap = recipe.cap(phase);
         // Either a time to train for or a count of decisions.
         let (train_time, decisions) = match (options.budget, deadline) {
-            (Budget::Decisions(total), _) => match phase_decisions(total, recipe)[index] {
-                // Phase 1 always gets one; a tiny budget can leave phase 2 none.
-                0 => {
-                    phase2_skipped = Some(format!(
-                        "--decisions {total} leaves it none of them (phase 1 takes at least one)"
-                    ));
-                    break;
+            (Budget::Decisions(total), _) => {
+                match phase_decisions(total, recipe)[usize::from(phase) - 1] {
+                    // Phase 1 always gets one; a tiny budget can leave phase 2 none.
+                    0 => {
+                        phase2_skipped = Some(format!(
+                            "--decisions {total} leaves it none of them (phase 1 takes at \
+                             least one)"
+                        ));
+                        break;
+                    }
+                    decisions => (None, Some(decisions)),
                 }
-                decisions => (None, Some(decisions)),
-            },
+            }
             (Budget::Minutes(_), Some(deadline)) => {
                 let budget = deadline.saturating_duration_since(started);
                 if phase == 1 {
-                    (Some(budget.mul_f64(recipe.phase1_share)), None)
+                    let share = recipe.phase1_share / f64::from(recipe.members);
+                    (Some(budget.mul_f64(share)), None)
                 } else {
-                    let evaluations = rows.len().max(1) as f64;
-                    let per_eval = eval_seconds_total / evaluations;
+                    let per_eval = eval_seconds_total / evaluations.max(1) as f64;
                     // Phase 2's own checkpoints and the two harsh-look evaluations come
                     // after it.
                     match phase2_time(
@@ -703,9 +807,10 @@ pub fn run<B: AutodiffBackend>(
         let init_from = match phase {
             1 => None,
             _ => {
-                let chosen = choose(&rows, Protocol::TrainingPair, recipe.pair_tolerance)
+                let phase1 = &member_rows[0];
+                let chosen = choose(phase1, Protocol::TrainingPair, recipe.pair_tolerance)
                     .ok_or_else(|| Track1Error::Phase1("phase 1 wrote no checkpoint".into()))?;
-                Some(rows[chosen].path.clone())
+                Some(phase1[chosen].path.clone())
             }
         };
         let mut ppo = settings.apply(PpoConfig::new());
@@ -717,12 +822,27 @@ pub fn run<B: AutodiffBackend>(
         } else {
             &recipe.phase2
         });
+        if env.as_ref().is_none_or(|(of, _)| *of != member) {
+            let arenas: Box<dyn VecEnv> = Box::new(InProcessEnv::new(
+                BatchConfig {
+                    num_arenas: recipe.arenas,
+                    seed,
+                    conditions: ConditionSchedule::parse(&recipe.conditions)
+                        .expect("checked with the recipe"),
+                    curriculum: CurriculumMode::default(),
+                    ..BatchConfig::default()
+                },
+                RenderConfig::default(),
+            )?);
+            env = Some((member, arenas));
+        }
+        let (_, env) = env.as_mut().expect("built above");
         let mut trainer = Trainer::<B>::new(
             PolicyConfig::new(*model).with_hidden(settings.hidden_units.unwrap_or(256)),
             ppo.clone(),
             recipe.arenas,
-            frame,
-            options.seed,
+            env.frame_size(),
+            seed,
             device,
         )
         .and_then(|t| t.with_norm_scope(settings.obs_norm.unwrap_or_default()))
@@ -739,9 +859,10 @@ pub fn run<B: AutodiffBackend>(
                 taken.join(", ")
             );
         }
-        let out = options.out.join(format!("phase{phase}"));
+        let out = options.out.join(phase_folder(phase, member));
+        let name = stage_name(phase, member, recipe.members);
         eprintln!(
-            "track1: phase {phase}: {} on {} arenas ({}) for {}, run folder {}",
+            "track1: {name}: {} on {} arenas ({}, seed {seed}) for {}, run folder {}",
             model.name(),
             recipe.arenas,
             recipe.conditions,
@@ -761,18 +882,20 @@ pub fn run<B: AutodiffBackend>(
             deadline: train_time.map(|time| Instant::now() + time),
             decision_cap: cap,
             quiet: options.quiet,
-            label: format!("track1 phase {phase}"),
+            label: format!("track1 {name}"),
             ..RunOptions::new(&out)
         };
-        let ended = session::run(&mut trainer, &mut env, &run_options)?;
+        let ended = session::run(&mut trainer, env, &run_options)?;
         if ended == RunEnd::Stopped {
             return Err(Track1Error::Phase1(format!(
-                "phase {phase} was stopped by a signal at step {}",
+                "{name} was stopped by a signal at step {}",
                 trainer.step
             )));
         }
         runs.push(PhaseRun {
             phase,
+            member,
+            seed: Some(seed),
             model: model.name(),
             obs_norm: trainer.norm.scope,
             ppo,
@@ -783,31 +906,69 @@ pub fn run<B: AutodiffBackend>(
         });
         for path in checkpoint::list(&out) {
             let eval_start = Instant::now();
-            let (step, report) = evaluate_file::<B>(&path, &calibrated, device)?;
+            let (step, report) = evaluate_files::<B>(&[&path], &calibrated, device)?;
             eval_seconds_total += eval_start.elapsed().as_secs_f64();
+            evaluations += 1;
             eprintln!(
-                "track1: phase {phase} step {step}: {} ({:.0} s)",
+                "track1: {name} step {step}: {} ({:.0} s)",
                 report.track1_line(),
                 eval_start.elapsed().as_secs_f64()
             );
-            rows.push(Evaluated {
+            member_rows[member as usize - 1].push(Evaluated {
                 phase,
                 minutes: minutes_since(start_time, &path),
                 path,
+                with: Vec::new(),
                 step,
                 report,
             });
         }
     }
 
+    // The candidates: one member's checkpoints, or each position's ensemble.
+    let (rows, member_checkpoints) = if members == 1 {
+        (member_rows.pop().expect("one member"), Vec::new())
+    } else {
+        let positions = member_rows.iter().map(Vec::len).min().unwrap_or(0);
+        let mut ensembles = Vec::with_capacity(positions);
+        for i in 0..positions {
+            let at: Vec<&Evaluated> = member_rows.iter().map(|rows| &rows[i]).collect();
+            let files: Vec<&Path> = at.iter().map(|row| row.path.as_path()).collect();
+            let eval_start = Instant::now();
+            let (step, report) = evaluate_files::<B>(&files, &calibrated, device)?;
+            eval_seconds_total += eval_start.elapsed().as_secs_f64();
+            evaluations += 1;
+            eprintln!(
+                "track1: ensemble of {members} at checkpoint {} of {positions} (step {step}): \
+                 {} ({:.0} s)",
+                i + 1,
+                report.track1_line(),
+                eval_start.elapsed().as_secs_f64()
+            );
+            ensembles.push(Evaluated {
+                phase: 1,
+                path: at[0].path.clone(),
+                with: at[1..].iter().map(|row| row.path.clone()).collect(),
+                step,
+                minutes: at.iter().map(|row| row.minutes).fold(f64::NAN, f64::max),
+                report,
+            });
+        }
+        (ensembles, member_rows)
+    };
+    if rows.is_empty() {
+        return Err(Track1Error::Phase1(
+            "phase 1 wrote no checkpoint to evaluate".into(),
+        ));
+    }
+
     let harsh = eval_config(recipe, PerturbationProfile::Harsh);
     let mut chosen: Vec<(usize, EvalReport)> = Vec::new();
     for protocol in [Protocol::TrainingPair, Protocol::Leaderboard] {
-        let index =
-            choose(&rows, protocol, recipe.pair_tolerance).expect("phase 1 wrote a checkpoint");
+        let index = choose(&rows, protocol, recipe.pair_tolerance).expect("rows are not empty");
         let harsh_report = match chosen.iter().find(|(i, _)| *i == index) {
             Some((_, same)) => same.clone(),
-            None => evaluate_file::<B>(&rows[index].path, &harsh, device)?.1,
+            None => evaluate_files::<B>(&rows[index].files(), &harsh, device)?.1,
         };
         chosen.push((index, harsh_report));
     }
@@ -821,24 +982,23 @@ pub fn run<B: AutodiffBackend>(
         cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
         phases: runs,
         phase2_skipped,
-        eval_seconds: eval_seconds_total / rows.len().max(1) as f64,
+        eval_seconds: eval_seconds_total / evaluations.max(1) as f64,
         checkpoints: rows,
+        member_checkpoints,
         chosen_training_pair,
         chosen_leaderboard,
     };
     for phase in &report.phases {
-        let folder = options.out.join(format!("phase{}", phase.phase));
-        let title = format!(
-            "forage-train track1: phase {} ({})",
-            phase.phase, phase.model
-        );
+        let folder = options.out.join(phase_folder(phase.phase, phase.member));
+        let name = stage_name(phase.phase, phase.member, recipe.members);
+        let title = format!("forage-train track1: {name} ({})", phase.model);
         if let Err(e) = crate::plot::plot(
             &folder.join("progress.csv"),
             &folder.join("curves.png"),
             &title,
             None,
         ) {
-            eprintln!("track1: no curves for phase {}: {e}", phase.phase);
+            eprintln!("track1: no curves for {name}: {e}");
         }
     }
     let json = options.out.join("report.json");
@@ -850,6 +1010,36 @@ pub fn run<B: AutodiffBackend>(
     let md = options.out.join("report.md");
     std::fs::write(&md, report.markdown(&options.recipe_path)).map_err(io(&md))?;
     Ok(report)
+}
+
+/// The Markdown table of evaluated checkpoints, each row led by its `first` column's value
+/// (a phase, a member, a position).
+fn checkpoint_table<'a, K: std::fmt::Display>(
+    first: &str,
+    rows: impl Iterator<Item = (K, &'a Evaluated)>,
+) -> String {
+    let mut s = format!("| {first} | decisions | minute |");
+    for c in Condition::ALL {
+        s += &format!(" {} |", c.name());
+    }
+    s += " ASR | MSR | score | normal + fog |\n| ---: | ---: | ---: |";
+    s += &" ---: |".repeat(Condition::ALL.len() + 4);
+    s += "\n";
+    for (key, row) in rows {
+        s += &format!("| {key} | {} | {:.1} |", row.step, row.minutes);
+        for c in &row.report.conditions {
+            s += &format!(" {} |", pct(c.success_rate));
+        }
+        let t = &row.report.track1;
+        s += &format!(
+            " {} | {} | {:.3} | {} |\n",
+            pct(t.overall_rate),
+            pct(t.min_rate),
+            t.score,
+            row.report.training_rate.map_or("–".into(), pct)
+        );
+    }
+    s
 }
 
 /// A percentage with no decimals.
@@ -889,12 +1079,21 @@ impl Track1Report {
         ] {
             let row = &self.checkpoints[*index];
             s += &format!(
-                "## {}\n\nphase {} step {} ({}), minute {:.1}: **score {:.3}** (ASR {}, MSR {} \
-                 {}); harsh look: score {:.3} (ASR {}, MSR {} {})\n\n",
+                "## {}\n\n{}phase {} step {} ({}), minute {:.1}: **score {:.3}** (ASR {}, MSR {} \
+                 {}); harsh look: score {:.3} (ASR {}, MSR {} {}). As one ONNX file: \
+                 `forage-train export {} --out agent.onnx`.\n\n",
                 protocol.label(),
+                match row.with.len() {
+                    0 => String::new(),
+                    others => format!("the ensemble of {} members at ", others + 1),
+                },
                 row.phase,
                 row.step,
-                row.path.display(),
+                row.files()
+                    .iter()
+                    .map(|f| f.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(" + "),
                 row.minutes,
                 row.report.track1.score,
                 pct(row.report.track1.overall_rate),
@@ -904,6 +1103,7 @@ impl Track1Report {
                 pct(harsh.track1.overall_rate),
                 pct(harsh.track1.min_rate),
                 harsh.track1.worst_condition,
+                row.flags(),
             );
             s += "| condition | held out | episodes | success | mean return | mean length | success, harsh look |\n";
             s += "| --- | --- | ---: | ---: | ---: | ---: | ---: |\n";
@@ -921,25 +1121,23 @@ impl Track1Report {
             }
             s += "\n";
         }
-        s += "## Every checkpoint\n\n| phase | decisions | minute |";
-        for c in Condition::ALL {
-            s += &format!(" {} |", c.name());
-        }
-        s += " ASR | MSR | score | normal + fog |\n| ---: | ---: | ---: |";
-        s += &" ---: |".repeat(Condition::ALL.len() + 4);
-        s += "\n";
-        for row in &self.checkpoints {
-            s += &format!("| {} | {} | {:.1} |", row.phase, row.step, row.minutes);
-            for c in &row.report.conditions {
-                s += &format!(" {} |", pct(c.success_rate));
-            }
-            let t = &row.report.track1;
+        if self.member_checkpoints.is_empty() {
+            s += "## Every checkpoint\n\n";
+            s += &checkpoint_table("phase", self.checkpoints.iter().map(|r| (r.phase, r)));
+        } else {
             s += &format!(
-                " {} | {} | {:.3} | {} |\n",
-                pct(t.overall_rate),
-                pct(t.min_rate),
-                t.score,
-                row.report.training_rate.map_or("–".into(), pct)
+                "## Every ensemble: the i-th checkpoint of each of the {} members, the \
+                 protocols' candidates\n\n",
+                self.member_checkpoints.len()
+            );
+            s += &checkpoint_table("checkpoint", (1..).zip(&self.checkpoints));
+            s += "\n## Each member alone\n\n";
+            s += &checkpoint_table(
+                "member",
+                self.member_checkpoints
+                    .iter()
+                    .zip(1..)
+                    .flat_map(|(rows, member)| rows.iter().map(move |r| (member, r))),
             );
         }
         s += "\n## Phases\n\n| phase | model | frames standardised by | from | minutes | decisions | ended at | decisions/s | learning rate | buffer | batch | epochs | minibatch shards |\n";
@@ -947,7 +1145,10 @@ impl Track1Report {
         for p in &self.phases {
             s += &format!(
                 "| {} | {} | {} | {} | {:.1} | {} | {} | {:.0} | {:e} → 0 ({:?}) | {} | {} | {} | {} |\n",
-                p.phase,
+                match self.recipe.members {
+                    1 => p.phase.to_string(),
+                    _ => format!("{} (member {}, seed {})", p.phase, p.member, p.seed.unwrap_or(self.seed)),
+                },
                 p.model,
                 match p.obs_norm {
                     NormScope::Running => "running statistics",
@@ -981,7 +1182,13 @@ impl Track1Report {
         s += &self
             .phases
             .iter()
-            .map(|p| format!("![phase {0}](phase{0}/curves.png)", p.phase))
+            .map(|p| {
+                format!(
+                    "![{}]({}/curves.png)",
+                    stage_name(p.phase, p.member, self.recipe.members),
+                    phase_folder(p.phase, p.member)
+                )
+            })
             .collect::<Vec<_>>()
             .join(" ");
         s += &format!(
@@ -990,7 +1197,7 @@ impl Track1Report {
              transformations: {}{} Within a phase the learning rate falls linearly to 0 {}. \
              Protocol (a) takes \
              the earliest checkpoint whose normal + fog success is within {:.1} points of the \
-             best; protocol (b) the best score, ties to the higher ASR.{}\n",
+             best; protocol (b) the best score, ties to the higher ASR.{}{}\n",
             recipe_path.display(),
             serde_json::to_string(&self.recipe).expect("serialises"),
             self.recipe.conditions,
@@ -1022,7 +1229,7 @@ impl Track1Report {
                 (Budget::Decisions(_), _) => "at the phase's share of the decisions",
             },
             100.0 * self.recipe.pair_tolerance,
-            if self.phases.len() > 1 {
+            if self.phases.iter().any(|p| p.phase == 2) {
                 format!(
                     " Phase 2 starts from the phase-1 checkpoint chosen by protocol (a), its GLU \
                      block {}.",
@@ -1034,6 +1241,20 @@ impl Track1Report {
                 )
             } else {
                 String::new()
+            },
+            match self.recipe.members {
+                1 => String::new(),
+                n => format!(
+                    " Members: {n} runs of phase 1, one after another, member k with seed {} + \
+                     k − 1 (its weights, its sampling and its arenas: the one-member run of that \
+                     seed), each with 1/{n} of phase 1's budget. The i-th checkpoints of all \
+                     members act as one agent: each sees the frame through its own \
+                     normalisation, the arenas act on the average of their means plus the \
+                     average of their standard deviations times one draw of noise \
+                     (`forage-train eval --with`); the protocols choose among these \
+                     ensembles.",
+                    self.seed
+                ),
             }
         );
         s
@@ -1143,6 +1364,7 @@ mod tests {
         Evaluated {
             phase: 1,
             path: format!("step-{step}.ckpt").into(),
+            with: Vec::new(),
             step,
             minutes: step as f64,
             report: EvalReport {
@@ -1306,6 +1528,58 @@ mod tests {
         recipe.phase2_decisions = None;
         recipe.phase1_decisions = Some(0);
         assert!(recipe.check().unwrap_err().contains("phase1_decisions: 0"));
+        recipe.phase1_decisions = None;
+        recipe.members = 0;
+        assert!(recipe.check().unwrap_err().contains("members: 0"));
+        recipe.members = 2;
+        let why = recipe.check().unwrap_err();
+        assert!(
+            why.contains("members: 2 with phase2_share 0.3"),
+            "an ensemble has no phase 2: {why}"
+        );
+        recipe.phase2_share = 0.0;
+        assert_eq!(recipe.check(), Ok(()), "two members of phase 1 alone");
+    }
+
+    #[test]
+    fn members_share_the_decisions_and_each_takes_the_next_seed() {
+        let two = Recipe {
+            phase2_share: 0.0,
+            members: 2,
+            ..Recipe::default()
+        };
+        assert_eq!(phase_decisions(5000, &two), [2500, 0]);
+        assert_eq!(phase_decisions(1, &two), [1, 0], "each trains at least one");
+        let capped = Recipe {
+            phase1_decisions: Some(629_032),
+            ..two.clone()
+        };
+        assert_eq!(
+            phase_decisions(1_400_000, &capped),
+            phase_decisions(
+                700_000,
+                &Recipe {
+                    members: 1,
+                    ..capped.clone()
+                }
+            ),
+            "each member of --decisions 1400000 is the one-member run of 700000"
+        );
+        assert_eq!(phase_decisions(1_400_000, &capped), [629_032, 0]);
+        // Member k trains seed S + k − 1 on arenas seeded from it: 16 arenas from seed 10
+        // and from 11 cover 10..27.
+        assert_eq!(Recipe::default().train_seeds(10), [10, 26]);
+        assert_eq!(two.train_seeds(10), [10, 27]);
+        assert_eq!(
+            stages(&two),
+            [(1, 1), (1, 2)],
+            "phase 1 of each member, no phase 2"
+        );
+        assert_eq!(stages(&Recipe::default()), [(1, 1), (2, 1)]);
+        assert_eq!(
+            (phase_folder(1, 1), phase_folder(2, 1), phase_folder(1, 2)),
+            ("phase1".into(), "phase2".into(), "phase1-member2".into())
+        );
     }
 
     #[test]

@@ -78,8 +78,12 @@ fn mean_sd(values: &[f64]) -> (f64, f64) {
 }
 
 fn checkpoint_label(row: &Evaluated) -> String {
+    let ensemble = match row.with.len() {
+        0 => String::new(),
+        others => format!("ensemble of {}, ", others + 1),
+    };
     format!(
-        "phase {} step {} (min {:.1})",
+        "{ensemble}phase {} step {} (min {:.1})",
         row.phase, row.step, row.minutes
     )
 }
@@ -200,6 +204,7 @@ mod tests {
             phases: Vec::new(),
             phase2_skipped: None,
             eval_seconds: 8.0,
+            member_checkpoints: Vec::new(),
             chosen_training_pair: (recorded[0], harsh(recorded[0])),
             chosen_leaderboard: (recorded[1], harsh(recorded[1])),
             checkpoints: rows,
