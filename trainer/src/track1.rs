@@ -373,6 +373,15 @@ impl Evaluated {
             .collect()
     }
 
+    /// `the ensemble of N members at ` for an ensemble, nothing for one checkpoint: what the
+    /// report and the command's closing lines put before `phase P step S`.
+    pub fn ensemble_prefix(&self) -> String {
+        match self.with.len() {
+            0 => String::new(),
+            others => format!("the ensemble of {} members at ", others + 1),
+        }
+    }
+
     /// How `forage-train eval` and `export` name it: `--checkpoint PATH [--with P2]...`.
     pub fn flags(&self) -> String {
         let mut flags = format!("--checkpoint {}", self.path.display());
@@ -1083,10 +1092,7 @@ impl Track1Report {
                  {}); harsh look: score {:.3} (ASR {}, MSR {} {}). As one ONNX file: \
                  `forage-train export {} --out agent.onnx`.\n\n",
                 protocol.label(),
-                match row.with.len() {
-                    0 => String::new(),
-                    others => format!("the ensemble of {} members at ", others + 1),
-                },
+                row.ensemble_prefix(),
                 row.phase,
                 row.step,
                 row.files()

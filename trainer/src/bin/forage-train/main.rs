@@ -219,12 +219,9 @@ fn track1(args: &Track1Args) -> Result<()> {
         ("(b) Track 1 score", report.chosen_leaderboard),
     ] {
         let row = &report.checkpoints[index];
-        let ensemble = match row.with.len() {
-            0 => String::new(),
-            others => format!("the ensemble of {} members at ", others + 1),
-        };
         println!(
-            "{label}: {ensemble}phase {} step {}: {}",
+            "{label}: {}phase {} step {}: {}",
+            row.ensemble_prefix(),
             row.phase,
             row.step,
             row.report.track1_line()
