@@ -13,7 +13,6 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use burn::backend::{Autodiff, NdArray};
 use forage_train::checkpoint;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -136,6 +135,7 @@ fn kill(process: &mut Killed) {
 #[test]
 fn a_run_survives_twenty_kills_of_either_process() {
     let before = iceoryx_files();
+    let began = std::time::Instant::now();
     let run = run_name("chaos");
     let base = std::env::temp_dir().join(&run);
     let _ = std::fs::remove_dir_all(&base);
@@ -176,7 +176,8 @@ fn a_run_survives_twenty_kills_of_either_process() {
             wait_for_more(&sim_log, &connected, 0);
         }
         eprintln!(
-            "fault {fault}: {} sim, {} trainer kills; checkpoint at step {reached}",
+            "fault {fault} at {:.1} s: {} sim, {} trainer kills; checkpoint at step {reached}",
+            began.elapsed().as_secs_f64(),
             sim_kills.len(),
             trainer_kills.len()
         );
@@ -211,12 +212,22 @@ fn a_run_survives_twenty_kills_of_either_process() {
         assert!(sim_text.contains(&named), "no {named:?} in: {sim_text}");
     }
     assert!(train_text.contains("partial rollout is dropped"));
-    let device = Default::default();
+    // Every checkpoint loads: header, checksum, settings and weights (`forage-train inspect`).
     let all = checkpoint::list(&out);
-    for path in &all {
-        checkpoint::load::<Autodiff<NdArray>>(path, None, false, &device)
-            .unwrap_or_else(|e| panic!("{e}"));
-    }
+    let inspected = Command::new(binary("forage-train"))
+        .arg("inspect")
+        .args(&all)
+        .output()
+        .unwrap();
+    assert!(
+        inspected.status.success(),
+        "{}",
+        String::from_utf8_lossy(&inspected.stderr)
+    );
+    assert_eq!(
+        String::from_utf8_lossy(&inspected.stdout).lines().count(),
+        all.len()
+    );
     assert!(
         newest_step(&out) >= reached,
         "the last checkpoint is at step {}, the run had reached {reached}",

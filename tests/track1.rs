@@ -12,7 +12,6 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use burn::backend::{Autodiff, NdArray};
 use common::process::binary;
 
 /// A phase config of the seed's shape with a small buffer, so that a minute holds many
@@ -267,16 +266,34 @@ fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// What a checkpoint holds but the time it took: its settings and counters (the meta less
-/// `wall_seconds`) and its weights. (Not the file's bytes: burn writes each parameter's id,
-/// drawn anew in every process, into the records.)
-fn checkpoint_state(path: &Path) -> (String, Vec<Vec<f32>>) {
-    let mut loaded =
-        forage_train::checkpoint::load::<Autodiff<NdArray>>(path, None, false, &Default::default())
-            .expect("the checkpoint loads");
-    loaded.meta.wall_seconds = 0.0;
-    let meta = serde_json::to_string(&loaded.meta).expect("the meta serialises");
-    (meta, loaded.weights())
+/// What each checkpoint of run folder `run` holds but the time it took: its settings and
+/// counters (the meta less `wall_seconds`) and its weights' fingerprint, by `forage-train
+/// inspect`. (Not the files' bytes: burn writes each parameter's id, drawn anew in every
+/// process, into the records.)
+fn checkpoint_states(run: &Path) -> Vec<(String, String)> {
+    let files = forage_train::checkpoint::list(run);
+    assert!(!files.is_empty(), "no checkpoints in {}", run.display());
+    let output = Command::new(binary("forage-train"))
+        .arg("inspect")
+        .arg("--json")
+        .args(&files)
+        .output()
+        .expect("forage-train runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    let inspected: Vec<serde_json::Value> =
+        serde_json::from_slice(&output.stdout).expect("inspect --json prints JSON");
+    assert_eq!(inspected.len(), files.len());
+    inspected
+        .into_iter()
+        .map(|mut file| {
+            file["meta"]["wall_seconds"] = 0.0.into();
+            (
+                file["meta"].to_string(),
+                file["weights_fnv1a"].as_str().unwrap().to_owned(),
+            )
+        })
+        .collect()
 }
 
 #[test]
@@ -341,12 +358,7 @@ fn a_decision_budget_gives_the_same_run_twice_and_a_time_budget_capped_at_its_co
     assert_eq!(rows(&first), rows(&capped), "the capped time budget");
     assert_eq!(rows(&first).len(), 4, "two checkpoints a phase");
     for phase in ["phase1", "phase2"] {
-        let states = |out: &Path| {
-            forage_train::checkpoint::list(&out.join(phase))
-                .iter()
-                .map(|f| checkpoint_state(f))
-                .collect::<Vec<_>>()
-        };
+        let states = |out: &Path| checkpoint_states(&out.join(phase));
         let first = states(&dir.join("first"));
         assert!(
             first == states(&dir.join("second")),
@@ -531,14 +543,9 @@ fn two_members_train_one_after_another_and_the_protocols_choose_among_their_ense
             .collect::<Vec<_>>()
     };
     assert_eq!(scores(&alone[1]), scores(&single_report["checkpoints"]));
-    let states = |folder: &Path| {
-        forage_train::checkpoint::list(folder)
-            .iter()
-            .map(|f| checkpoint_state(f))
-            .collect::<Vec<_>>()
-    };
     assert!(
-        states(&out.join("phase1-member2")) == states(&single_dir.join("out").join("phase1")),
+        checkpoint_states(&out.join("phase1-member2"))
+            == checkpoint_states(&single_dir.join("out").join("phase1")),
         "member 2's checkpoints differ from seed 6's run"
     );
 

@@ -343,13 +343,45 @@ pub fn average<B: AutodiffBackend>(
     Ok(last)
 }
 
-impl<B: AutodiffBackend> Loaded<B> {
-    /// The network's float parameters, in the order burn visits them: what two files'
-    /// weights are compared by (the records' bytes also hold burn's parameter ids, which are
-    /// drawn anew in every process).
-    pub fn weights(&self) -> Vec<Vec<f32>> {
-        ParamValues::of(&self.model).0
-    }
+/// What a checkpoint holds, as `forage-train inspect` prints it: its settings and counters,
+/// and a fingerprint of its weights by which two files are compared (the files' own bytes
+/// also hold burn's parameter ids, drawn anew in every process, so two runs that trained the
+/// same weights write different files).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Inspection {
+    /// The file.
+    pub path: PathBuf,
+    /// Its settings and counters.
+    pub meta: CheckpointMeta,
+    /// The network's float parameters.
+    pub parameters: usize,
+    /// FNV-1a 64 (hex) of each parameter tensor's length and f32 bits, in the order burn
+    /// visits them: equal weights, bit for bit, give equal fingerprints.
+    pub weights_fnv1a: String,
+}
+
+/// Loads `path` (as [`load`] does, without the optimiser) and describes it.
+pub fn inspect<B: AutodiffBackend>(
+    path: &Path,
+    device: &B::Device,
+) -> Result<Inspection, CheckpointError> {
+    let loaded = load::<B>(path, None, false, device)?;
+    let values = ParamValues::of(&loaded.model).0;
+    let lengths: Vec<[u8; 8]> = values
+        .iter()
+        .map(|v| (v.len() as u64).to_le_bytes())
+        .collect();
+    let parts: Vec<&[u8]> = lengths
+        .iter()
+        .zip(&values)
+        .flat_map(|(len, v)| [len.as_slice(), bytemuck::cast_slice(v)])
+        .collect();
+    Ok(Inspection {
+        path: path.to_path_buf(),
+        meta: loaded.meta,
+        parameters: values.iter().map(Vec::len).sum(),
+        weights_fnv1a: format!("{:016x}", fnv1a(&parts)),
+    })
 }
 
 /// Every float parameter of a module, in the order burn visits them.
@@ -536,6 +568,53 @@ mod tests {
         assert!(matches!(
             average::<B>(&[], &device),
             Err(CheckpointError::NothingToAverage)
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn an_inspection_fingerprints_the_weights_not_the_file() {
+        let dir = std::env::temp_dir().join(format!("forage-inspect-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let at = |name: &str| dir.join(name);
+        let device = Default::default();
+        // The same seed twice: equal weights, written in files whose records differ (burn's
+        // parameter ids), one fingerprint.
+        let (mut a, b) = (
+            seeded(ModelKind::SimpleNorm, 1),
+            seeded(ModelKind::SimpleNorm, 1),
+        );
+        a.step = 10;
+        a.save(&at("a.ckpt"), None).unwrap();
+        b.save(&at("b.ckpt"), None).unwrap();
+        assert_ne!(
+            std::fs::read(at("a.ckpt")).unwrap(),
+            std::fs::read(at("b.ckpt")).unwrap()
+        );
+        let (ia, ib) = (
+            inspect::<B>(&at("a.ckpt"), &device).unwrap(),
+            inspect::<B>(&at("b.ckpt"), &device).unwrap(),
+        );
+        assert_eq!(ia.weights_fnv1a, ib.weights_fnv1a);
+        assert_eq!((ia.meta.step, ib.meta.step), (10, 0));
+        let counted: usize = ParamValues::of(&a.model).0.iter().map(Vec::len).sum();
+        assert_eq!(ia.parameters, counted);
+        // One weight one ulp away, or another seed: another fingerprint.
+        let mut values = ParamValues::of(&a.model).0;
+        values[3][0] = f32::from_bits(values[3][0].to_bits() ^ 1);
+        let nudged = a.model.clone().map(&mut ReplaceParams(values.into_iter()));
+        a.model = nudged;
+        a.save(&at("nudged.ckpt"), None).unwrap();
+        seeded(ModelKind::SimpleNorm, 2)
+            .save(&at("other.ckpt"), None)
+            .unwrap();
+        for other in ["nudged.ckpt", "other.ckpt"] {
+            let io = inspect::<B>(&at(other), &device).unwrap();
+            assert_ne!(io.weights_fnv1a, ia.weights_fnv1a, "{other}");
+        }
+        assert!(matches!(
+            inspect::<B>(&at("missing.ckpt"), &device),
+            Err(CheckpointError::Io { .. })
         ));
         let _ = std::fs::remove_dir_all(&dir);
     }

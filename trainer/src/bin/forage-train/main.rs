@@ -72,6 +72,9 @@ enum Command {
     /// few) as a checkpoint, with the last file's counters and statistics: evaluate or export
     /// it as any other.
     Average(AverageArgs),
+    /// What checkpoint files hold: the model, counters, parameter count and a fingerprint of
+    /// the weights (equal for equal weights, whichever process wrote the file).
+    Inspect(InspectArgs),
 }
 
 #[derive(clap::Args)]
@@ -103,6 +106,47 @@ fn average(args: &AverageArgs) -> Result<()> {
             .display(),
         mean.meta.step
     );
+    Ok(())
+}
+
+#[derive(clap::Args)]
+struct InspectArgs {
+    /// Checkpoint files.
+    #[arg(required = true)]
+    checkpoints: Vec<PathBuf>,
+    /// One JSON array of every file's settings, counters and fingerprint, in place of a line
+    /// per file.
+    #[arg(long)]
+    json: bool,
+}
+
+fn inspect(args: &InspectArgs) -> Result<()> {
+    let device = Default::default();
+    let inspected = args
+        .checkpoints
+        .iter()
+        .map(|path| checkpoint::inspect::<Backend>(path, &device))
+        .collect::<Result<Vec<_>, _>>()?;
+    if args.json {
+        println!("{}", serde_json::to_string(&inspected)?);
+        return Ok(());
+    }
+    for file in &inspected {
+        let meta = &file.meta;
+        println!(
+            "{}: {} ({} statistics), step {} (update {}), {:.1} min of training, {} episodes, \
+             {} parameters, weights fnv1a {}",
+            file.path.display(),
+            meta.model.kind.name(),
+            meta.norm.scope.name(),
+            meta.step,
+            meta.iteration,
+            meta.wall_seconds / 60.0,
+            meta.episode_count,
+            file.parameters,
+            file.weights_fnv1a
+        );
+    }
     Ok(())
 }
 
@@ -416,6 +460,7 @@ fn main() -> Result<()> {
         Some(Command::Track1(args)) => track1(&args),
         Some(Command::Track1Summary(args)) => track1_summary(&args),
         Some(Command::Average(args)) => average(&args),
+        Some(Command::Inspect(args)) => inspect(&args),
         None => train(cli.train, &given),
     }
 }
