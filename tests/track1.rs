@@ -472,7 +472,13 @@ fn a_one_phase_recipe_trains_and_reports_phase_1_alone() {
 fn two_members_train_one_after_another_and_the_protocols_choose_among_their_ensembles() {
     let members = "phase1: one.yaml\narenas: 4\ncheckpoints_per_phase: 2\neval_episodes: 2\n\
                    eval_arenas_per_condition: 1\nphase1_share: 0.8\nphase2_share: 0\n";
+    // Pixel noise, so that each member's augmentation draws are checked too.
+    let noisy = phase_config("simple-norm").replace(
+        "num_epoch: 1\n",
+        "num_epoch: 1\n      forage_pixel_noise: 6\n",
+    );
     let dir = recipe_folder("members", &format!("{members}members: 2\n"));
+    std::fs::write(dir.join("one.yaml"), &noisy).unwrap();
     let output = track1_run(&dir, "out", &["--decisions", "1600"]);
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "{stderr}");
@@ -520,6 +526,7 @@ fn two_members_train_one_after_another_and_the_protocols_choose_among_their_ense
 
     // Member 2 is the one-member run of seed 6, bit for bit: its weights and its scores.
     let single_dir = recipe_folder("member-alone", &format!("{members}members: 1\n"));
+    std::fs::write(single_dir.join("one.yaml"), &noisy).unwrap();
     let single = Command::new(binary("forage-train"))
         .args(["track1", "--decisions", "800", "--seed", "6", "--quiet"])
         .arg("--recipe")
@@ -558,6 +565,8 @@ fn two_members_train_one_after_another_and_the_protocols_choose_among_their_ense
         "Members: 2 runs of phase 1",
         "| 1 (member 2, seed 6) |",
         "phase1-member2/curves.png",
+        // The members' one phase config, named once.
+        "additive Gaussian pixel noise (phase 1 up to σ = 6 grey levels; each frame",
     ] {
         assert!(md.contains(needle), "report.md lacks {needle:?}:\n{md}");
     }

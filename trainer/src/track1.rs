@@ -1268,11 +1268,15 @@ impl Track1Report {
 
     /// The report's account of what training did to its frames beyond rendering them.
     fn transformations(&self) -> String {
+        // Members of a phase train with its one config: named once.
         let per_phase = |what: &dyn Fn(&PpoConfig) -> Option<String>| -> Vec<String> {
-            self.phases
+            let mut named: Vec<String> = self
+                .phases
                 .iter()
                 .filter_map(|p| what(&p.ppo).map(|w| format!("phase {} {w}", p.phase)))
-                .collect()
+                .collect();
+            named.dedup();
+            named
         };
         // A frame-share augmentation's strength, and the share of frames it reaches when that
         // is not all of them.
