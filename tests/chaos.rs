@@ -17,7 +17,7 @@ use forage_train::checkpoint;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
-use common::process::{binary, run_name, Killed};
+use common::process::{binary, inspect, run_name, Killed};
 
 const FAULTS: usize = 20;
 /// Long enough for a loaded 2-core machine to start a process and reconnect.
@@ -214,20 +214,7 @@ fn a_run_survives_twenty_kills_of_either_process() {
     assert!(train_text.contains("partial rollout is dropped"));
     // Every checkpoint loads: header, checksum, settings and weights (`forage-train inspect`).
     let all = checkpoint::list(&out);
-    let inspected = Command::new(binary("forage-train"))
-        .arg("inspect")
-        .args(&all)
-        .output()
-        .unwrap();
-    assert!(
-        inspected.status.success(),
-        "{}",
-        String::from_utf8_lossy(&inspected.stderr)
-    );
-    assert_eq!(
-        String::from_utf8_lossy(&inspected.stdout).lines().count(),
-        all.len()
-    );
+    inspect(&all);
     assert!(
         newest_step(&out) >= reached,
         "the last checkpoint is at step {}, the run had reached {reached}",

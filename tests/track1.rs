@@ -12,7 +12,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::process::binary;
+use common::process::{binary, inspect};
 
 /// A phase config of the seed's shape with a small buffer, so that a minute holds many
 /// updates on two cores.
@@ -273,18 +273,7 @@ fn the_recipe_runs_both_phases_in_its_budget_and_reports_both_protocols() {
 fn checkpoint_states(run: &Path) -> Vec<(String, String)> {
     let files = forage_train::checkpoint::list(run);
     assert!(!files.is_empty(), "no checkpoints in {}", run.display());
-    let output = Command::new(binary("forage-train"))
-        .arg("inspect")
-        .arg("--json")
-        .args(&files)
-        .output()
-        .expect("forage-train runs");
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(output.status.success(), "{stderr}");
-    let inspected: Vec<serde_json::Value> =
-        serde_json::from_slice(&output.stdout).expect("inspect --json prints JSON");
-    assert_eq!(inspected.len(), files.len());
-    inspected
+    inspect(&files)
         .into_iter()
         .map(|mut file| {
             file["meta"]["wall_seconds"] = 0.0.into();

@@ -96,3 +96,21 @@ pub fn connect(run: &str) -> forage_ipc::Client {
 pub fn run_name(what: &str) -> String {
     format!("test-{what}-{}", std::process::id())
 }
+
+/// `forage-train inspect --json files...`: each checkpoint's settings, counters and weights'
+/// fingerprint, one JSON object per file, in order; panics with the command's stderr where a
+/// file does not load.
+pub fn inspect(files: &[PathBuf]) -> Vec<serde_json::Value> {
+    let output = Command::new(binary("forage-train"))
+        .arg("inspect")
+        .arg("--json")
+        .args(files)
+        .output()
+        .expect("forage-train runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    let inspected: Vec<serde_json::Value> =
+        serde_json::from_slice(&output.stdout).expect("inspect --json prints JSON");
+    assert_eq!(inspected.len(), files.len(), "one object per file");
+    inspected
+}
