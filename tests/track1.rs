@@ -424,15 +424,17 @@ fn a_one_phase_recipe_trains_and_reports_phase_1_alone() {
                      checkpoints_per_phase: 2\neval_episodes: 2\neval_arenas_per_condition: 1\n\
                      phase1_share: 0.8\nphase2_share: 0\n";
     let dir = recipe_folder("one-phase", one_phase);
-    // And its frames shifted, noisy and squeezed (forage_random_shift, forage_pixel_noise on
-    // 29% of them, forage_impulse_noise, forage_gain_jitter 0.7 on half), which the report
+    // And its frames shifted, cut out, noisy and squeezed (forage_random_shift, forage_cutout
+    // on 40% of them, forage_pixel_noise on 29%, forage_impulse_noise, forage_gain_jitter 0.7
+    // on half), which the report
     // must own up to; 0.29 because 0.29 × 100 is 28.999999999999996 in f64 and 0.7 because
     // 1 − 0.7 is 0.30000000000000004, which the report must round.
     let noisy = phase_config("simple-norm").replace(
         "num_epoch: 1\n",
         "num_epoch: 1\n      forage_pixel_noise: 6\n      forage_pixel_noise_share: 0.29\n      \
          forage_random_shift: 3\n      forage_impulse_noise: 0.12\n      \
-         forage_gain_jitter: 0.7\n      forage_gain_jitter_share: 0.5\n",
+         forage_gain_jitter: 0.7\n      forage_gain_jitter_share: 0.5\n      \
+         forage_cutout: 30\n      forage_cutout_share: 0.4\n",
     );
     std::fs::write(dir.join("one.yaml"), noisy).unwrap();
     let output = track1(&dir, "0.4");
@@ -442,7 +444,9 @@ fn a_one_phase_recipe_trains_and_reports_phase_1_alone() {
     let phases = report["phases"].as_array().unwrap();
     assert!(!text.contains("Phase 2 starts from"), "{text}");
     for named in [
-        "transformations: gain jitter (phase 1 a gain down to 0.3 on 50% of the frames;",
+        "transformations: cutout (phase 1 sides 10 to 30 pixels on 40% of the frames;",
+        "one grey uniform in [0, 255], its sides uniform in that range",
+        "gain jitter (phase 1 a gain down to 0.3 on 50% of the frames;",
         "random shifts (phase 1 up to 3 pixels;",
         "additive Gaussian pixel noise (phase 1 up to σ = 6 grey levels on 29% of the frames;",
         "impulse noise (phase 1 up to 12% of the pixels;",
@@ -454,6 +458,8 @@ fn a_one_phase_recipe_trains_and_reports_phase_1_alone() {
     assert_eq!(phases[0]["ppo"]["random_shift"], 3, "{phases:#?}");
     assert_eq!(phases[0]["ppo"]["impulse_noise"], 0.12, "{phases:#?}");
     assert_eq!(phases[0]["ppo"]["gain_jitter"], 0.7, "{phases:#?}");
+    assert_eq!(phases[0]["ppo"]["cutout"], 30, "{phases:#?}");
+    assert_eq!(phases[0]["ppo"]["cutout_share"], 0.4, "{phases:#?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

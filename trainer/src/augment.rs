@@ -1,10 +1,10 @@
 //! Training-time frame augmentation, off unless a run asks for it: additive Gaussian pixel
 //! noise ([`crate::ppo::PpoConfig::pixel_noise`]), impulse noise
 //! ([`crate::ppo::PpoConfig::impulse_noise`]), random shifts
-//! ([`crate::ppo::PpoConfig::random_shift`]) and gain jitter
-//! ([`crate::ppo::PpoConfig::gain_jitter`]), the sensor-noise, pad-and-crop and colour-jitter
-//! augmentations of image-based RL (RAD, DrQ) and image corruption benchmarks (ImageNet-C's
-//! impulse noise).
+//! ([`crate::ppo::PpoConfig::random_shift`]), gain jitter
+//! ([`crate::ppo::PpoConfig::gain_jitter`]) and cutout ([`crate::ppo::PpoConfig::cutout`]),
+//! the sensor-noise, pad-and-crop, colour-jitter and cutout-color augmentations of
+//! image-based RL (RAD, DrQ) and image corruption benchmarks (ImageNet-C's impulse noise).
 //!
 //! Noise: each frame of a rollout draws its own strength σ uniformly in `[0, max_sigma]` grey
 //! levels (so the policy sees clean frames as well as noisy ones), and each pixel an
@@ -22,6 +22,10 @@
 //! frame squeezed into a random sub-interval of the grey range, one affine map for the frame,
 //! as a camera's exposure and black level would move it (RAD's and torchvision's brightness
 //! and contrast jitter, kept inside the range instead of clipped).
+//! Cutout: each frame gets one axis-aligned rectangle, its width and height each uniform from
+//! a third of the largest side (rounded up) to it, placed uniformly where it fits whole, and
+//! filled with one grey uniform in [0, 255] (RAD's cutout-color, whose sides run 10 to 30 on
+//! 84-pixel frames): an occluder of the view, dark or light, that is not the target.
 //! All draw from the trainer's own RNG, anew at every decision, and use none of the
 //! generators of [`HELD_OUT_GENERATORS`], so Track 1's protocol holds (impulse noise is the
 //! nearest to one of them, RDK's dots, and differs from it in what the dots are: single
@@ -29,7 +33,11 @@
 //! lattice at one density, half of them drifting together; gain jitter is the nearest to
 //! contrast's post-process, and differs from it in having no modulation field: one gain and
 //! one offset for the whole frame, no cells, no flicker, the scene as rendered, ground
-//! included). Standardised frames (`frame`, `local`) would cancel a gain jitter on real
+//! included; cutout is the nearest to clutter's blobs and RDK's dots, and differs from both in
+//! being one flat rectangle of at least a third of its largest side (10 × 10 pixels and up
+//! at the 30 RAD uses) in screen space, at a new place every decision: no lattice, no
+//! density of small dots, no motion, no lit 3-D blob between the start and the target).
+//! Standardised frames (`frame`, `local`) would cancel a gain jitter on real
 //! numbers; on 8-bit frames they do not (the variance floor and the rounding of a squeezed
 //! frame: README, "What in the contrast look defeats the agent"), which is what the jitter
 //! trains for.
@@ -108,6 +116,33 @@ pub fn add_gain_jitter(
         }
         for g in frame {
             *g = table[*g as usize];
+        }
+    }
+}
+
+/// Covers one rectangle of each frame of `frames` (`[frames, h·w]` u8, frame-major, rows of
+/// `w`) with one grey: each frame with probability `share` (as [`add_pixel_noise`]), then
+/// width and height each uniform in `[ceil(max_side / 3), max_side]` (capped at the frame's),
+/// the top-left corner uniform where the rectangle fits whole, the grey uniform in [0, 255].
+pub fn add_cutout(
+    frames: &mut [u8],
+    [h, w]: [usize; 2],
+    max_side: usize,
+    share: f64,
+    rng: &mut impl Rng,
+) {
+    let shortest = max_side.div_ceil(3).max(1);
+    for frame in frames.chunks_exact_mut(h * w) {
+        if !drawn(share, rng) {
+            continue;
+        }
+        let cw = rng.random_range(shortest..=max_side).min(w);
+        let ch = rng.random_range(shortest..=max_side).min(h);
+        let x0 = rng.random_range(0..=w - cw);
+        let y0 = rng.random_range(0..=h - ch);
+        let grey: u8 = rng.random();
+        for row in frame.chunks_exact_mut(w).skip(y0).take(ch) {
+            row[x0..x0 + cw].fill(grey);
         }
     }
 }
@@ -371,6 +406,77 @@ mod tests {
         assert!(
             (30..=100).contains(&(200 - untouched)),
             "{untouched} of 200 untouched"
+        );
+    }
+
+    #[test]
+    fn a_cutout_is_one_flat_rectangle_of_the_drawn_size_in_each_drawn_frame() {
+        let [h, w] = [86, 155];
+        // A ramp whose every pixel differs from its neighbours, so the cutout's extent shows.
+        let frame: Vec<u8> = (0..h * w)
+            .map(|i| ((i * 7 + i / w * 3) % 251) as u8)
+            .collect();
+        let cut = |share: f64, seed: u64| {
+            let mut frames = frame.repeat(300);
+            add_cutout(
+                &mut frames,
+                [h, w],
+                30,
+                share,
+                &mut Pcg64Mcg::seed_from_u64(seed),
+            );
+            frames
+        };
+        let frames = cut(1.0, 7);
+        let (mut sides, mut greys) = (Vec::new(), Vec::new());
+        for out in frames.chunks_exact(h * w) {
+            // The changed pixels' bounding box is the rectangle (a pixel of the ramp that
+            // happens to equal the grey stays "unchanged", so the box is taken over all
+            // pixels of that grey inside the changed ones' span).
+            let changed: Vec<usize> = (0..h * w).filter(|&i| out[i] != frame[i]).collect();
+            assert!(!changed.is_empty(), "a drawn frame left as it was");
+            let grey = out[changed[0]];
+            let (x0, x1) = changed
+                .iter()
+                .fold((w, 0), |(a, b), &i| (a.min(i % w), b.max(i % w)));
+            let (y0, y1) = changed
+                .iter()
+                .fold((h, 0), |(a, b), &i| (a.min(i / w), b.max(i / w)));
+            for y in 0..h {
+                for x in 0..w {
+                    let inside = (x0..=x1).contains(&x) && (y0..=y1).contains(&y);
+                    let got = out[y * w + x];
+                    if inside {
+                        assert_eq!(got, grey, "({x}, {y}) inside the cutout");
+                    } else {
+                        assert_eq!(got, frame[y * w + x], "({x}, {y}) outside the cutout");
+                    }
+                }
+            }
+            let (cw, ch) = (x1 - x0 + 1, y1 - y0 + 1);
+            // A ramp pixel equal to the grey on the rectangle's edge can shrink the box by a
+            // row or a column, rarely; the sides stay within [10, 30] but for that.
+            assert!(
+                (9..=30).contains(&cw) && (9..=30).contains(&ch),
+                "{cw} × {ch}"
+            );
+            sides.extend([cw, ch]);
+            greys.push(grey);
+        }
+        // Sizes and greys spread over their ranges, dark and light both.
+        assert!(sides.iter().any(|&s| s <= 12) && sides.iter().any(|&s| s >= 28));
+        assert!(greys.iter().any(|&g| g < 40) && greys.iter().any(|&g| g > 215));
+        assert_eq!(frames, cut(1.0, 7));
+        assert_ne!(frames, cut(1.0, 8));
+        // With a share, the frames not drawn stay as rendered.
+        let some = cut(0.25, 9);
+        let untouched = some
+            .chunks_exact(h * w)
+            .filter(|f| *f == &frame[..])
+            .count();
+        assert!(
+            (195..=255).contains(&untouched),
+            "{untouched} of 300 untouched"
         );
     }
 

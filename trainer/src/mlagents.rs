@@ -11,6 +11,7 @@
 //!                       forage_random_shift,  # ours: largest shift of training frames, pixels, 0 = off
 //!                       forage_impulse_noise, # ours: largest share of pixels set black or white, 0 = off
 //!                       forage_gain_jitter,   # ours: largest share of the grey range a frame loses, 0 = off
+//!                       forage_cutout,        # ours: longest side of a frame's grey rectangle, pixels, 0 = off
 //!                       forage_minibatch_shards} # ours: a minibatch's gradient in that many parts side by side
 //!     network_settings: {normalize, hidden_units, num_layers, vis_encode_type,
 //!                        forage_model,      # forage_model: ours, picks any forage model
@@ -28,8 +29,8 @@ use serde_yaml_ng::{Mapping, Value};
 
 use crate::model::{ModelKind, NormScope};
 use crate::ppo::{
-    is_frame_share, LrSchedule, PpoConfig, FRAME_SHARE_EXPECTED, MAX_GAIN_JITTER,
-    MAX_IMPULSE_NOISE, MAX_PIXEL_NOISE, MAX_RANDOM_SHIFT,
+    is_frame_share, LrSchedule, PpoConfig, FRAME_SHARE_EXPECTED, MAX_CUTOUT, MAX_GAIN_JITTER,
+    MAX_IMPULSE_NOISE, MAX_PIXEL_NOISE, MAX_RANDOM_SHIFT, MIN_CUTOUT,
 };
 
 /// Why a config was refused.
@@ -96,6 +97,10 @@ pub struct TrainerSettings {
     pub gain_jitter: Option<f64>,
     /// Share of the training frames that get the gain jitter, in (0, 1].
     pub gain_jitter_share: Option<f64>,
+    /// Longest side of a training frame's cutout rectangle, pixels (0: none).
+    pub cutout: Option<u32>,
+    /// Share of the training frames that get a cutout, in (0, 1].
+    pub cutout_share: Option<f64>,
     /// Parts a minibatch's gradient is computed in side by side (1: the whole on one graph).
     pub minibatch_shards: Option<usize>,
     /// Decisions to train for.
@@ -113,7 +118,7 @@ pub struct TrainerSettings {
 impl TrainerSettings {
     /// `ppo` with the settings that have no `forage-train` flag of their own: the
     /// learning-rate schedule, β, ε, λ, γ, the reward scale, the time horizon, the
-    /// augmentations (pixel noise, random shift, impulse noise, gain jitter) and the minibatch's shards.
+    /// augmentations (pixel noise, random shift, impulse noise, gain jitter, cutout) and the minibatch's shards.
     pub fn apply_unflagged(&self, mut ppo: PpoConfig) -> PpoConfig {
         if let Some(v) = self.lr_schedule {
             ppo.lr_schedule = v;
@@ -144,6 +149,12 @@ impl TrainerSettings {
         }
         if let Some(share) = self.gain_jitter_share {
             ppo.gain_jitter_share = (share < 1.0).then_some(share);
+        }
+        if let Some(side) = self.cutout {
+            ppo.cutout = (side > 0).then_some(side);
+        }
+        if let Some(share) = self.cutout_share {
+            ppo.cutout_share = (share < 1.0).then_some(share);
         }
         if let Some(shards) = self.minibatch_shards {
             ppo.minibatch_shards = PpoConfig::shards_setting(shards);
@@ -224,6 +235,8 @@ struct Hyperparameters {
     forage_impulse_noise_share: Option<Share>,
     forage_gain_jitter: Option<RangeShare>,
     forage_gain_jitter_share: Option<Share>,
+    forage_cutout: Option<CutoutPixels>,
+    forage_cutout_share: Option<Share>,
     forage_minibatch_shards: Option<Count>,
     beta_schedule: Option<Value>,
     epsilon_schedule: Option<Value>,
@@ -406,6 +419,25 @@ impl TryFrom<Value> for ShiftPixels {
     }
 }
 
+/// A cutout's longest side in whole pixels: 0 (none) or in [MIN_CUTOUT, MAX_CUTOUT].
+#[derive(Deserialize)]
+#[serde(try_from = "Value")]
+struct CutoutPixels(u32);
+impl TryFrom<Value> for CutoutPixels {
+    type Error = Invalid;
+    fn try_from(v: Value) -> Result<Self, Invalid> {
+        match v.as_u64() {
+            Some(n) if n == 0 || (MIN_CUTOUT as u64..=MAX_CUTOUT as u64).contains(&n) => {
+                Ok(CutoutPixels(n as u32))
+            }
+            _ => Err(invalid(
+                &v,
+                &format!("0 or a whole number of pixels in [{MIN_CUTOUT}, {MAX_CUTOUT}]"),
+            )),
+        }
+    }
+}
+
 /// A reward scale in [0, 10⁶].
 #[derive(Deserialize)]
 #[serde(try_from = "Value")]
@@ -571,6 +603,8 @@ pub fn parse(text: &str) -> Result<TrainerSettings, ConfigError> {
     out.impulse_noise_share = h.forage_impulse_noise_share.map(|s| s.0);
     out.gain_jitter = h.forage_gain_jitter.map(|s| s.0);
     out.gain_jitter_share = h.forage_gain_jitter_share.map(|s| s.0);
+    out.cutout = h.forage_cutout.map(|p| p.0);
+    out.cutout_share = h.forage_cutout_share.map(|s| s.0);
     out.minibatch_shards = h.forage_minibatch_shards.map(|c| c.0);
     for (key, set) in [
         ("beta_schedule", h.beta_schedule.is_some()),
@@ -938,6 +972,24 @@ torch_settings:
             expected: "above 0 and at most 1",
             on: || PpoConfig::new().with_gain_jitter_share(Some(0.9)),
             read: |c| c.gain_jitter_share,
+        },
+        KeyCase {
+            key: "forage_cutout",
+            takes: ("30", 30.0),
+            off: "0",
+            refuses: &["11", "44", "2.5", "-1"],
+            expected: "[12, 43]",
+            on: || PpoConfig::new().with_cutout(Some(20)),
+            read: |c| c.cutout.map(f64::from),
+        },
+        KeyCase {
+            key: "forage_cutout_share",
+            takes: ("0.5", 0.5),
+            off: "1",
+            refuses: &["0", "1.5"],
+            expected: "above 0 and at most 1",
+            on: || PpoConfig::new().with_cutout_share(Some(0.9)),
+            read: |c| c.cutout_share,
         },
         KeyCase {
             key: "forage_minibatch_shards",

@@ -1308,7 +1308,24 @@ impl Track1Report {
                 on_share(format!("a gain down to {lowest}"), ppo.gain_jitter_share)
             })
         });
+        let cut = per_phase(&|ppo| {
+            ppo.cutout.map(|side| {
+                on_share(
+                    format!("sides {} to {side} pixels", side.div_ceil(3)),
+                    ppo.cutout_share,
+                )
+            })
+        });
         let mut kinds = Vec::new();
+        if !cut.is_empty() {
+            kinds.push(format!(
+                "cutout ({}; each frame one axis-aligned rectangle of one grey uniform in \
+                 [0, 255], its sides uniform in that range, placed uniformly where it fits: \
+                 RAD's cutout-color, no lattice or density of small dots, no motion, no 3-D \
+                 blob)",
+                cut.join(", ")
+            ));
+        }
         if !squeezed.is_empty() {
             kinds.push(format!(
                 "gain jitter ({}; each frame draws its gain uniformly from that to 1 and an \

@@ -14,7 +14,9 @@ use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::augment::{add_gain_jitter, add_impulse_noise, add_pixel_noise, shift_randomly};
+use crate::augment::{
+    add_cutout, add_gain_jitter, add_impulse_noise, add_pixel_noise, shift_randomly,
+};
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
 use crate::env::{EnvError, VecEnv};
 use crate::model::{GluStart, NormScope, ObsNorm, Policy, PolicyConfig};
@@ -526,6 +528,12 @@ impl<B: AutodiffBackend> Trainer<B> {
                     &mut self.rng,
                 );
             }
+            // An occluder is part of the scene the camera sees: after the shift (which moves
+            // the view), before the gain and the noises (which act on the camera's image).
+            if let Some(side) = self.ppo.cutout {
+                let share = self.ppo.cutout_share.unwrap_or(1.0);
+                add_cutout(frames, self.frame, side as usize, share, &mut self.rng);
+            }
             // The gain before the noises: exposure acts on the light, sensor noise after it.
             if let Some(max_loss) = self.ppo.gain_jitter {
                 let share = self.ppo.gain_jitter_share.unwrap_or(1.0);
@@ -955,6 +963,37 @@ mod tests {
                 .with_gain_jitter_share(Some(1e-9)),
         );
         assert_eq!(rendered, trained, "frames jittered at a share of 1e-9");
+    }
+
+    #[test]
+    fn a_cutout_reaches_the_rollout_and_only_when_asked() {
+        let (rendered, trained) = first_rollout_frames(PpoConfig::new().with_cutout(Some(30)));
+        let pixels = rendered.len() / 2;
+        for (a, b) in rendered
+            .chunks_exact(pixels)
+            .zip(trained.chunks_exact(pixels))
+        {
+            // One rectangle of at least 10 × 10 pixels of one grey: at least 100 pixels
+            // change, all to the same value, and most of the frame stays as rendered.
+            let changed: Vec<u8> = a
+                .iter()
+                .zip(b)
+                .filter(|(x, y)| x != y)
+                .map(|(_, &y)| y)
+                .collect();
+            assert!(changed.len() >= 50, "{} pixels cut out", changed.len());
+            assert!(changed.len() <= 900, "{} pixels cut out", changed.len());
+            assert!(
+                changed.iter().all(|&g| g == changed[0]),
+                "more than one grey"
+            );
+        }
+        let (rendered, trained) = first_rollout_frames(
+            PpoConfig::new()
+                .with_cutout(Some(30))
+                .with_cutout_share(Some(1e-9)),
+        );
+        assert_eq!(rendered, trained, "frames cut out at a share of 1e-9");
     }
 
     #[test]

@@ -29,8 +29,18 @@ pub const MAX_IMPULSE_NOISE: f64 = 0.5;
 /// past 0.9 a frame could be squeezed into 26 grey levels, more quantisation than picture.
 pub const MAX_GAIN_JITTER: f64 = 0.9;
 
+/// The largest cutout a run may ask for (the longest side of the rectangle, pixels): RAD's
+/// cutout-color draws sides up to 30 on 84-pixel frames; past 43, half the 86-row frame, a
+/// cutout hides more of the view than it leaves.
+pub const MAX_CUTOUT: u32 = 43;
+
+/// The smallest largest side of a cutout (pixels): its rectangles' sides start at 4, past
+/// RDK's 3-pixel dots, a held-out condition's generator.
+pub const MIN_CUTOUT: u32 = 12;
+
 /// What a share of the frames ([`PpoConfig::pixel_noise_share`],
-/// [`PpoConfig::impulse_noise_share`], [`PpoConfig::gain_jitter_share`]) must be, in the words of an error message.
+/// [`PpoConfig::impulse_noise_share`], [`PpoConfig::gain_jitter_share`],
+/// [`PpoConfig::cutout_share`]) must be, in the words of an error message.
 pub const FRAME_SHARE_EXPECTED: &str = "a share above 0 and at most 1";
 
 /// Whether `share` is a valid share of the frames: above 0 (a share of 0 is no noise, said by
@@ -121,6 +131,14 @@ pub struct PpoConfig {
     /// The share of training frames that get [`Self::gain_jitter`], each frame drawing
     /// whether it does; in (0, 1]. Default none: every frame.
     pub gain_jitter_share: Option<f64>,
+    /// Training frames' cutout ([`crate::augment::add_cutout`], RAD's cutout-color): the
+    /// longest side in pixels of the one rectangle each drawn frame gets, filled with one
+    /// uniform grey; each side uniform from a third of it (rounded up) to it; in [12,
+    /// [`MAX_CUTOUT`]]. Default none (an `Option`, as `pixel_noise`).
+    pub cutout: Option<u32>,
+    /// The share of training frames that get [`Self::cutout`], each frame drawing whether it
+    /// does; in (0, 1]. Default none: every frame.
+    pub cutout_share: Option<f64>,
     /// Parts each minibatch is split into for its gradient ([`super::shards`]): computed side
     /// by side on separate autodiff graphs and summed, each loss weighted by its share of the
     /// samples; from 1 to `batch_size`. The gradient is the whole minibatch's; only the
@@ -229,6 +247,13 @@ impl PpoConfig {
                 self.gain_jitter.is_some(),
                 "a share of the grey range",
             ),
+            (
+                "cutout_share",
+                self.cutout_share,
+                "cutout",
+                self.cutout.is_some(),
+                "a cutout's side",
+            ),
         ] {
             if let Some(share) = share {
                 if !is_frame_share(share) {
@@ -246,6 +271,13 @@ impl PpoConfig {
                 return Err(format!(
                     "random_shift = {shift}: expected a whole number of pixels from 1 to \
                      {MAX_RANDOM_SHIFT}"
+                ));
+            }
+        }
+        if let Some(side) = self.cutout {
+            if !(MIN_CUTOUT..=MAX_CUTOUT).contains(&side) {
+                return Err(format!(
+                    "cutout = {side}: expected a whole number of pixels from {MIN_CUTOUT} to {MAX_CUTOUT}"
                 ));
             }
         }
@@ -300,6 +332,7 @@ mod tests {
                 .with_random_shift(Some(3))
                 .with_impulse_noise(Some(0.1))
                 .with_gain_jitter(Some(0.4))
+                .with_cutout(Some(20))
                 .with_minibatch_shards(Some(2)),
         )
         .unwrap();
@@ -308,6 +341,7 @@ mod tests {
         assert_eq!(json["random_shift"], 3);
         assert_eq!(json["impulse_noise"], 0.1);
         assert_eq!(json["minibatch_shards"], 2);
+        assert_eq!(json["cutout"], 20);
         for key in [
             "pixel_noise",
             "pixel_noise_share",
@@ -316,6 +350,8 @@ mod tests {
             "impulse_noise_share",
             "gain_jitter",
             "gain_jitter_share",
+            "cutout",
+            "cutout_share",
             "minibatch_shards",
         ] {
             json.as_object_mut().unwrap().remove(key);
@@ -328,6 +364,8 @@ mod tests {
         assert_eq!(old.impulse_noise_share, None);
         assert_eq!(old.gain_jitter, None);
         assert_eq!(old.gain_jitter_share, None);
+        assert_eq!(old.cutout, None);
+        assert_eq!(old.cutout_share, None);
         assert_eq!(old.minibatch_shards, None);
         assert_eq!(old.learning_rate, 9e-5);
     }
@@ -362,6 +400,7 @@ mod tests {
                 PpoConfig::new().with_gain_jitter_share(Some(0.5)),
                 "gain_jitter",
             ),
+            (PpoConfig::new().with_cutout_share(Some(0.5)), "cutout"),
         ] {
             let e = share.validate(64).unwrap_err();
             assert!(e.contains(&format!("without {base}")), "{e}");
@@ -399,6 +438,22 @@ mod tests {
             set: |v| PpoConfig::new().with_random_shift(Some(v as u32)),
             refused: &[0.0, 17.0],
             taken: &[1.0, 16.0],
+        },
+        Bounded {
+            field: "cutout",
+            set: |v| PpoConfig::new().with_cutout(Some(v as u32)),
+            refused: &[0.0, 11.0, 44.0],
+            taken: &[12.0, 30.0, 43.0],
+        },
+        Bounded {
+            field: "cutout_share",
+            set: |v| {
+                PpoConfig::new()
+                    .with_cutout(Some(30))
+                    .with_cutout_share(Some(v))
+            },
+            refused: &[0.0, 1.5, f64::NAN],
+            taken: &[0.5, 1.0],
         },
         Bounded {
             field: "impulse_noise",

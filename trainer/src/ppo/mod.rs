@@ -10,7 +10,7 @@ pub mod optimizer;
 pub mod shards;
 
 pub use config::{
-    is_frame_share, LrSchedule, PpoConfig, FRAME_SHARE_EXPECTED, MAX_GAIN_JITTER,
-    MAX_IMPULSE_NOISE, MAX_PIXEL_NOISE, MAX_RANDOM_SHIFT,
+    is_frame_share, LrSchedule, PpoConfig, FRAME_SHARE_EXPECTED, MAX_CUTOUT, MAX_GAIN_JITTER,
+    MAX_IMPULSE_NOISE, MAX_PIXEL_NOISE, MAX_RANDOM_SHIFT, MIN_CUTOUT,
 };
 pub use optimizer::{policy_adam, PolicyAdam};

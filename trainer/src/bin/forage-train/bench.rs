@@ -11,7 +11,9 @@ use burn::module::AutodiffModule;
 use burn::tensor::backend::AutodiffBackend;
 use forage_sim::render::RenderConfig;
 use forage_sim::BatchConfig;
-use forage_train::augment::{add_gain_jitter, add_impulse_noise, add_pixel_noise, shift_randomly};
+use forage_train::augment::{
+    add_cutout, add_gain_jitter, add_impulse_noise, add_pixel_noise, shift_randomly,
+};
 use forage_train::env::InProcessEnv;
 use forage_train::model::{ModelKind, NormScope, ObsNorm, PolicyConfig};
 use forage_train::ppo::shards::DEFAULT_MINIBATCH_SHARDS;
@@ -154,7 +156,7 @@ pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
         }
     }
     // The augmentations a rollout's frames may get, once a decision (`pixel_noise` 16,
-    // `random_shift` 4, `impulse_noise` 0.15, `gain_jitter` 0.5), on a copy so that every repetition starts from the same frames.
+    // `random_shift` 4, `impulse_noise` 0.15, `gain_jitter` 0.5, `cutout` 30), on a copy so that every repetition starts from the same frames.
     let rng = <rand_pcg::Pcg64Mcg as rand::SeedableRng>::seed_from_u64(0);
     let mut state = (f64s.clone(), Vec::new(), rng);
     for name in [
@@ -162,6 +164,7 @@ pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
         "pixel-noise",
         "impulse-noise",
         "gain-jitter",
+        "cutout",
     ] {
         let ms = median_ms_after(
             args.reps,
@@ -171,6 +174,7 @@ pub fn run<B: AutodiffBackend>(args: &BenchArgs) -> Result<()> {
                 "random-shift" => shift_randomly(work, [h, w], 4, scratch, rng),
                 "pixel-noise" => add_pixel_noise(work, h * w, 16.0, 1.0, rng),
                 "gain-jitter" => add_gain_jitter(work, h * w, 0.5, 1.0, rng),
+                "cutout" => add_cutout(work, [h, w], 30, 1.0, rng),
                 _ => add_impulse_noise(work, h * w, 0.15, 1.0, rng),
             },
         );
