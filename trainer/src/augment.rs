@@ -120,9 +120,14 @@ pub fn add_gain_jitter(
     }
 }
 
+/// The sides a cutout of largest side `max_side` draws from: a third of it, rounded up, to it.
+pub fn cutout_sides(max_side: usize) -> std::ops::RangeInclusive<usize> {
+    max_side.div_ceil(3).max(1)..=max_side
+}
+
 /// Covers one rectangle of each frame of `frames` (`[frames, h·w]` u8, frame-major, rows of
 /// `w`) with one grey: each frame with probability `share` (as [`add_pixel_noise`]), then
-/// width and height each uniform in `[ceil(max_side / 3), max_side]` (capped at the frame's),
+/// width and height each uniform in [`cutout_sides`] (capped at the frame's),
 /// the top-left corner uniform where the rectangle fits whole, the grey uniform in [0, 255].
 pub fn add_cutout(
     frames: &mut [u8],
@@ -131,13 +136,12 @@ pub fn add_cutout(
     share: f64,
     rng: &mut impl Rng,
 ) {
-    let shortest = max_side.div_ceil(3).max(1);
     for frame in frames.chunks_exact_mut(h * w) {
         if !drawn(share, rng) {
             continue;
         }
-        let cw = rng.random_range(shortest..=max_side).min(w);
-        let ch = rng.random_range(shortest..=max_side).min(h);
+        let cw = rng.random_range(cutout_sides(max_side)).min(w);
+        let ch = rng.random_range(cutout_sides(max_side)).min(h);
         let x0 = rng.random_range(0..=w - cw);
         let y0 = rng.random_range(0..=h - ch);
         let grey: u8 = rng.random();

@@ -1310,8 +1310,9 @@ impl Track1Report {
         });
         let cut = per_phase(&|ppo| {
             ppo.cutout.map(|side| {
+                let sides = crate::augment::cutout_sides(side as usize);
                 on_share(
-                    format!("sides {} to {side} pixels", side.div_ceil(3)),
+                    format!("sides {} to {} pixels", sides.start(), sides.end()),
                     ppo.cutout_share,
                 )
             })
